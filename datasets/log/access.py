@@ -1,0 +1,214 @@
+"""Typed access to the content of vsplam logs and ROS 2 bags in MCAP.
+
+Images, calibration and poses are recognised by schema, so the same functions read a vsplam
+log (Foxglove schemas) and a ROS 2 bag (sensor_msgs, geometry_msgs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.errors import CalibrationError, LogError, VsplamError
+from vsplam.datasets.log import topics
+from vsplam.datasets.log.messages import (
+    RAW_ENCODING_BYTES,
+    RAW_ENCODING_CHANNELS,
+    camera_from_calibration_msg,
+    map_snapshot_from_msg,
+    stamp_ns,
+    transform_from_pose_msg,
+)
+from vsplam.datasets.log.reader import LogReader
+from vsplam.datasets.mapdata import MapSnapshot
+from vsplam.datasets.trajectory import Trajectory
+
+COMPRESSED_IMAGE_SCHEMAS = ("foxglove.CompressedImage", "sensor_msgs/msg/CompressedImage")
+RAW_IMAGE_SCHEMAS = ("foxglove.RawImage", "sensor_msgs/msg/Image")
+IMAGE_SCHEMAS = COMPRESSED_IMAGE_SCHEMAS + RAW_IMAGE_SCHEMAS
+CALIBRATION_SCHEMAS = ("foxglove.CameraCalibration", "sensor_msgs/msg/CameraInfo")
+POSE_SCHEMAS = ("foxglove.PoseInFrame", "geometry_msgs/msg/PoseStamped")
+
+
+@dataclass(frozen=True)
+class ImageFrame:
+    """One camera image as stored in a log.
+
+    Attributes:
+        t_ns: image time (the message's log time).
+        data: the stored bytes (JPEG/PNG for compressed images, pixels for raw ones).
+        format: ``jpeg``/``png``/... for compressed images; the ROS encoding for raw ones.
+        compressed: whether ``data`` is an encoded file.
+        width, height, step: raw images only (0 for compressed).
+    """
+
+    t_ns: int
+    data: bytes
+    format: str
+    compressed: bool
+    width: int = 0
+    height: int = 0
+    step: int = 0
+    big_endian: bool = False
+
+    def decode(self, gray: bool = True) -> np.ndarray:
+        """Pixels: (H, W) uint8 grayscale, or (H, W, 3) uint8 BGR with ``gray=False``.
+
+        16-bit images are scaled to 8 bits. Raises ValueError if the bytes do not decode.
+        """
+        if self.compressed:
+            flag = cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR
+            img = cv2.imdecode(np.frombuffer(self.data, np.uint8), flag)
+            if img is None:
+                raise ValueError(f"image at t={self.t_ns} ns does not decode as {self.format}")
+            return img
+        return _decode_raw(self, gray)
+
+
+def _decode_raw(frame: ImageFrame, gray: bool) -> np.ndarray:
+    enc = frame.format
+    if enc not in RAW_ENCODING_CHANNELS:
+        raise ValueError(f"unsupported raw image encoding {enc!r}")
+    ch, nbytes = RAW_ENCODING_CHANNELS[enc], RAW_ENCODING_BYTES[enc]
+    dtype = np.dtype(">u2" if frame.big_endian else "<u2") if nbytes == 2 else np.dtype(np.uint8)
+    row = frame.width * ch * nbytes
+    step = frame.step or row
+    buf = np.frombuffer(frame.data, np.uint8)
+    if buf.size < step * frame.height:
+        raise ValueError(f"raw image at t={frame.t_ns} ns is short: {buf.size} bytes")
+    rows = buf[: step * frame.height].reshape(frame.height, step)[:, :row]
+    img = np.ascontiguousarray(rows).view(dtype).reshape(frame.height, frame.width, ch)
+    if nbytes == 2:
+        img = (img.astype(np.uint32) >> 8).astype(np.uint8)
+    codes = {
+        ("rgb8", True): cv2.COLOR_RGB2GRAY,
+        ("bgr8", True): cv2.COLOR_BGR2GRAY,
+        ("rgba8", True): cv2.COLOR_RGBA2GRAY,
+        ("bgra8", True): cv2.COLOR_BGRA2GRAY,
+        ("rgb8", False): cv2.COLOR_RGB2BGR,
+        ("rgba8", False): cv2.COLOR_RGBA2BGR,
+        ("bgra8", False): cv2.COLOR_BGRA2BGR,
+    }
+    if ch == 1:
+        img = img[:, :, 0]
+        return img if gray else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    code = codes.get((enc, gray))
+    return img if code is None else cv2.cvtColor(img, code)
+
+
+def find_topic(reader: LogReader, schemas: tuple[str, ...], preferred: str | None) -> str | None:
+    """``preferred`` if the log has it with one of ``schemas``, else the first such topic."""
+    found = reader.topics_with_schema(schemas)
+    if preferred in found:
+        return preferred
+    return found[0] if found else None
+
+
+def image_topic(reader: LogReader, topic: str | None = None) -> str:
+    """The image topic to read (``/camera/image`` if present). Raises LogError if none."""
+    found = find_topic(reader, IMAGE_SCHEMAS, topic or topics.IMAGE)
+    if topic is not None and found != topic:
+        raise LogError(
+            reader.path,
+            f"no image topic {topic} (image topics: {reader.topics_with_schema(IMAGE_SCHEMAS)})",
+        )
+    if found is None:
+        raise LogError(reader.path, "log has no images (no CompressedImage or RawImage topic)")
+    return found
+
+
+def image_frame(schema_name: str, log_time_ns: int, msg: object) -> ImageFrame:
+    """An ImageFrame from a decoded Foxglove or ROS 2 image message."""
+    if schema_name == "foxglove.CompressedImage":
+        return ImageFrame(log_time_ns, msg.data, msg.format, True)
+    if schema_name == "sensor_msgs/msg/CompressedImage":
+        fmt = "jpeg" if "jpeg" in msg.format.lower() or "jpg" in msg.format.lower() else "png"
+        return ImageFrame(log_time_ns, bytes(msg.data), fmt, True)
+    if schema_name == "foxglove.RawImage":
+        return ImageFrame(
+            log_time_ns, msg.data, msg.encoding, False, msg.width, msg.height, msg.step
+        )
+    if schema_name == "sensor_msgs/msg/Image":
+        return ImageFrame(
+            log_time_ns,
+            bytes(msg.data),
+            msg.encoding,
+            False,
+            msg.width,
+            msg.height,
+            msg.step,
+            bool(msg.is_bigendian),
+        )
+    raise ValueError(f"not an image schema: {schema_name}")
+
+
+def header_time_ns(msg: object, fallback: int) -> int:
+    """A ROS 2 header stamp or a Foxglove timestamp in ns (``fallback`` if zero or absent)."""
+    header = getattr(msg, "header", None)
+    if header is not None:
+        t = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+        return t or fallback
+    ts = getattr(msg, "timestamp", None)
+    if ts is not None and hasattr(ts, "seconds"):
+        return stamp_ns(ts) or fallback
+    return fallback
+
+
+def iter_images(
+    reader: LogReader,
+    topic: str | None = None,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+) -> Iterator[ImageFrame]:
+    """Images of a log in time order (``t_ns`` is the log time)."""
+    topic = image_topic(reader, topic)
+    for m in reader.messages([topic], start_ns, end_ns):
+        yield image_frame(m.schema_name, m.log_time_ns, m.message)
+
+
+def read_camera(reader: LogReader, topic: str | None = None) -> CameraModel:
+    """The camera of a log: the first CameraCalibration (or ROS CameraInfo) message."""
+    found = find_topic(reader, CALIBRATION_SCHEMAS, topic or topics.CALIBRATION)
+    if found is None:
+        raise CalibrationError(reader.path, "log has no camera calibration")
+    for m in reader.messages([found]):
+        try:
+            return camera_from_calibration_msg(m.message)
+        except VsplamError as exc:
+            raise CalibrationError(reader.path, f"calibration on {found}: {exc}") from None
+    raise CalibrationError(reader.path, f"calibration topic {found} has no messages")
+
+
+def read_trajectory(reader: LogReader, topic: str) -> Trajectory:
+    """Poses on a PoseInFrame or PoseStamped topic as a Trajectory (header times).
+
+    Repeated or backward timestamps are dropped (first one wins).
+    """
+    if reader.schema_of(topic) not in POSE_SCHEMAS:
+        raise LogError(reader.path, f"no pose topic {topic}")
+    ts, Ts = [], []
+    for m in reader.messages([topic]):
+        t = header_time_ns(m.message, m.log_time_ns)
+        if ts and t <= ts[-1]:
+            continue
+        ts.append(t)
+        Ts.append(transform_from_pose_msg(m.message.pose))
+    if not ts:
+        return Trajectory.empty()
+    return Trajectory(np.array(ts), np.stack(Ts))
+
+
+def has_ground_truth(reader: LogReader) -> bool:
+    return reader.schema_of(topics.GT_POSE) in POSE_SCHEMAS
+
+
+def read_map_snapshot(reader: LogReader) -> MapSnapshot | None:
+    """The last map snapshot of an output log, or None if it has none."""
+    last = None
+    for m in reader.messages([topics.SLAM_MAP_SNAPSHOT]):
+        last = m.message
+    return None if last is None else map_snapshot_from_msg(last)

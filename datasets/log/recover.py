@@ -1,0 +1,52 @@
+"""Salvage the readable part of a damaged log into a valid, indexed log."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+from vsplam.datasets.errors import InputError
+from vsplam.datasets.log import topics
+from vsplam.datasets.log.reader import Damage, LogDamageWarning, LogReader
+from vsplam.datasets.log.writer import LogWriter
+
+
+@dataclass(frozen=True)
+class RecoverReport:
+    source: Path
+    output: Path
+    messages: int
+    damage: tuple[Damage, ...]
+
+
+def recover_log(src: str | Path, dst: str | Path, *, overwrite: bool = False) -> RecoverReport:
+    """Copy every readable message of ``src`` (in log-time order) to a new log ``dst``.
+
+    Corrupt chunks are skipped (and reported), a truncated tail is dropped; schemas, channels
+    and metadata are kept. ``src`` is only read.
+    """
+    src, dst = Path(src), Path(dst)
+    if src.resolve() == dst.resolve():
+        raise InputError(dst, "output must differ from the input")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogDamageWarning)
+        reader = LogReader(src, skip_corrupt=True)
+    with reader:
+        reader.verify()
+        damage = reader.damage
+        meta = {k: v for k, v in reader.metadata.items() if k != topics.METADATA_VSPLAM}
+        meta["vsplam.recovered"] = {
+            "source": str(src),
+            "damage": "; ".join(str(d) for d in damage) or "none",
+        }
+        count = 0
+        with LogWriter(dst, overwrite=overwrite, metadata=meta) as writer:
+            registered: set[str] = set()
+            for m in reader.messages(decode=False):
+                if m.topic not in registered:
+                    writer.register_channel(m.topic, *reader.channel_schema(m.topic))
+                    registered.add(m.topic)
+                writer.write_raw(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
+                count += 1
+    return RecoverReport(src, dst, count, tuple(damage))

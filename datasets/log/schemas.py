@@ -1,0 +1,116 @@
+"""The project's own protobuf schemas, built at import time from descriptors.
+
+They live in package ``vsplam`` so Foxglove shows them by name. Arrays are packed repeated
+fields (compact, and Foxglove's plot panel reads them). Field numbers are part of the format:
+never renumber, only append.
+"""
+
+from __future__ import annotations
+
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+_F = descriptor_pb2.FieldDescriptorProto
+_TYPES = {
+    "int64": _F.TYPE_INT64,
+    "uint64": _F.TYPE_UINT64,
+    "uint32": _F.TYPE_UINT32,
+    "double": _F.TYPE_DOUBLE,
+    "string": _F.TYPE_STRING,
+    "bytes": _F.TYPE_BYTES,
+}
+
+# message name -> [(field name, type, repeated)]
+_MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
+    "TrackingStats": [
+        ("timestamp_ns", "int64", False),
+        ("frame_index", "uint64", False),
+        ("attempted", "uint32", False),
+        ("found", "uint32", False),
+        ("attempted_per_level", "uint32", True),
+        ("found_per_level", "uint32", True),
+        ("quality", "string", False),  # good | poor | lost | initializing
+        ("events", "string", True),  # initialized, keyframe, lost, relocalized, new_map, ...
+        ("segment", "uint32", False),
+        ("map_points", "uint32", False),
+        ("keyframes", "uint32", False),
+        ("stage_names", "string", True),
+        ("stage_ms", "double", True),
+    ],
+    "FeatureTracks": [
+        ("timestamp_ns", "int64", False),
+        ("point_ids", "int64", True),
+        ("u", "double", True),  # level-0 pixel where the point was found
+        ("v", "double", True),
+        ("level", "uint32", True),
+    ],
+    "MapSnapshot": [
+        ("timestamp_ns", "int64", False),
+        ("camera_yaml", "string", False),
+        ("image_topic", "string", False),
+        ("keyframe_ids", "int64", True),
+        ("keyframe_t_ns", "int64", True),
+        ("keyframe_T_world_cam", "double", True),  # 16 per keyframe, row-major
+        ("keyframe_segment", "int64", True),
+        ("point_ids", "int64", True),
+        ("point_xyz_world", "double", True),  # 3 per point
+        ("point_source_keyframe", "int64", True),
+        ("point_source_level", "int64", True),
+        ("point_source_uv", "double", True),  # 2 per point
+        ("point_rgb", "bytes", False),  # 3 bytes per point
+        ("obs_point_ids", "int64", True),
+        ("obs_keyframe_ids", "int64", True),
+        ("obs_uv", "double", True),  # 2 per observation
+        ("obs_level", "int64", True),
+    ],
+    "PlanProfile": [
+        ("timestamp_ns", "int64", False),
+        ("planner", "string", False),
+        ("t", "double", True),  # seconds from the start of the path
+        ("q", "double", True),  # path parameter
+        ("x", "double", True),
+        ("y", "double", True),
+        ("theta", "double", True),
+        ("v", "double", True),
+        ("omega", "double", True),
+        ("info_yaml", "string", False),
+    ],
+    "WorldDescription": [
+        ("timestamp_ns", "int64", False),
+        ("format", "string", False),
+        ("yaml", "string", False),
+    ],
+}
+
+
+def _build() -> dict[str, type]:
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name="vsplam/schemas.proto", package="vsplam", syntax="proto3"
+    )
+    for name, fields in _MESSAGES.items():
+        msg = fdp.message_type.add(name=name)
+        for number, (fname, ftype, repeated) in enumerate(fields, start=1):
+            msg.field.add(
+                name=fname,
+                number=number,
+                type=_TYPES[ftype],
+                label=_F.LABEL_REPEATED if repeated else _F.LABEL_OPTIONAL,
+            )
+    pool = descriptor_pool.Default()
+    try:
+        file_desc = pool.FindFileByName(fdp.name)
+    except KeyError:
+        file_desc = pool.Add(fdp) or pool.FindFileByName(fdp.name)
+    return {
+        name: message_factory.GetMessageClass(file_desc.message_types_by_name[name])
+        for name in _MESSAGES
+    }
+
+
+_CLASSES = _build()
+TrackingStats = _CLASSES["TrackingStats"]
+FeatureTracks = _CLASSES["FeatureTracks"]
+MapSnapshotMsg = _CLASSES["MapSnapshot"]
+PlanProfile = _CLASSES["PlanProfile"]
+WorldDescription = _CLASSES["WorldDescription"]
+
+__all__ = ["FeatureTracks", "MapSnapshotMsg", "PlanProfile", "TrackingStats", "WorldDescription"]

@@ -1,0 +1,3 @@
+"""vsplam.frontend: the PTAM-style image frontend (FAST pyramid, patch search, tracking,
+initialization, keyframes, epipolar point creation, relocalization). Imports only
+``vsplam.datasets``."""

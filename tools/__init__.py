@@ -1,0 +1,1 @@
+"""vsplam.tools: orchestration and the ``vsplam`` command line. May import every package."""

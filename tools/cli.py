@@ -1,0 +1,186 @@
+"""The ``vsplam`` command line: a parser, a ``run(args)`` that calls the library, and a
+``main`` that turns vsplam errors into one-line messages and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import warnings
+from pathlib import Path
+
+from vsplam.datasets import __version__
+from vsplam.datasets.errors import VsplamError
+
+EXIT_USER_ERROR = 2
+
+
+def _add_convert(sub: argparse._SubParsersAction) -> None:
+    from vsplam.datasets.importers import KINDS
+
+    p = sub.add_parser("convert", help="turn a dataset into a vsplam log")
+    p.add_argument("kind", help=f"dataset kind: {', '.join(KINDS)}")
+    p.add_argument("src", type=Path, help="dataset folder (or file for video/ros2)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="log to write (.mcap)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    p.add_argument("--calibration", type=Path, help="calibration YAML (images, video, tum)")
+    p.add_argument("--fps", type=float, help="frame rate (images, video, 7scenes)")
+    p.add_argument("--recompress", choices=("png", "jpeg"), help="re-encode every image")
+    p.add_argument("--rgb-list", type=Path, help="tum: image list (default SRC/rgb.txt)")
+    p.add_argument(
+        "--groundtruth", type=Path, help="tum: ground truth (default SRC/groundtruth.txt)"
+    )
+    p.add_argument("--poses", type=Path, help="kitti: poses file")
+    p.add_argument("--camera", default="cam0", help="euroc: camera folder (cam0)")
+    p.add_argument(
+        "--intrinsics",
+        help="7scenes: fx,fy,cx,cy overriding camera-intrinsics.txt (e.g. 525,525,320,240)",
+    )
+    p.add_argument("--image-topic", help="ros2: image topic (default: the first one)")
+    p.add_argument("--gt-topic", help="ros2: PoseStamped ground-truth topic")
+    p.add_argument(
+        "--image-format", default="png", choices=("png", "jpeg"), help="video: frame encoding"
+    )
+
+
+def _add_parsers() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vsplam", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"vsplam {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_convert(sub)
+    p = sub.add_parser("info", help="what a log holds")
+    p.add_argument("log", type=Path)
+    p = sub.add_parser("recover", help="rewrite the readable part of a damaged log")
+    p.add_argument("log", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p = sub.add_parser("export", help="export trajectory or map (TUM, KITTI, COLMAP, PLY)")
+    p.add_argument("log", type=Path)
+    p.add_argument("--format", required=True, choices=("tum", "kitti", "colmap", "ply"))
+    p.add_argument("-o", "--output", type=Path, required=True, help="file (folder for colmap)")
+    p.add_argument("--topic", help="pose topic (default /slam/pose, else /groundtruth/pose)")
+    p.add_argument("--overwrite", action="store_true")
+    p = sub.add_parser("bench", help="benchmarks (figures and ratios against a peer)")
+    p.add_argument("which", choices=("io",))
+    p.add_argument("--frames", type=int, default=300)
+    p.add_argument("--repeats", type=int, default=5)
+    return parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    return _add_parsers()
+
+
+def _convert(args: argparse.Namespace) -> int:
+    from vsplam.datasets.importers import importer
+
+    fn = importer(args.kind)
+    common = {"overwrite": args.overwrite}
+    if args.kind != "video":
+        common["recompress"] = args.recompress
+    kind_args = {
+        "tum": {
+            "rgb_list": args.rgb_list,
+            "groundtruth": args.groundtruth,
+            "calibration": args.calibration,
+        },
+        "euroc": {"camera": args.camera},
+        "kitti": {"poses": args.poses},
+        "7scenes": {"fps": args.fps or 30.0, "intrinsics": _intrinsics(args.intrinsics)},
+        "images": {"calibration": args.calibration, "fps": args.fps or 30.0},
+        "video": {
+            "calibration": args.calibration,
+            "fps": args.fps,
+            "image_format": args.image_format,
+        },
+        "ros2": {"image_topic_name": args.image_topic, "gt_topic": args.gt_topic},
+    }[args.kind]
+    report = fn(args.src, args.output, **common, **kind_args)
+    print(report.summary())
+    return 0
+
+
+def _intrinsics(text: str | None) -> tuple[float, float, float, float] | None:
+    if text is None:
+        return None
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise VsplamError(f"--intrinsics wants fx,fy,cx,cy, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _info(args: argparse.Namespace) -> int:
+    from vsplam.datasets.log.info import log_info
+    from vsplam.tools.report import format_info
+
+    info = log_info(args.log)
+    print(format_info(info))
+    return 1 if info.damage else 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from vsplam.datasets.log.recover import recover_log
+
+    rep = recover_log(args.log, args.output, overwrite=args.overwrite)
+    for d in rep.damage:
+        print(f"damage: {d}")
+    print(f"{rep.output}: {rep.messages} messages recovered from {rep.source}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from vsplam.tools.export import export_log
+
+    out = export_log(args.log, args.format, args.output, topic=args.topic, overwrite=args.overwrite)
+    print(out)
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from vsplam.tools import bench_io
+
+    print(bench_io.format_result(bench_io.run(frames=args.frames, repeats=args.repeats)))
+    return 0
+
+
+COMMANDS = {
+    "convert": _convert,
+    "info": _info,
+    "recover": _recover,
+    "export": _export,
+    "bench": _bench,
+}
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run a parsed command; returns the exit code."""
+    return COMMANDS[args.command](args)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"vsplam: warning: {message}", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="vsplam: %(levelname)s: %(message)s",
+    )
+    warnings.showwarning = _show_warning
+    try:
+        return run(args)
+    except VsplamError as exc:
+        print(f"vsplam: error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("vsplam: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
