@@ -41,7 +41,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         text = path.read_text()
     except OSError as exc:
         raise CalibrationError(path, f"cannot read: {exc.strerror or exc}") from None
-    if text.startswith("%YAML:"):
+    if text.startswith("%YAML"):  # OpenCV writes "%YAML:1.0" or "%YAML 1.2"; PyYAML reads 1.1
         text = text.split("\n", 1)[1] if "\n" in text else ""
     try:
         data = yaml.load(text, Loader=_OpenCVLoader)

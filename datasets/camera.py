@@ -277,8 +277,11 @@ class CameraModel:
             raise CalibrationError(None, f"K must have 9 values, got {K.size}")
         if K[0] == 0 or K[4] == 0:
             raise CalibrationError(None, "camera is uncalibrated (K is zero)")
+        D = () if D is None else tuple(np.asarray(D, dtype=np.float64).ravel())
         model = _distortion_name(distortion_model, D)
-        return CameraModel(int(width), int(height), K[0], K[4], K[2], K[5], model, tuple(D or ()))
+        return CameraModel(
+            int(width), int(height), K[0], K[4], K[2], K[5], model, D if model != "none" else ()
+        )
 
     @staticmethod
     def from_opencv(
@@ -299,7 +302,7 @@ class CameraModel:
 
 def _distortion_name(name: str, coeffs: Any) -> str:
     name = (name or "").strip().lower()
-    coeffs = list(coeffs or ())
+    coeffs = [] if coeffs is None else np.asarray(coeffs, dtype=np.float64).ravel().tolist()
     aliases = {
         "plumb_bob": "plumb_bob",
         "radial-tangential": "plumb_bob",
