@@ -42,7 +42,7 @@ def _open_quietly(path: Path, **kw) -> LogReader:
 
 
 def test_truncation_at_ten_offsets_recovers_every_complete_chunk(log_file, tmp_path: Path) -> None:
-    path, data, chunks, _ = log_file
+    _path, data, chunks, _ = log_file
     first_chunk = chunks[0][0]
     summary_start = max(end for _, end, _, _ in chunks)
     cuts = sorted(
@@ -74,8 +74,8 @@ def test_truncation_at_ten_offsets_recovers_every_complete_chunk(log_file, tmp_p
 
 
 def test_flipped_byte_in_a_chunk_is_reported_never_decoded(log_file, tmp_path: Path) -> None:
-    path, data, chunks, _ = log_file
-    for start, end, msgs, compression in chunks[:6]:
+    _path, data, chunks, _ = log_file
+    for start, end, _msgs, compression in chunks[:6]:
         bad = tmp_path / "flip.mcap"
         buf = bytearray(data)
         buf[(start + end) // 2] ^= 0x01
@@ -90,7 +90,7 @@ def test_flipped_byte_in_a_chunk_is_reported_never_decoded(log_file, tmp_path: P
 def test_any_flipped_byte_is_detected(log_file, tmp_path: Path, seed: int) -> None:
     """Flip bytes all over the file (header, chunks, indexes, summary, footer): every one is
     reported, either when the file is opened or by verify()."""
-    path, data, _, everything = log_file
+    _path, data, _, everything = log_file
     rng = np.random.default_rng(seed)
     positions = rng.integers(0, len(data), 40).tolist() + [
         len(data) - 1 - k for k in range(0, 40, 4)
@@ -112,7 +112,7 @@ def test_any_flipped_byte_is_detected(log_file, tmp_path: Path, seed: int) -> No
 
 
 def test_recover_truncated_log(log_file, tmp_path: Path) -> None:
-    path, data, chunks, _ = log_file
+    _path, data, chunks, _ = log_file
     cut = (chunks[-4][1] + chunks[-3][1]) // 2
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(data[:cut])
@@ -128,7 +128,7 @@ def test_recover_truncated_log(log_file, tmp_path: Path) -> None:
 
 
 def test_recover_skips_a_corrupt_chunk(log_file, tmp_path: Path) -> None:
-    path, data, chunks, everything = log_file
+    _path, data, chunks, everything = log_file
     start, end, msgs, _ = chunks[1]
     buf = bytearray(data)
     buf[end - 10] ^= 0xFF
