@@ -82,10 +82,9 @@ def convert_7scenes(
             intrinsics = DEFAULT_INTRINSICS
             log.warning("%s: no camera-intrinsics.txt; using fx=fy=585, cx=320, cy=240", src)
     camera = CameraModel(WIDTH, HEIGHT, *intrinsics)
-    period_ns = round(1e9 / fps)
     source_frames, gt_t, gt_T = [], [], []
     for index, path in frames:
-        t_ns = index * period_ns
+        t_ns = round(index * 1e9 / fps)
         source_frames.append(SourceFrame(t_ns, path))
         pose_path = src / f"frame-{index:06d}.pose.txt"
         if pose_path.is_file():

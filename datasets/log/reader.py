@@ -113,6 +113,10 @@ class _ChunkInfo:
     channel_ids: frozenset[int] | None  # None: unknown (no message index)
 
 
+def _with_bytes(decoder: Callable[[bytes], Any]) -> Callable[[memoryview], Any]:
+    return lambda data: decoder(bytes(data))
+
+
 def _log_time(rec: RawMessage) -> int:
     return rec.log_time
 
@@ -390,6 +394,9 @@ class LogReader:
                 decoder = factory.decoder_for(ch.message_encoding, schema)
                 if decoder is not None:
                     break
+            if decoder is not None and ch.message_encoding != "protobuf":
+                # protobuf parses memoryviews without a copy; other decoders want bytes
+                decoder = _with_bytes(decoder)
             self._decoders[channel_id] = decoder
         return self._decoders[channel_id]
 

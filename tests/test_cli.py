@@ -1,0 +1,100 @@
+"""The command line: each job end to end, and user errors as one line with exit code 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import shared, write_demo_log
+from vsplam.tools.cli import main
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_convert_and_info_on_7scenes(tmp_path: Path, capsys) -> None:
+    src = shared("7scenes_redkitchen") / "data"
+    out = tmp_path / "k.mcap"
+    code, text, _ = run(capsys, "convert", "7scenes", str(src), "-o", str(out))
+    assert code == 0 and "600 frames, 600 ground-truth poses" in text
+    code, text, _ = run(capsys, "info", str(out))
+    assert code == 0
+    assert "frames: 600 on /camera/image" in text
+    assert "ground truth: yes (600 poses on /groundtruth/pose)" in text
+    assert "frame rate: 30.00 Hz" in text and "damage: none" in text
+    assert "camera: 640x480 fx=585.000" in text
+
+
+def test_info_reports_damage(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "d.mcap"
+    write_demo_log(path, n=20)
+    data = path.read_bytes()
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(data[: len(data) // 2])
+    code, text, _ = run(capsys, "info", str(bad))
+    assert code == 1 and "DAMAGE: truncated at byte" in text and "NOT indexed" in text
+    good = tmp_path / "good.mcap"
+    code, text, _ = run(capsys, "recover", str(bad), "-o", str(good))
+    assert code == 0 and "messages recovered" in text
+    code, text, _ = run(capsys, "info", str(good))
+    assert code == 0 and "damage: none" in text
+
+
+def test_export_tum_from_ground_truth(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "d.mcap"
+    write_demo_log(path, n=10)
+    code, _, _ = run(capsys, "export", str(path), "--format", "tum", "-o", str(tmp_path / "t.txt"))
+    assert code == 0
+    assert len((tmp_path / "t.txt").read_text().splitlines()) == 10
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["convert", "nope", "/tmp", "-o", "/tmp/x.mcap"], "unknown dataset kind"),
+        (
+            ["convert", "7scenes", "/nonexistent/folder", "-o", "/tmp/x.mcap"],
+            "/nonexistent/folder: 7-Scenes sequence folder not found",
+        ),
+        (["convert", "images", "/tmp", "-o", "/tmp/x.mcap"], "calibration is required"),
+        (["info", "/nonexistent.mcap"], "/nonexistent.mcap: log file not found"),
+        (
+            ["export", "/nonexistent.mcap", "--format", "ply", "-o", "/tmp/x.ply"],
+            "log file not found",
+        ),
+    ],
+)
+def test_user_errors_are_one_line_with_exit_code_2(capsys, argv: list[str], message: str) -> None:
+    code, _, err = run(capsys, *argv)
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("vsplam: error: ") and message in err
+
+
+def test_existing_output_is_refused(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "d.mcap"
+    write_demo_log(path, n=3)
+    code, _, err = run(capsys, "recover", str(path), "-o", str(path.with_name("x.mcap")))
+    assert code == 0
+    code, _, err = run(capsys, "recover", str(path), "-o", str(path.with_name("x.mcap")))
+    assert code == 2 and "output exists" in err
+
+
+def test_bench_io_prints_figures_and_ratio(capsys) -> None:
+    code, text, _ = run(capsys, "bench", "io", "--frames", "20", "--repeats", "1")
+    assert code == 0 and "msg/s" in text and "ratio read log / read files" in text
+
+
+def test_console_script_is_installed() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "vsplam.tools.cli", "--version"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert out.stdout.startswith("vsplam ")
