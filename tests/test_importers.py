@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import re
 from pathlib import Path
 
 import cv2
@@ -374,7 +375,7 @@ def test_missing_and_malformed_calibration(tmp_path: Path) -> None:
         convert_images(tmp_path / "imgs", tmp_path / "o.mcap", calibration=tmp_path / "none.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("width: 640\n")
-    with pytest.raises(CalibrationError, match=str(bad)):
+    with pytest.raises(CalibrationError, match=re.escape(str(bad))):
         convert_images(tmp_path / "imgs", tmp_path / "o.mcap", calibration=bad)
 
 
@@ -398,7 +399,7 @@ def test_backwards_timestamps_drop_the_frame_and_say_so(tmp_path: Path, caplog) 
 def test_unreadable_image_names_the_file(tmp_path: Path) -> None:
     _write_pngs(tmp_path / "imgs", 2, np.random.default_rng(10))
     (tmp_path / "imgs" / "000001.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
-    with pytest.raises(InputError, match="000001.png: unreadable image"):
+    with pytest.raises(InputError, match=r"000001\.png: unreadable image"):
         convert_images(tmp_path / "imgs", tmp_path / "o.mcap", calibration=_calibration(tmp_path))
 
 
