@@ -69,7 +69,7 @@ def test_every_package_imports() -> None:
 
 def test_built_wheel_imports(tmp_path: Path) -> None:
     """A wheel built from the tree holds every module under vsplam/ and imports from there."""
-    subprocess.run(
+    build = subprocess.run(
         [
             sys.executable,
             "-m",
@@ -82,9 +82,10 @@ def test_built_wheel_imports(tmp_path: Path) -> None:
             str(tmp_path),
             str(REPO),
         ],
-        check=True,
         capture_output=True,
+        text=True,
     )
+    assert build.returncode == 0, build.stderr[-2000:]
     (wheel,) = tmp_path.glob("vsplam-*.whl")
     with zipfile.ZipFile(wheel) as zf:
         names = set(zf.namelist())
