@@ -28,8 +28,24 @@ from vsplam.datasets.poses import (
     xyz_quat_xyzw_from_transform,
 )
 
-RAW_ENCODING_CHANNELS = {"mono8": 1, "mono16": 1, "rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4}
-RAW_ENCODING_BYTES = {"mono8": 1, "mono16": 2, "rgb8": 1, "bgr8": 1, "rgba8": 1, "bgra8": 1}
+RAW_ENCODING_CHANNELS = {
+    "mono8": 1,
+    "mono16": 1,
+    "rgb8": 3,
+    "bgr8": 3,
+    "rgba8": 4,
+    "bgra8": 4,
+    "32FC1": 1,
+}
+RAW_ENCODING_BYTES = {
+    "mono8": 1,
+    "mono16": 2,
+    "rgb8": 1,
+    "bgr8": 1,
+    "rgba8": 1,
+    "bgra8": 1,
+    "32FC1": 4,
+}
 
 
 def stamp(t_ns: int) -> Timestamp:
@@ -114,6 +130,8 @@ def raw_image_msg(t_ns: int, image: np.ndarray, encoding: str) -> RawImage:
     image = np.ascontiguousarray(image)
     if encoding == "mono16":
         image = image.astype("<u2", copy=False)
+    elif encoding == "32FC1":
+        image = image.astype("<f4", copy=False)
     h, w = image.shape[:2]
     return RawImage(
         timestamp=stamp(t_ns),
