@@ -98,3 +98,70 @@ def test_console_script_is_installed() -> None:
         check=True,
     )
     assert out.stdout.startswith("vsplam ")
+
+
+def test_sim_demo_info_and_sheet(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "d.mcap"
+    code, text, err = run(capsys, "sim", "--demo", "--duration", "1", "-o", str(out))
+    assert code == 0, err
+    assert "31 frames" in text
+    code, text, _ = run(capsys, "info", str(out))
+    assert "frames: 31" in text and "ground truth: yes" in text
+    code, text, _ = run(capsys, "sheet", str(out), "-o", str(tmp_path / "s.png"), "--count", "4")
+    assert code == 0 and (tmp_path / "s.png").stat().st_size > 1000
+
+
+def test_sim_with_a_world_file_and_a_tum_trajectory(tmp_path: Path, capsys) -> None:
+    from vsplam.datasets.exporters import export_tum
+    from vsplam.datasets.sim.robot import Mount, pattern
+    from vsplam.datasets.sim.world import demo_world
+
+    (tmp_path / "w.yaml").write_text(demo_world().to_yaml())
+    traj = pattern("circle", (4.0, 3.0), 2.0, 0.5).camera_trajectory(Mount())
+    export_tum(traj, tmp_path / "t.txt")
+    out = tmp_path / "s.mcap"
+    code, text, err = run(
+        capsys,
+        "sim",
+        str(tmp_path / "w.yaml"),
+        "--trajectory",
+        str(tmp_path / "t.txt"),
+        "-o",
+        str(out),
+        "--duration",
+        "0.5",
+        "--fps",
+        "10",
+        "--depth",
+    )
+    assert code == 0, err
+    assert "6 frames" in text
+
+
+def test_sim_errors_are_one_line(tmp_path: Path, capsys) -> None:
+    code, _, err = run(
+        capsys,
+        "sim",
+        "demo",
+        "--trajectory",
+        "circle",
+        "--radius",
+        "3.5",
+        "-o",
+        str(tmp_path / "x.mcap"),
+    )
+    assert code == 2 and "leaves the free space" in err and err.count("\n") == 1
+    code, _, err = run(
+        capsys, "sim", "demo", "--trajectory", "spiral", "-o", str(tmp_path / "x.mcap")
+    )
+    assert code == 2 and "trajectory not found" in err
+    code, _, err = run(
+        capsys, "sim", "castle", "--trajectory", "circle", "-o", str(tmp_path / "x.mcap")
+    )
+    assert code == 2 and "world file not found" in err
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_bench_sim_prints_figures(capsys) -> None:
+    code, text, _ = run(capsys, "bench", "sim", "--frames", "10", "--repeats", "1")
+    assert code == 0 and "frames/s" in text and "warpPerspective" in text

@@ -61,8 +61,16 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="file (folder for colmap)")
     p.add_argument("--topic", help="pose topic (default /slam/pose, else /groundtruth/pose)")
     p.add_argument("--overwrite", action="store_true")
+    from vsplam.tools import sim_cli
+
+    sim_cli.add_parser(sub)
+    p = sub.add_parser("sheet", help="a PNG contact sheet of a log's images")
+    p.add_argument("log", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True)
+    p.add_argument("--count", type=int, default=12, help="number of frames, evenly spaced")
+    p.add_argument("--overwrite", action="store_true")
     p = sub.add_parser("bench", help="benchmarks (figures and ratios against a peer)")
-    p.add_argument("which", choices=("io",))
+    p.add_argument("which", choices=("io", "sim"))
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--repeats", type=int, default=5)
     return parser
@@ -141,9 +149,28 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from vsplam.tools import bench_io
+    if args.which == "io":
+        from vsplam.tools import bench_io
 
-    print(bench_io.format_result(bench_io.run(frames=args.frames, repeats=args.repeats)))
+        print(bench_io.format_result(bench_io.run(frames=args.frames, repeats=args.repeats)))
+    else:
+        from vsplam.tools import bench_sim
+
+        print(bench_sim.format_result(bench_sim.run(frames=args.frames, repeats=args.repeats)))
+    return 0
+
+
+def _sim(args: argparse.Namespace) -> int:
+    from vsplam.tools import sim_cli
+
+    print(sim_cli.format_report(sim_cli.run_sim(args)))
+    return 0
+
+
+def _sheet(args: argparse.Namespace) -> int:
+    from vsplam.tools.sheet import contact_sheet
+
+    print(contact_sheet(args.log, args.output, count=args.count, overwrite=args.overwrite))
     return 0
 
 
@@ -153,6 +180,8 @@ COMMANDS = {
     "recover": _recover,
     "export": _export,
     "bench": _bench,
+    "sim": _sim,
+    "sheet": _sheet,
 }
 
 

@@ -209,8 +209,10 @@ class Renderer:
         if self._vignette is not None:
             img *= self._vignette if img.ndim == 2 else self._vignette[:, :, None]
         if self.config.noise_sigma > 0:
-            img += rng.normal(0.0, self.config.noise_sigma, img.shape).astype(np.float32)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+            noise = rng.standard_normal(img.shape, dtype=np.float32)
+            img += noise * np.float32(self.config.noise_sigma)
+        np.maximum(img, 0.0, out=img)
+        return cv2.convertScaleAbs(img)  # round to nearest and saturate at 255
 
     def _draw(self, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         c = self._canvas

@@ -57,6 +57,7 @@ class SimConfig:
             )
         if self.fps <= 0:
             raise InputError(None, f"frame rate must be positive, got {self.fps}")
+        object.__setattr__(self, "fps", float(self.fps))
 
 
 @dataclass(frozen=True)
@@ -146,9 +147,7 @@ def _exposure_poses(traj: Trajectory, t: int, config: SimConfig, camera: CameraM
 
 def _encode(image: np.ndarray, t: int, config: SimConfig):
     if config.image_format == "raw":
-        return messages.raw_image_msg(
-            t, image if image.ndim == 2 else image, "mono8" if image.ndim == 2 else "bgr8"
-        )
+        return messages.raw_image_msg(t, image, "mono8" if image.ndim == 2 else "bgr8")
     ext = ".jpg" if config.image_format == "jpeg" else ".png"
     params = (
         [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality] if config.image_format == "jpeg" else []

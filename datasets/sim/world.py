@@ -506,3 +506,28 @@ def _union_outline(rooms: tuple[tuple[float, float, float, float], ...]) -> np.n
         if abs(e1[0] * e2[1] - e1[1] * e2[0]) > 1e-12:
             keep.append(c)
     return np.array(keep)
+
+
+def demo_world() -> World:
+    """The built-in default: an 8 x 6 m room with a pillar and two boxes in the middle,
+    which a camera circling the centre at 1.5 to 2.5 m passes without touching."""
+    obstacles = (
+        Obstacle("pillar", (4.0, 3.0), (0.4, 0.4), 0.3),
+        Obstacle("box", (3.3, 2.6), (0.6, 0.5), 0.5, 0.7),
+        Obstacle("box", (4.8, 3.4), (0.5, 0.8), 1.0, 0.9),
+    )
+    return World(((0.0, 0.0, 8.0, 6.0),), 2.8, True, obstacles, seed=7, kind="room")
+
+
+def world_from_spec(spec: str) -> World:
+    """A world from a YAML file path, ``demo``, or ``KIND[:SEED]`` (room, corridor, open)."""
+    if spec == "demo":
+        return demo_world()
+    kind, _, seed = spec.partition(":")
+    if kind in WORLD_KINDS and not Path(spec).exists():
+        try:
+            rng = np.random.default_rng(int(seed or 0))
+        except ValueError:
+            raise InputError(None, f"world seed must be an integer, got {seed!r}") from None
+        return World.random(rng, kind)
+    return World.load(spec)

@@ -1,0 +1,147 @@
+"""``vsplam sim``: render a camera log of a world along a trajectory."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from vsplam.datasets.errors import InputError
+from vsplam.datasets.importers.tum import read_tum_trajectory
+from vsplam.datasets.poses import interpolate_poses
+from vsplam.datasets.sim.render import RenderConfig
+from vsplam.datasets.sim.robot import PATTERNS, Mount, path_from_plan_log, pattern
+from vsplam.datasets.sim.simulate import SimConfig, SimReport, simulate
+from vsplam.datasets.sim.world import World, world_from_spec
+from vsplam.datasets.trajectory import Trajectory
+
+DEMO_OUTPUT = "vsplam-demo.mcap"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="render a camera log of a synthetic world")
+    p.add_argument(
+        "world", nargs="?", help="world YAML, 'demo', or KIND[:SEED] (room, corridor, open)"
+    )
+    p.add_argument(
+        "--trajectory", help=f"TUM file, planning log (.mcap), or a pattern: {', '.join(PATTERNS)}"
+    )
+    p.add_argument(
+        "--demo", action="store_true", help="the built-in default: demo world, 10 s circle"
+    )
+    p.add_argument(
+        "-o", "--output", type=Path, help=f"log to write (default {DEMO_OUTPUT} with --demo)"
+    )
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--speed", type=float, default=0.3, help="pattern speed, m/s")
+    p.add_argument("--center", help="pattern centre x,y (default: centre of the world)")
+    p.add_argument(
+        "--radius", type=float, help="pattern size, m (default: 0.3 x the world's smaller side)"
+    )
+    p.add_argument("--duration", type=float, help="keep only the first DURATION seconds")
+    p.add_argument("--mount-height", type=float, default=Mount().height)
+    p.add_argument(
+        "--mount-pitch", type=float, default=Mount().pitch, help="radians, down positive"
+    )
+    p.add_argument("--image-format", choices=("jpeg", "png", "raw"), default="jpeg")
+    p.add_argument("--depth", action="store_true", help="also write z-depth images")
+    p.add_argument("--color", action="store_true")
+    p.add_argument("--noise", type=float, default=0.0, help="sensor noise sigma, grey levels")
+    p.add_argument("--vignetting", type=float, default=0.0)
+    p.add_argument(
+        "--gain-sigma", type=float, default=0.0, help="exposure change per frame (log gain)"
+    )
+    p.add_argument("--exposure", type=float, default=0.0, help="exposure time for motion blur, s")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    p.add_argument("--save-world", type=Path, help="also write the world description YAML here")
+
+
+def _pattern_trajectory(
+    world: World, name: str, args: argparse.Namespace, mount: Mount
+) -> Trajectory:
+    x0, y0, x1, y1 = world.bounds()
+    if args.center:
+        try:
+            center = tuple(float(v) for v in args.center.split(","))
+        except ValueError:
+            center = ()
+        if len(center) != 2:
+            raise InputError(None, f"--center wants x,y, got {args.center!r}")
+    else:
+        center = ((x0 + x1) / 2, (y0 + y1) / 2)
+    radius = args.radius or 0.3 * min(x1 - x0, y1 - y0)
+    return pattern(name, center, radius, args.speed).camera_trajectory(mount)
+
+
+def trajectory_from_spec(
+    spec: str, world: World, args: argparse.Namespace, mount: Mount
+) -> Trajectory:
+    if spec in PATTERNS:
+        return _pattern_trajectory(world, spec, args, mount)
+    path = Path(spec)
+    if not path.is_file():
+        raise InputError(path, f"trajectory not found (a file, or one of {', '.join(PATTERNS)})")
+    if path.suffix == ".mcap":
+        return path_from_plan_log(path).camera_trajectory(mount)
+    return read_tum_trajectory(path)
+
+
+def truncate(traj: Trajectory, duration_s: float) -> Trajectory:
+    """The first ``duration_s`` seconds of a trajectory, ending with the pose interpolated
+    exactly at the cut."""
+    end = int(traj.t_ns[0] + round(duration_s * 1e9))
+    if end >= traj.t_ns[-1]:
+        return traj
+    keep = traj.t_ns < end
+    T_end, _ = interpolate_poses(np.array([end]), traj.t_ns, traj.T_world_cam)
+    return Trajectory(
+        np.append(traj.t_ns[keep], end), np.concatenate([traj.T_world_cam[keep], T_end])
+    )
+
+
+def run_sim(args: argparse.Namespace) -> SimReport:
+    if args.demo:
+        world_spec, traj_spec = args.world or "demo", args.trajectory or "circle"
+        duration = args.duration or 10.0
+        output = args.output or Path(DEMO_OUTPUT)
+        if args.radius is None:
+            args.radius = 2.0
+    else:
+        if not args.world or not args.trajectory or not args.output:
+            raise InputError(None, "vsplam sim needs WORLD, --trajectory and -o (or --demo)")
+        world_spec, traj_spec, duration, output = (
+            args.world,
+            args.trajectory,
+            args.duration,
+            args.output,
+        )
+    world = world_from_spec(world_spec)
+    if args.save_world:
+        from vsplam.datasets.fileio import write_text_atomic
+
+        write_text_atomic(args.save_world, world.to_yaml(), args.overwrite)
+    mount = Mount(height=args.mount_height, pitch=args.mount_pitch)
+    traj = trajectory_from_spec(traj_spec, world, args, mount)
+    if duration is not None:
+        traj = truncate(traj, duration)
+    config = SimConfig(
+        fps=args.fps,
+        image_format=args.image_format,
+        write_depth=args.depth,
+        seed=args.seed,
+        render=RenderConfig(
+            color=args.color,
+            noise_sigma=args.noise,
+            vignetting=args.vignetting,
+            gain_sigma=args.gain_sigma,
+            exposure_s=args.exposure,
+        ),
+    )
+    source = {"world": world_spec, "trajectory": traj_spec}
+    return simulate(world, traj, output, config=config, overwrite=args.overwrite, source=source)
+
+
+def format_report(rep: SimReport) -> str:
+    return f"{rep.output}: {rep.frames} frames, {rep.duration_s:.2f} s, camera path {rep.path_length_m:.2f} m"
