@@ -1,0 +1,146 @@
+"""Frontend configuration: every threshold is a named field with its PTAM / paper default.
+
+Pixel quantities are level-0 pixels unless a name says otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from vsplam.datasets.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    levels: int = 4
+    fast_thresholds: tuple[int, ...] = (10, 15, 15, 10)  # PTAM's per-level FAST-10 thresholds
+    max_corners_per_level: int = 3000
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    patch_size: int = 8
+    max_zssd_per_pixel: float = 500.0  # PTAM: accept a match below 64 * 500
+    coarse_levels: tuple[int, ...] = (3, 2)  # PTAM's coarse stage: the top two levels
+    coarse_min_points: int = 20
+    coarse_max_points: int = 60
+    coarse_radius: float = 30.0  # search radius of the coarse stage (level-0 pixels at level 0)
+    coarse_speed_px: float = 8.0  # use the coarse stage when predicted image motion exceeds this
+    fine_max_points: int = 1000
+    fine_radius: float = 10.0
+    min_search_radius_level: float = 2.5  # pixels at the search level
+    subpixel_iterations: int = 6
+    pose_loss_scale_px: float = 2.0  # Cauchy scale of the robust pose refinement
+    pose_iterations: int = 15
+    motion_decay: float = 0.9  # PTAM's decaying constant-velocity model
+    quality_good: float = 0.3  # fraction found above which tracking is good
+    quality_lost: float = 0.13  # below which it is lost
+    min_found_for_pose: int = 10
+    border: int = 6
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    max_corners: int = 1200
+    min_corner_distance: int = 8
+    min_tracks: int = 80
+    min_parallax_px: float = 25.0  # median image motion before a two-view attempt
+    min_triangulation_deg: float = 2.0  # median angle of a valid initial map
+    min_point_angle_deg: float = 0.8
+    max_reprojection_px: float = 2.0
+    min_inliers: int = 60
+    max_frames: int = 90  # restart from the current frame after this many failed frames
+    ransac_max_error_px: float = 2.0
+
+
+@dataclass(frozen=True)
+class KeyframeConfig:
+    min_frames_between: int = 5  # the paper's n
+    min_distance_over_depth: float = 0.1  # distance to the nearest keyframe / mean scene depth
+    max_frames_between: int = 60  # add one anyway (if tracking is good) after this many frames
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    shi_tomasi_min: float = 0.01  # min-eigenvalue score (cv2.cornerMinEigenVal units, 3x3 block)
+    max_candidates_per_level: int = 250
+    min_distance_to_existing_px: float = 10.0
+    epipolar_band_px: float = 2.0  # distance of a corner to the epipolar segment (level px)
+    depth_range_factor: float = 2.0  # search depths in [min / f, max * f] of the map
+    max_zssd_per_pixel: float = 500.0
+    min_parallax_deg: float = 1.0
+    max_reprojection_px: float = 2.5
+
+
+@dataclass(frozen=True)
+class RelocConfig:
+    sbi_size: tuple[int, int] = (40, 30)  # PTAM's small blurry image
+    sbi_blur_sigma: float = 2.5
+    lost_frames_before_reloc: int = 2
+    max_reloc_frames: int = 60  # after this many failed frames, start a new map segment
+    good_frames_to_recover: int = 2
+
+
+@dataclass(frozen=True)
+class FrontendConfig:
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    reloc: RelocConfig = field(default_factory=RelocConfig)
+    seed: int = 0  # seeds every RANSAC
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(_plain(self.to_dict()), sort_keys=False)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> FrontendConfig:
+        return _build(FrontendConfig, d, "frontend")
+
+    @staticmethod
+    def load(path: str | Path) -> FrontendConfig:
+        try:
+            d = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"{path}: cannot read config ({exc})") from None
+        return FrontendConfig.from_dict(d.get("frontend", d))
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, tuple | list):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _build(cls: type, d: dict[str, Any], where: str) -> Any:
+    """A config dataclass from a dict; unknown keys are errors that list the valid ones."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {type(d).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(d) - set(fields)
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; valid: {sorted(fields)}")
+    kwargs = {}
+    for name, value in d.items():
+        default = getattr(cls(), name)
+        if dataclasses.is_dataclass(default):
+            kwargs[name] = _build(type(default), value, f"{where}.{name}")
+        elif isinstance(default, tuple):
+            kwargs[name] = tuple(value)
+        else:
+            try:
+                kwargs[name] = type(default)(value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{where}.{name}: expected {type(default).__name__}, got {value!r}") from None
+    return cls(**kwargs)

@@ -1,0 +1,54 @@
+"""The narrow interface between the frontend and a backend (bundle adjustment).
+
+On every new keyframe the frontend hands the backend an immutable
+:class:`~vsplam.datasets.mapdata.MapSnapshot` and gets back a :class:`MapUpdate` (or None),
+which it applies in one step: the tracker never sees a half-updated map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from vsplam.datasets.mapdata import MapSnapshot
+
+
+@dataclass(frozen=True)
+class MapUpdate:
+    """Refined keyframe poses and point positions, and what to remove.
+
+    Attributes:
+        keyframe_ids: (K,) ids whose pose changes; T_world_cam (K, 4, 4) the new poses.
+        point_ids: (N,) ids whose position changes; xyz_world (N, 3) the new positions.
+        removed_points: ids of points to delete.
+        removed_observations: (M, 2) (point id, keyframe id) observations to delete.
+    """
+
+    keyframe_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    T_world_cam: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    point_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    xyz_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    removed_points: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    removed_observations: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+
+
+class KeyframeSink(Protocol):
+    """What a backend implements to refine the frontend's map."""
+
+    def on_keyframe(self, snapshot: MapSnapshot, keyframe_id: int) -> MapUpdate | None:
+        """Called after keyframe ``keyframe_id`` and its new points were added."""
+
+    def on_finish(self, snapshot: MapSnapshot) -> MapUpdate | None:
+        """Called once at the end of a run (e.g. for a global bundle adjustment)."""
+
+
+class NoBackend:
+    """The frontend alone: no refinement."""
+
+    def on_keyframe(self, snapshot: MapSnapshot, keyframe_id: int) -> MapUpdate | None:
+        return None
+
+    def on_finish(self, snapshot: MapSnapshot) -> MapUpdate | None:
+        return None

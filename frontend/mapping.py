@@ -1,0 +1,122 @@
+"""New map points when a keyframe is added (the paper's Sec. II-A.2 rules, as PTAM does):
+
+1. candidates: FAST corners of the new keyframe, every level, with a Shi-Tomasi score above
+   a threshold, one per grid cell (non-maximum suppression), away from existing points;
+2. search along the epipolar line in the nearest keyframe, only over the disparities the
+   map's depth range allows ([min / f, max * f]), at FAST corners near the segment;
+3. accept the lowest zero-mean SSD below a threshold, refine it to sub-pixel;
+4. triangulate; reject low-parallax points and points behind a camera or badly reprojected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.poses import invert_transform
+from vsplam.frontend.config import MappingConfig
+from vsplam.frontend.features import grid_select, shi_tomasi, to_level, to_level0
+from vsplam.frontend.geometry import project_points, triangulate
+from vsplam.frontend.mapstate import KeyframeData
+from vsplam.frontend.patches import PATCH, integer_patches, refine_subpixel, zero_mean
+
+
+@dataclass(frozen=True)
+class NewPoints:
+    xyz: np.ndarray  # (N, 3) world
+    level: np.ndarray  # (N,) level of the source patch
+    uv_new: np.ndarray  # (N, 2) level-0 pixel in the new keyframe (the source patch)
+    uv_other: np.ndarray  # (N, 2) level-0 pixel in the other keyframe
+
+
+def _segment_pairs(level, a: np.ndarray, b: np.ndarray, band: float) -> tuple[np.ndarray, np.ndarray]:
+    """(query, corner) pairs with the corner within ``band`` of the segment a-b (level px)."""
+    mid = (a + b) / 2
+    half = np.linalg.norm(b - a, axis=1) / 2 + band
+    q, c = level.corners_near(mid, half)
+    if len(q) == 0:
+        return q, c
+    p = level.corners[c]
+    d = b[q] - a[q]
+    L2 = np.maximum((d * d).sum(1), 1e-12)
+    t = np.clip(((p - a[q]) * d).sum(1) / L2, 0.0, 1.0)
+    dist = np.linalg.norm(p - (a[q] + t[:, None] * d), axis=1)
+    keep = dist <= band
+    return q[keep], c[keep]
+
+
+def new_points(
+    camera: CameraModel,
+    kf: KeyframeData,
+    other: KeyframeData,
+    existing_uv: np.ndarray,
+    depth_range: tuple[float, float],
+    config: MappingConfig,
+) -> NewPoints:
+    """Triangulated new points between keyframe ``kf`` (their source) and ``other``."""
+    T1 = invert_transform(kf.T_world_cam)
+    T2 = invert_transform(other.T_world_cam)
+    dmin, dmax = depth_range[0] / config.depth_range_factor, depth_range[1] * config.depth_range_factor
+    out = []
+    for lvl, level in enumerate(kf.levels):
+        if len(level.corners) == 0 or lvl >= len(other.levels):
+            continue
+        scores = shi_tomasi(level.image, level.corners)
+        cand = np.flatnonzero(scores >= config.shi_tomasi_min)
+        if len(cand) == 0:
+            continue
+        uv0 = to_level0(level.corners[cand], lvl)
+        if len(existing_uv):
+            from scipy.spatial import cKDTree
+
+            d, _ = cKDTree(existing_uv).query(uv0)
+            keep = d >= config.min_distance_to_existing_px * max(1, 2**lvl) / 2
+            cand, uv0 = cand[keep], uv0[keep]
+        pick = grid_select(level.corners[cand], scores[cand], 2 * PATCH, config.max_candidates_per_level)
+        cand, uv0 = cand[pick], uv0[pick]
+        if len(cand) == 0:
+            continue
+        xy = camera.unproject(uv0)
+        rays = np.c_[xy, np.ones(len(xy))]
+        R_wc, c_w = kf.T_world_cam[:3, :3], kf.T_world_cam[:3, 3]
+        near = (rays * dmin) @ R_wc.T + c_w
+        far = (rays * dmax) @ R_wc.T + c_w
+        e_near, z_near = project_points(camera, T2, near)
+        e_far, z_far = project_points(camera, T2, far)
+        ok = np.all(np.isfinite(e_near), axis=1) & np.all(np.isfinite(e_far), axis=1) & (z_near > 0) & (z_far > 0)
+        if not ok.any():
+            continue
+        idx = np.flatnonzero(ok)
+        a, b = to_level(e_near[idx], lvl), to_level(e_far[idx], lvl)
+        target = other.levels[lvl]
+        q, c = _segment_pairs(target, a, b, config.epipolar_band_px)
+        if len(q) == 0:
+            continue
+        templates = integer_patches(level.image, level.corners[cand[idx]])
+        tz = zero_mean(templates)
+        uc, inv = np.unique(c, return_inverse=True)
+        patches = zero_mean(integer_patches(target.image, target.corners[uc]))[inv]
+        diff = patches - tz[q]
+        ssd = np.einsum("ij,ij->i", diff, diff)
+        order = np.lexsort((ssd, q))
+        first = np.concatenate([[True], q[order][1:] != q[order][:-1]])
+        best = order[first]
+        best = best[ssd[best] < config.max_zssd_per_pixel * PATCH * PATCH]
+        if len(best) == 0:
+            continue
+        rows = q[best]
+        pos, conv = refine_subpixel(target.image, target.corners[c[best]], templates[rows], 6)
+        rows, pos = rows[conv], pos[conv]
+        if len(rows) == 0:
+            continue
+        uv_new = uv0[idx[rows]]
+        uv_other = to_level0(pos, lvl)
+        X, angle, err = triangulate(camera, T1, T2, uv_new, uv_other)
+        good = (angle >= config.min_parallax_deg) & (err <= config.max_reprojection_px * 2**lvl)
+        if good.any():
+            out.append(NewPoints(X[good], np.full(good.sum(), lvl), uv_new[good], uv_other[good]))
+    if not out:
+        return NewPoints(np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)))
+    return NewPoints(*(np.concatenate([getattr(p, f) for p in out]) for f in ("xyz", "level", "uv_new", "uv_other")))

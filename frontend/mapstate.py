@@ -1,0 +1,147 @@
+"""The frontend's working map: keyframes with their pyramids, map points with their source
+patches, and observations. Mutable, owned by the frontend; others see it only through
+:meth:`MapState.snapshot` (immutable) and change it only through :meth:`MapState.apply`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.mapdata import Keyframes, MapPoints, MapSnapshot, Observations
+from vsplam.datasets.poses import invert_transform
+from vsplam.frontend.features import Level
+from vsplam.frontend.interface import MapUpdate
+
+
+@dataclass
+class KeyframeData:
+    id: int
+    t_ns: int
+    T_world_cam: np.ndarray
+    levels: list[Level]
+    sbi: np.ndarray  # small blurry image, zero mean, float32
+    segment: int
+
+    @property
+    def center(self) -> np.ndarray:
+        return self.T_world_cam[:3, 3]
+
+
+class MapState:
+    def __init__(self, camera: CameraModel, image_topic: str = "/camera/image"):
+        self.camera = camera
+        self.image_topic = image_topic
+        self.keyframes: dict[int, KeyframeData] = {}
+        self._next_kf = 0
+        cap = 1024
+        self.xyz = np.zeros((cap, 3))
+        self.src_kf = np.zeros(cap, np.int64)
+        self.src_level = np.zeros(cap, np.int64)
+        self.src_uv = np.zeros((cap, 2))
+        self.segment = np.zeros(cap, np.int64)
+        self.alive = np.zeros(cap, bool)
+        self.attempts = np.zeros(cap, np.int64)
+        self.found = np.zeros(cap, np.int64)
+        self.n = 0
+        self._obs: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []  # (pids, kf, uv, level)
+        self._removed_obs: set[tuple[int, int]] = set()
+
+    # -------------------------------------------------------------- keyframes
+    def add_keyframe(self, t_ns: int, T_world_cam: np.ndarray, levels: list[Level], sbi: np.ndarray, segment: int) -> int:
+        kid = self._next_kf
+        self._next_kf += 1
+        self.keyframes[kid] = KeyframeData(kid, t_ns, T_world_cam.copy(), levels, sbi, segment)
+        return kid
+
+    def segment_keyframes(self, segment: int) -> list[KeyframeData]:
+        return [k for k in self.keyframes.values() if k.segment == segment]
+
+    # ----------------------------------------------------------------- points
+    def add_points(self, xyz: np.ndarray, src_kf: int, src_level: np.ndarray, src_uv: np.ndarray, segment: int) -> np.ndarray:
+        m = len(xyz)
+        while self.n + m > len(self.xyz):
+            self._grow()
+        ids = np.arange(self.n, self.n + m)
+        self.xyz[ids] = xyz
+        self.src_kf[ids] = src_kf
+        self.src_level[ids] = src_level
+        self.src_uv[ids] = src_uv
+        self.segment[ids] = segment
+        self.alive[ids] = True
+        self.n += m
+        return ids
+
+    def _grow(self) -> None:
+        for name in ("xyz", "src_kf", "src_level", "src_uv", "segment", "alive", "attempts", "found"):
+            a = getattr(self, name)
+            b = np.zeros((2 * len(a), *a.shape[1:]), a.dtype)
+            b[: len(a)] = a
+            setattr(self, name, b)
+
+    def live_ids(self, segment: int) -> np.ndarray:
+        return np.flatnonzero(self.alive[: self.n] & (self.segment[: self.n] == segment))
+
+    def add_observations(self, pids: np.ndarray, kf: int, uv: np.ndarray, level: np.ndarray) -> None:
+        if len(pids):
+            self._obs.append((np.asarray(pids, np.int64), kf, np.asarray(uv, float), np.asarray(level, np.int64)))
+
+    def observations(self) -> Observations:
+        if not self._obs:
+            return Observations.empty()
+        pids = np.concatenate([o[0] for o in self._obs])
+        kfs = np.concatenate([np.full(len(o[0]), o[1]) for o in self._obs])
+        uv = np.concatenate([o[2] for o in self._obs])
+        lv = np.concatenate([o[3] for o in self._obs])
+        keep = self.alive[pids] & np.isin(kfs, list(self.keyframes))
+        if self._removed_obs:
+            removed = np.array([(p, k) in self._removed_obs for p, k in zip(pids.tolist(), kfs.tolist(), strict=True)])
+            keep &= ~removed
+        return Observations(pids[keep], kfs[keep], uv[keep], lv[keep])
+
+    # ------------------------------------------------------------------ depth
+    def depth_stats(self, T_world_cam: np.ndarray, segment: int) -> tuple[float, float, float] | None:
+        """(min, mean, max) depth of the segment's live points in front of a camera."""
+        ids = self.live_ids(segment)
+        if len(ids) == 0:
+            return None
+        T_cw = invert_transform(T_world_cam)
+        z = self.xyz[ids] @ T_cw[2, :3] + T_cw[2, 3]
+        z = z[z > 0]
+        if len(z) < 5:
+            return None
+        return float(np.percentile(z, 2)), float(np.mean(z)), float(np.percentile(z, 98))
+
+    # --------------------------------------------------------- snapshot/apply
+    def snapshot(self, t_ns: int, segment: int | None = None) -> MapSnapshot:
+        kfs = [k for k in self.keyframes.values() if segment is None or k.segment == segment]
+        keyframes = Keyframes(
+            np.array([k.id for k in kfs], np.int64),
+            np.array([k.t_ns for k in kfs], np.int64),
+            np.array([k.T_world_cam for k in kfs]).reshape(-1, 4, 4),
+            np.array([k.segment for k in kfs], np.int64),
+            self.image_topic,
+        )
+        ids = np.flatnonzero(self.alive[: self.n])
+        if segment is not None:
+            ids = ids[self.segment[ids] == segment]
+        kf_set = {k.id for k in kfs}
+        ids = ids[np.isin(self.src_kf[ids], list(kf_set))]
+        points = MapPoints(ids, self.xyz[ids], self.src_kf[ids], self.src_level[ids], self.src_uv[ids])
+        obs = self.observations()
+        keep = np.isin(obs.point_ids, ids) & np.isin(obs.keyframe_ids, list(kf_set))
+        observations = Observations(obs.point_ids[keep], obs.keyframe_ids[keep], obs.uv[keep], obs.level[keep])
+        return MapSnapshot(t_ns, self.camera, keyframes, points, observations)
+
+    def apply(self, update: MapUpdate) -> None:
+        for kid, T in zip(update.keyframe_ids.tolist(), update.T_world_cam, strict=True):
+            if kid in self.keyframes:
+                self.keyframes[kid].T_world_cam = np.array(T)
+        if len(update.point_ids):
+            self.xyz[update.point_ids] = update.xyz_world
+        if len(update.removed_points):
+            self.alive[update.removed_points] = False
+        for p, k in update.removed_observations.tolist():
+            self._removed_obs.add((int(p), int(k)))

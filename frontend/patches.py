@@ -1,0 +1,109 @@
+"""8x8 patch templates warped from their source keyframe, zero-mean SSD search at FAST
+corners, and sub-pixel refinement. Everything is vectorised over points.
+
+A patch samples offsets o in {-4, ..., 3}^2 around its point at its level, so a template and
+an image patch at a corner compare the same neighbourhood.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from vsplam.frontend.features import Level
+
+PATCH = 8
+_O = np.arange(PATCH, dtype=np.float64) - PATCH // 2  # -4 .. 3
+OFFSETS = np.stack(np.meshgrid(_O, _O, indexing="xy"), axis=-1).reshape(-1, 2)  # (64, 2) x, y
+
+
+def sample(image: np.ndarray, centers: np.ndarray, A: np.ndarray | None = None) -> np.ndarray:
+    """Bilinear samples (N, 64) float32 of ``image`` at centers (N, 2) + A_i @ o.
+
+    ``A`` (N, 2, 2) maps patch offsets to image displacements (identity if None).
+    """
+    if len(centers) == 0:
+        return np.zeros((0, PATCH * PATCH), np.float32)
+    d = OFFSETS[None, :, :] if A is None else np.einsum("nij,kj->nki", A, OFFSETS)
+    pts = (centers[:, None, :] + d).astype(np.float32)  # (N, 64, 2)
+    mx = np.ascontiguousarray(pts[:, :, 0].reshape(-1, PATCH))
+    my = np.ascontiguousarray(pts[:, :, 1].reshape(-1, PATCH))
+    out = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(len(centers), PATCH * PATCH).astype(np.float32)
+
+
+def zero_mean(p: np.ndarray) -> np.ndarray:
+    return p - p.mean(axis=1, keepdims=True)
+
+
+def integer_patches(image: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Patches (M, 64) float32 at integer corner positions (no interpolation)."""
+    xy = np.round(corners).astype(np.int64)
+    off = OFFSETS.astype(np.int64)
+    idx = (xy[:, None, 1] + off[None, :, 1]) * image.shape[1] + (xy[:, None, 0] + off[None, :, 0])
+    return image.ravel()[idx].astype(np.float32)
+
+
+def best_matches(
+    level: Level,
+    predictions: np.ndarray,
+    radii: np.ndarray,
+    templates_zm: np.ndarray,
+    max_zssd: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each prediction the FAST corner within its radius with the lowest zero-mean SSD.
+
+    Returns (corner position (N, 2), score (N,)); rows without an acceptable corner hold NaN.
+    """
+    n = len(predictions)
+    pos = np.full((n, 2), np.nan)
+    score = np.full(n, np.inf)
+    q, c = level.corners_near(predictions, radii)
+    if len(q) == 0:
+        return pos, score
+    uniq, inv = np.unique(c, return_inverse=True)
+    patches = zero_mean(integer_patches(level.image, level.corners[uniq]))[inv]
+    diff = patches - templates_zm[q]
+    ssd = np.einsum("ij,ij->i", diff, diff)
+    order = np.lexsort((ssd, q))
+    first = np.concatenate([[True], q[order][1:] != q[order][:-1]])
+    best = order[first]
+    ok = ssd[best] < max_zssd
+    rows = q[best][ok]
+    pos[rows] = level.corners[c[best][ok]]
+    score[rows] = ssd[best][ok]
+    return pos, score
+
+
+def refine_subpixel(image: np.ndarray, positions: np.ndarray, templates: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse-compositional translation alignment of templates (N, 64) at positions (N, 2).
+
+    Mean brightness differences are compensated. Returns (refined positions, converged mask);
+    points that move more than 2 pixels are not converged.
+    """
+    n = len(positions)
+    if n == 0:
+        return positions, np.zeros(0, bool)
+    T = templates.reshape(n, PATCH, PATCH).astype(np.float64)
+    gx = np.gradient(T, axis=2).reshape(n, -1)
+    gy = np.gradient(T, axis=1).reshape(n, -1)
+    H = np.stack([np.stack([(gx * gx).sum(1), (gx * gy).sum(1)], -1), np.stack([(gx * gy).sum(1), (gy * gy).sum(1)], -1)], -2)
+    det = H[:, 0, 0] * H[:, 1, 1] - H[:, 0, 1] ** 2
+    ok = det > 1e-6
+    Hinv = np.zeros_like(H)
+    Hinv[ok, 0, 0], Hinv[ok, 1, 1] = H[ok, 1, 1] / det[ok], H[ok, 0, 0] / det[ok]
+    Hinv[ok, 0, 1] = Hinv[ok, 1, 0] = -H[ok, 0, 1] / det[ok]
+    start = positions.copy()
+    pos = positions.copy()
+    Tflat = templates.astype(np.float64)
+    for _ in range(iterations):
+        I = sample(image, pos).astype(np.float64)
+        e = I - Tflat
+        e -= e.mean(axis=1, keepdims=True)
+        b = np.stack([(gx * e).sum(1), (gy * e).sum(1)], -1)
+        step = np.einsum("nij,nj->ni", Hinv, b)
+        pos = pos - step
+        if np.all(np.abs(step) < 0.01):
+            break
+    converged = ok & (np.linalg.norm(pos - start, axis=1) < 2.0)
+    return pos, converged

@@ -1,0 +1,401 @@
+"""The PTAM-style frontend: per frame, track the map (coarse-to-fine patch search and robust
+pose refinement), judge tracking quality, add keyframes by the paper's rules, create new
+points, relocalise when lost, and start a new map segment when relocalisation keeps failing.
+
+``Frontend.process(t_ns, gray)`` is the whole per-frame job and returns a :class:`FrameResult`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.poses import invert_transform
+from vsplam.frontend import motion
+from vsplam.frontend.config import FrontendConfig
+from vsplam.frontend.features import build_pyramid, detect_levels, to_level, to_level0
+from vsplam.frontend.geometry import patch_warps, project_points, small_blurry_image
+from vsplam.frontend.initializer import Initializer
+from vsplam.frontend.interface import KeyframeSink, NoBackend
+from vsplam.frontend.mapping import new_points
+from vsplam.frontend.mapstate import MapState
+from vsplam.frontend.patches import PATCH, best_matches, refine_subpixel, sample, zero_mean
+from vsplam.frontend.pose import PoseSolver
+
+log = logging.getLogger(__name__)
+
+QUALITIES = ("initializing", "good", "poor", "lost")
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What the frontend made of one frame.
+
+    ``T_world_cam`` is None while initialising or lost; ``segment`` names the map segment
+    (its frame is ``map<segment>``). ``point_ids``/``uv``/``levels`` are the map points found
+    in this frame (level-0 pixels).
+    """
+
+    index: int
+    t_ns: int
+    T_world_cam: np.ndarray | None
+    segment: int
+    quality: str
+    events: tuple[str, ...]
+    attempted: int
+    found: int
+    attempted_per_level: tuple[int, ...]
+    found_per_level: tuple[int, ...]
+    point_ids: np.ndarray
+    uv: np.ndarray
+    levels: np.ndarray
+    new_keyframe: int | None = None
+    stage_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class _Tracked:
+    T_cw: np.ndarray
+    ids: np.ndarray
+    uv: np.ndarray
+    level: np.ndarray
+    attempted: int
+    attempted_per_level: np.ndarray
+    found_per_level: np.ndarray
+
+
+class Frontend:
+    """Monocular PTAM-style tracking and mapping for one camera.
+
+    Args:
+        camera: the calibration of every frame.
+        config: thresholds (see FrontendConfig).
+        backend: receives map snapshots at keyframes (bundle adjustment).
+    """
+
+    def __init__(self, camera: CameraModel, config: FrontendConfig | None = None, backend: KeyframeSink | None = None):
+        self.camera = camera
+        self.config = config or FrontendConfig()
+        self.backend = backend or NoBackend()
+        self.map = MapState(camera)
+        self.initializer = Initializer(camera, self.config.init, self.config.seed)
+        t = self.config.tracking
+        self.pose = PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations, self.config.seed)
+        self.segment = 0
+        self.state = "initializing"
+        self.index = -1
+        self.T_cw: np.ndarray | None = None
+        self.velocity = np.zeros(6)
+        self.frames_since_kf = 0
+        self.lost_frames = 0
+        self.good_streak = 0
+        self._init_levels = None
+        self._init_t = 0
+
+    # ------------------------------------------------------------------ frames
+    def process(self, t_ns: int, gray: np.ndarray) -> FrameResult:
+        self.index += 1
+        stages: dict[str, float] = {}
+        t0 = time.perf_counter()
+        if gray.shape != (self.camera.height, self.camera.width):
+            raise ValueError(f"frame {self.index} is {gray.shape[1]}x{gray.shape[0]}, calibration {self.camera.width}x{self.camera.height}")
+        cfg = self.config
+        images = build_pyramid(gray, cfg.features.levels)
+        levels = detect_levels(images, cfg.features, cfg.tracking.border)
+        stages["features"] = (time.perf_counter() - t0) * 1e3
+        if self.state == "initializing":
+            return self._initialize(t_ns, gray, levels, stages)
+        t1 = time.perf_counter()
+        events: list[str] = []
+        if self.state == "lost":
+            tracked = self._relocalize(gray, levels, events)
+        else:
+            T_pred = motion.apply(cfg.tracking.motion_decay * self.velocity, self.T_cw)
+            tracked = self._track(levels, T_pred, coarse=None)
+        stages["tracking"] = (time.perf_counter() - t1) * 1e3
+        quality = self._quality(tracked)
+        new_kf = None
+        if quality == "lost":
+            self.lost_frames += 1
+            self.good_streak = 0
+            if self.state == "tracking":
+                events.append("lost")
+                self.state = "lost"
+                self.velocity = np.zeros(6)
+            if self.lost_frames > cfg.reloc.max_reloc_frames:
+                events.append("new_map")
+                self._new_segment()
+        else:
+            if self.state == "lost":
+                self.good_streak += 1
+                if quality == "good" and self.good_streak >= cfg.reloc.good_frames_to_recover:
+                    events.append("relocalized")
+                    self.state = "tracking"
+                    self.lost_frames = 0
+            else:
+                self.lost_frames = 0
+            T_prev = self.T_cw
+            self.T_cw = tracked.T_cw
+            self.velocity = motion.delta(self.T_cw, T_prev) if self.state == "tracking" else np.zeros(6)
+            self._count(tracked)
+            self.frames_since_kf += 1
+            if self.state == "tracking" and quality == "good" and self._need_keyframe():
+                t2 = time.perf_counter()
+                new_kf = self._add_keyframe(t_ns, gray, levels, tracked)
+                events.append("keyframe")
+                stages["mapping"] = (time.perf_counter() - t2) * 1e3
+        pose = None if tracked is None or quality == "lost" else invert_transform(tracked.T_cw)
+        return self._result(t_ns, pose, quality, events, tracked, new_kf, stages)
+
+    def finish(self) -> None:
+        """End of the run: let the backend do its final (global) refinement."""
+        update = self.backend.on_finish(self.map.snapshot(0))
+        if update is not None:
+            self.map.apply(update)
+
+    # ---------------------------------------------------------- initialisation
+    def _initialize(self, t_ns, gray, levels, stages) -> FrameResult:
+        t1 = time.perf_counter()
+        init = self.initializer
+        fresh = init.ref_image is None
+        res = init.track(gray, self.index)
+        if init.ref_index == self.index or fresh:
+            self._init_levels, self._init_t, self._init_gray = levels, t_ns, gray
+        events: list[str] = []
+        pose = None
+        new_kf = None
+        if res is not None:
+            seg = self.segment
+            sbi_cfg = self.config.reloc
+            k0 = self.map.add_keyframe(
+                self._init_t, invert_transform(res.T_cw_ref), self._init_levels,
+                small_blurry_image(self._init_gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma), seg,
+            )
+            k1 = self.map.add_keyframe(
+                t_ns, invert_transform(res.T_cw_cur), levels,
+                small_blurry_image(gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma), seg,
+            )
+            ids = self.map.add_points(res.X, k0, np.zeros(len(res.X), np.int64), res.uv_ref, seg)
+            self.map.add_observations(ids, k0, res.uv_ref, np.zeros(len(ids), np.int64))
+            self.map.add_observations(ids, k1, res.uv_cur, np.zeros(len(ids), np.int64))
+            frames = max(1, self.index - init.ref_index)
+            self.T_cw = res.T_cw_cur
+            self.velocity = motion.delta(res.T_cw_cur, res.T_cw_ref) / frames
+            self._map_new_points(k1, res.uv_cur)
+            self._run_backend(k1)
+            self.state = "tracking"
+            self.frames_since_kf = 0
+            events.append("initialized")
+            new_kf = k1
+            pose = invert_transform(self.T_cw)
+            log.info("segment %d initialised at frame %d with %d points", seg, self.index, len(ids))
+        stages["initialization"] = (time.perf_counter() - t1) * 1e3
+        quality = "good" if res is not None else "initializing"
+        empty = np.zeros(0, np.int64)
+        n = len(self.map.live_ids(self.segment)) if res is not None else 0
+        lv = self.config.features.levels
+        return FrameResult(self.index, t_ns, pose, self.segment, quality, tuple(events), n, n, (n,) + (0,) * (lv - 1), (n,) + (0,) * (lv - 1),
+                           self.map.live_ids(self.segment) if res is not None else empty,
+                           res.uv_cur if res is not None else np.zeros((0, 2)),
+                           np.zeros(n, np.int64), new_kf, stages)
+
+    def _new_segment(self) -> None:
+        self.segment += 1
+        self.state = "initializing"
+        self.initializer.ref_image = None
+        self.T_cw = None
+        self.velocity = np.zeros(6)
+        self.lost_frames = 0
+        log.warning("tracking could not be recovered: starting map segment %d", self.segment)
+
+    # ---------------------------------------------------------------- tracking
+    def _visible(self, T_cw: np.ndarray):
+        m = self.map
+        ids = m.live_ids(self.segment)
+        if len(ids) == 0:
+            return None
+        X = m.xyz[ids]
+        uv, z = project_points(self.camera, T_cw, X)
+        vis = (z > 0.01) & np.all(np.isfinite(uv), axis=1) & self.camera.in_image(np.nan_to_num(uv, nan=-1e9), self.config.tracking.border)
+        ids, X, uv = ids[vis], X[vis], uv[vis]
+        if len(ids) == 0:
+            return None
+        kf_ids = m.src_kf[ids]
+        T_sw = np.stack([invert_transform(m.keyframes[k].T_world_cam) for k in kf_ids.tolist()]) if len(ids) else np.zeros((0, 4, 4))
+        J = patch_warps(self.camera, T_cw, T_sw, X, m.src_uv[ids], uv)
+        det = np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0])
+        ok = det > 1e-6
+        ids, X, uv, J, det = ids[ok], X[ok], uv[ok], J[ok], det[ok]
+        Ls = m.src_level[ids]
+        L = np.clip(np.round(Ls + 0.5 * np.log2(det)), 0, self.config.features.levels - 1).astype(np.int64)
+        return ids, X, uv, J, Ls, L
+
+    def _templates(self, ids, J, Ls, L) -> np.ndarray:
+        """Warped source patches (N, 64) for searching at levels L."""
+        m = self.map
+        A = np.linalg.inv(J) * (2.0 ** (L - Ls))[:, None, None]  # level-L offsets -> source level-Ls
+        centers = to_level(m.src_uv[ids], Ls)
+        out = np.zeros((len(ids), PATCH * PATCH), np.float32)
+        keys = m.src_kf[ids] * 16 + Ls
+        for key in np.unique(keys):
+            rows = np.flatnonzero(keys == key)
+            kf, lvl = int(key // 16), int(key % 16)
+            out[rows] = sample(m.keyframes[kf].levels[lvl].image, centers[rows], A[rows])
+        return out
+
+    def _search(self, levels, rows, uv_pred, L, templates, radius):
+        t = self.config.tracking
+        found_uv = np.full((len(rows), 2), np.nan)
+        for lvl in np.unique(L[rows]):
+            sel = rows[L[rows] == lvl]
+            pred = to_level(uv_pred[sel], lvl)
+            r = np.full(len(sel), max(radius / 2.0**lvl, t.min_search_radius_level))
+            pos, _ = best_matches(levels[lvl], pred, r, zero_mean(templates[sel]), t.max_zssd_per_pixel * PATCH * PATCH)
+            got = np.all(np.isfinite(pos), axis=1)
+            if got.any():
+                refined, conv = refine_subpixel(levels[lvl].image, pos[got], templates[sel][got], t.subpixel_iterations)
+                idx = np.flatnonzero(got)[conv]
+                found_uv[np.searchsorted(rows, sel[idx])] = to_level0(refined[conv], lvl)
+        return found_uv
+
+    def _track(self, levels, T_pred: np.ndarray, coarse: bool | None, coarse_radius: float | None = None) -> _Tracked | None:
+        t = self.config.tracking
+        vis = self._visible(T_pred)
+        if vis is None:
+            return None
+        ids, X, uv, J, Ls, L = vis
+        templates = self._templates(ids, J, Ls, L)
+        T_cw = T_pred
+        speed = np.linalg.norm(self.velocity[:3]) * self.camera.fx + np.linalg.norm(self.velocity[3:]) * self.camera.fx
+        use_coarse = coarse if coarse is not None else speed > t.coarse_speed_px
+        found_ids, found_uv = [], []
+        if use_coarse:
+            cand = np.flatnonzero(np.isin(L, t.coarse_levels))
+            cand = cand[np.linspace(0, len(cand) - 1, min(len(cand), t.coarse_max_points)).round().astype(int)] if len(cand) else cand
+            if len(cand) >= t.coarse_min_points:
+                fu = self._search(levels, cand, uv, L, templates, coarse_radius or t.coarse_radius)
+                ok = np.all(np.isfinite(fu), axis=1)
+                if ok.sum() >= t.coarse_min_points // 2:
+                    T_new = self.pose.refine(T_cw, fu[ok], X[cand[ok]])
+                    if T_new is not None:
+                        T_cw = T_new
+                        uv, _ = project_points(self.camera, T_cw, X)
+        # Fine stage: every visible point (spread over the image if there are too many).
+        good = np.flatnonzero(np.all(np.isfinite(uv), axis=1) & self.camera.in_image(np.nan_to_num(uv, nan=-1e9), t.border))
+        if len(good) > t.fine_max_points:
+            good = good[np.linspace(0, len(good) - 1, t.fine_max_points).round().astype(int)]
+        fu = self._search(levels, good, uv, L, templates, coarse_radius if coarse_radius and not use_coarse else t.fine_radius)
+        ok = np.all(np.isfinite(fu), axis=1)
+        attempted_per_level = np.bincount(L[good], minlength=len(levels))
+        if ok.sum() < t.min_found_for_pose:
+            return _Tracked(T_cw, ids[:0], np.zeros((0, 2)), L[:0], len(good), attempted_per_level, np.zeros(len(levels), np.int64))
+        rows = good[ok]
+        T_new = self.pose.refine(T_cw, fu[ok], X[rows])
+        if T_new is not None:
+            T_cw = T_new
+        # Outliers after the pose: reprojection beyond 3 sigma of their level.
+        proj, _ = project_points(self.camera, T_cw, X[rows])
+        err = np.linalg.norm(proj - fu[ok], axis=1)
+        inl = err < 3.0 * 2.0 ** L[rows] * t.pose_loss_scale_px
+        rows, meas = rows[inl], fu[ok][inl]
+        found_per_level = np.bincount(L[rows], minlength=len(levels))
+        m = self.map
+        m.attempts[ids[good]] += 1
+        m.found[ids[rows]] += 1
+        return _Tracked(T_cw, ids[rows], meas, L[rows], len(good), attempted_per_level, found_per_level)
+
+    def _quality(self, tracked: _Tracked | None) -> str:
+        t = self.config.tracking
+        if tracked is None or tracked.attempted == 0 or len(tracked.ids) < t.min_found_for_pose:
+            return "lost"
+        frac = len(tracked.ids) / tracked.attempted
+        if frac < t.quality_lost:
+            return "lost"
+        return "good" if frac >= t.quality_good else "poor"
+
+    def _count(self, tracked: _Tracked) -> None:
+        m = self.map
+        bad = (m.attempts[: m.n] > 20) & (m.found[: m.n] < 0.2 * m.attempts[: m.n])
+        m.alive[: m.n] &= ~bad
+
+    # ------------------------------------------------------------ relocalisation
+    def _relocalize(self, gray, levels, events) -> _Tracked | None:
+        cfg = self.config.reloc
+        kfs = self.map.segment_keyframes(self.segment)
+        if not kfs:
+            return None
+        sbi = small_blurry_image(gray, cfg.sbi_size, cfg.sbi_blur_sigma)
+        scores = [float(((k.sbi - sbi) ** 2).sum()) for k in kfs]
+        best = kfs[int(np.argmin(scores))]
+        candidates = [invert_transform(best.T_world_cam)]
+        if self.T_cw is not None:
+            candidates.insert(0, self.T_cw)
+        for T in candidates:
+            tracked = self._track(levels, T, coarse=True, coarse_radius=2 * self.config.tracking.coarse_radius)
+            if self._quality(tracked) != "lost":
+                return tracked
+        return None
+
+    # --------------------------------------------------------------- keyframes
+    def _need_keyframe(self) -> bool:
+        k = self.config.keyframes
+        if self.frames_since_kf < k.min_frames_between:
+            return False
+        kfs = self.map.segment_keyframes(self.segment)
+        C = invert_transform(self.T_cw)[:3, 3]
+        dist = min(np.linalg.norm(kf.center - C) for kf in kfs)
+        stats = self.map.depth_stats(invert_transform(self.T_cw), self.segment)
+        if stats is None:
+            return False
+        return dist / stats[1] > k.min_distance_over_depth or self.frames_since_kf >= k.max_frames_between
+
+    def _add_keyframe(self, t_ns, gray, levels, tracked: _Tracked) -> int:
+        sbi_cfg = self.config.reloc
+        T_wc = invert_transform(tracked.T_cw)
+        kid = self.map.add_keyframe(t_ns, T_wc, levels, small_blurry_image(gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma), self.segment)
+        self.map.add_observations(tracked.ids, kid, tracked.uv, tracked.level)
+        self._map_new_points(kid, tracked.uv)
+        self._run_backend(kid)
+        self.frames_since_kf = 0
+        return kid
+
+    def _map_new_points(self, kid: int, existing_uv: np.ndarray) -> None:
+        m = self.map
+        kf = m.keyframes[kid]
+        others = [k for k in m.segment_keyframes(self.segment) if k.id != kid]
+        if not others:
+            return
+        other = min(others, key=lambda k: np.linalg.norm(k.center - kf.center))
+        stats = m.depth_stats(kf.T_world_cam, self.segment)
+        if stats is None:
+            return
+        new = new_points(self.camera, kf, other, existing_uv, (stats[0], stats[2]), self.config.mapping)
+        if len(new.xyz):
+            ids = m.add_points(new.xyz, kid, new.level, new.uv_new, self.segment)
+            m.add_observations(ids, kid, new.uv_new, new.level)
+            m.add_observations(ids, other.id, new.uv_other, new.level)
+
+    def _run_backend(self, kid: int) -> None:
+        update = self.backend.on_keyframe(self.map.snapshot(0, self.segment), kid)
+        if update is not None:
+            self.map.apply(update)
+            if kid in self.map.keyframes and self.T_cw is not None and len(update.keyframe_ids):
+                # Keep the current pose consistent with the refined keyframe it was taken at.
+                self.T_cw = invert_transform(self.map.keyframes[kid].T_world_cam)
+
+    # ------------------------------------------------------------------ output
+    def _result(self, t_ns, pose, quality, events, tracked, new_kf, stages) -> FrameResult:
+        n_levels = self.config.features.levels
+        if tracked is None:
+            zeros = (0,) * n_levels
+            return FrameResult(self.index, t_ns, pose, self.segment, quality, tuple(events), 0, 0, zeros, zeros,
+                               np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.int64), new_kf, stages)
+        return FrameResult(
+            self.index, t_ns, pose, self.segment, quality, tuple(events), tracked.attempted, len(tracked.ids),
+            tuple(int(x) for x in tracked.attempted_per_level), tuple(int(x) for x in tracked.found_per_level),
+            tracked.ids, tracked.uv, tracked.level, new_kf, stages,
+        )

@@ -1,0 +1,162 @@
+"""``vsplam run``: a camera log through the frontend (and backend), results to a new log.
+
+Per frame: /slam/pose (T_map_cam; frame ``map<segment>``), /slam/tracking (statistics and
+events), /slam/feature_tracks (found points, for Q1-Q3), /slam/features (ImageAnnotations).
+At every keyframe: /slam/keyframes, /slam/map (PointCloud) and /slam/map_snapshot (the
+whole map with observations). Everything computed is in the log even if the run stops early.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.Point2_pb2 import Point2
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+
+from vsplam.datasets.errors import InputError, VsplamError
+from vsplam.datasets.log import messages, schemas, topics
+from vsplam.datasets.log.access import image_topic, iter_images, read_camera
+from vsplam.datasets.log.reader import LogReader
+from vsplam.datasets.log.writer import LogWriter
+from vsplam.frontend.config import FrontendConfig
+from vsplam.frontend.interface import KeyframeSink
+from vsplam.frontend.tracker import FrameResult, Frontend
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunReport:
+    output: Path
+    frames: int = 0
+    tracked: int = 0
+    keyframes: int = 0
+    points: int = 0
+    segments: int = 0
+    seconds: float = 0.0
+    stage_ms: dict[str, list[float]] = field(default_factory=dict)
+    decode_ms: list[float] = field(default_factory=list)
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds else 0.0
+
+    def summary(self) -> str:
+        return (
+            f"{self.output}: {self.frames} frames, {self.tracked} tracked, {self.keyframes} keyframes, "
+            f"{self.points} map points, {self.segments} segment(s), {self.fps:.1f} frames/s"
+        )
+
+
+def _annotations(r: FrameResult) -> ImageAnnotations:
+    pts = PointsAnnotation(
+        timestamp=messages.stamp(r.t_ns),
+        type=PointsAnnotation.POINTS,
+        points=[Point2(x=float(u), y=float(v)) for u, v in r.uv],
+        outline_color=Color(r=0.1, g=1.0, b=0.2, a=1.0),
+        thickness=3.0,
+    )
+    return ImageAnnotations(points=[pts])
+
+
+def _write_frame(w: LogWriter, r: FrameResult) -> None:
+    t = r.t_ns
+    if r.T_world_cam is not None:
+        w.write(topics.SLAM_POSE, messages.pose_in_frame(t, r.T_world_cam, f"{topics.MAP_FRAME}{r.segment}"), t)
+    w.write(
+        topics.SLAM_TRACKING,
+        schemas.TrackingStats(
+            timestamp_ns=t, frame_index=r.index, attempted=r.attempted, found=r.found,
+            attempted_per_level=list(r.attempted_per_level), found_per_level=list(r.found_per_level),
+            quality=r.quality, events=list(r.events), segment=r.segment,
+        ),
+        t,
+    )
+    w.write(
+        topics.SLAM_FEATURE_TRACKS,
+        schemas.FeatureTracks(timestamp_ns=t, point_ids=r.point_ids.tolist(), u=r.uv[:, 0].tolist(), v=r.uv[:, 1].tolist(), level=r.levels.tolist()),
+        t,
+    )
+    w.write(topics.SLAM_FEATURES, _annotations(r), t)
+
+
+def _write_map(w: LogWriter, frontend: Frontend, t: int) -> None:
+    snap = frontend.map.snapshot(t)
+    frame = f"{topics.MAP_FRAME}{frontend.segment}"
+    seg = snap.keyframes.segment == frontend.segment
+    w.write(topics.SLAM_KEYFRAMES, messages.poses_in_frame(t, snap.keyframes.T_world_cam[seg], frame), t)
+    cur = np.isin(snap.points.source_keyframe, snap.keyframes.ids[seg])
+    w.write(topics.SLAM_MAP, messages.point_cloud_msg(t, snap.points.xyz_world[cur], None, frame), t)
+    w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(snap), t)
+
+
+def run_log(
+    src: str | Path,
+    output: str | Path,
+    *,
+    config: FrontendConfig | None = None,
+    backend: KeyframeSink | None = None,
+    overwrite: bool = False,
+    max_frames: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunReport:
+    """Run the frontend over every image of ``src`` and write the results to ``output``."""
+    src, output = Path(src), Path(output)
+    if src.resolve() == output.resolve():
+        raise InputError(output, "output must differ from the input")
+    config = config or FrontendConfig()
+    with LogReader(src) as reader:
+        camera = read_camera(reader)
+        topic = image_topic(reader)
+        total = reader.topics()[topic].message_count
+        if total == 0:
+            raise InputError(src, "log has no images")
+        frontend = Frontend(camera, config, backend)
+        report = RunReport(output)
+        meta = {
+            topics.METADATA_CONFIG: {"yaml": config.to_yaml()},
+            topics.METADATA_SOURCE: {"kind": "run", "input": str(src)},
+        }
+        start = time.perf_counter()
+        with LogWriter(output, overwrite=overwrite, metadata=meta) as writer:
+            writer.write(topics.CALIBRATION, messages.calibration_msg(camera, 0), 0)
+            for i, frame in enumerate(iter_images(reader, topic)):
+                if max_frames is not None and i >= max_frames:
+                    break
+                t0 = time.perf_counter()
+                try:
+                    gray = frame.decode(gray=True)
+                except ValueError as exc:
+                    log.warning("%s: frame %d skipped (%s)", src, i, exc)
+                    continue
+                report.decode_ms.append((time.perf_counter() - t0) * 1e3)
+                if gray.shape != (camera.height, camera.width):
+                    raise InputError(src, f"frame {i} is {gray.shape[1]}x{gray.shape[0]}, the calibration {camera.width}x{camera.height}")
+                result = frontend.process(frame.t_ns, gray)
+                _write_frame(writer, result)
+                if result.new_keyframe is not None:
+                    _write_map(writer, frontend, frame.t_ns)
+                for k, v in result.stage_ms.items():
+                    report.stage_ms.setdefault(k, []).append(v)
+                report.frames += 1
+                report.tracked += result.T_world_cam is not None
+                if progress:
+                    progress(i + 1, total)
+            frontend.finish()
+            t_end = frame.t_ns if report.frames else 0
+            _write_map(writer, frontend, t_end)
+        report.seconds = time.perf_counter() - start
+        report.keyframes = len(frontend.map.keyframes)
+        report.points = int(frontend.map.alive[: frontend.map.n].sum())
+        report.segments = frontend.segment + 1
+    return report
+
+
+__all__ = ["RunReport", "VsplamError", "run_log"]
