@@ -21,6 +21,7 @@ import pycolmap
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.exporters import colmap_camera
 from vsplam.frontend.config import InitConfig
+from vsplam.frontend.features import grid_select, shi_tomasi
 from vsplam.frontend.geometry import triangulate
 
 log = logging.getLogger(__name__)
@@ -56,20 +57,27 @@ class Initializer:
         self.ref_index = -1
         self.last_reason = ""
 
-    def reset(self, gray: np.ndarray, index: int) -> None:
-        """Make this frame the reference."""
+    def reset(self, gray: np.ndarray, index: int, corners: np.ndarray | None = None) -> None:
+        """Make this frame the reference. ``corners`` (M, 2) are its level-0 FAST corners:
+        map points are centred on FAST corners, where the tracker searches for them."""
         c = self.config
-        pts = cv2.goodFeaturesToTrack(gray, c.max_corners, 0.01, c.min_corner_distance, blockSize=3)
+        if corners is None or len(corners) == 0:
+            pts = cv2.goodFeaturesToTrack(gray, c.max_corners, 0.01, c.min_corner_distance, blockSize=3)
+            corners = np.zeros((0, 2)) if pts is None else pts.reshape(-1, 2).astype(np.float64)
+        else:
+            scores = shi_tomasi(gray, corners)
+            keep = grid_select(corners, scores, c.min_corner_distance, c.max_corners)
+            corners = corners[keep][scores[keep] > 0.0]
         self.ref_image = gray
         self.ref_index = index
-        self.ref_uv = np.zeros((0, 2)) if pts is None else pts.reshape(-1, 2).astype(np.float64)
+        self.ref_uv = corners.astype(np.float64)
         self.cur_uv = self.ref_uv.copy()
         self.prev = gray
 
-    def track(self, gray: np.ndarray, index: int) -> InitResult | None:
+    def track(self, gray: np.ndarray, index: int, corners: np.ndarray | None = None) -> InitResult | None:
         """Track the reference corners into ``gray``; try to initialise when there is parallax."""
         if self.ref_image is None or index - self.ref_index > self.config.max_frames or len(self.cur_uv) < self.config.min_tracks:
-            self.reset(gray, index)
+            self.reset(gray, index, corners)
             return None
         p0 = self.cur_uv.astype(np.float32).reshape(-1, 1, 2)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev, gray, p0, None, **_LK)

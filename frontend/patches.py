@@ -75,11 +75,19 @@ def best_matches(
     return pos, score
 
 
-def refine_subpixel(image: np.ndarray, positions: np.ndarray, templates: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+def refine_subpixel(
+    image: np.ndarray,
+    positions: np.ndarray,
+    templates: np.ndarray,
+    iterations: int,
+    max_shift: float = 3.0,
+    max_zssd: float = np.inf,
+) -> tuple[np.ndarray, np.ndarray]:
     """Inverse-compositional translation alignment of templates (N, 64) at positions (N, 2).
 
-    Mean brightness differences are compensated. Returns (refined positions, converged mask);
-    points that move more than 2 pixels are not converged.
+    Mean brightness differences are compensated. Returns (refined positions, converged
+    mask): a point converges if it moved less than ``max_shift`` pixels and its final
+    zero-mean SSD is below ``max_zssd``.
     """
     n = len(positions)
     if n == 0:
@@ -105,5 +113,7 @@ def refine_subpixel(image: np.ndarray, positions: np.ndarray, templates: np.ndar
         pos = pos - step
         if np.all(np.abs(step) < 0.01):
             break
-    converged = ok & (np.linalg.norm(pos - start, axis=1) < 2.0)
+    final = zero_mean(sample(image, pos)) - zero_mean(templates)
+    residual = np.einsum("ij,ij->i", final, final)
+    converged = ok & (np.linalg.norm(pos - start, axis=1) < max_shift) & (residual < max_zssd)
     return pos, converged

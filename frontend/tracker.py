@@ -162,7 +162,7 @@ class Frontend:
         t1 = time.perf_counter()
         init = self.initializer
         fresh = init.ref_image is None
-        res = init.track(gray, self.index)
+        res = init.track(gray, self.index, levels[0].corners)
         if init.ref_index == self.index or fresh:
             self._init_levels, self._init_t, self._init_gray = levels, t_ns, gray
         events: list[str] = []
@@ -234,13 +234,20 @@ class Frontend:
         L = np.clip(np.round(Ls + 0.5 * np.log2(det)), 0, self.config.features.levels - 1).astype(np.int64)
         return ids, X, uv, J, Ls, L
 
-    def _templates(self, ids, J, Ls, L) -> np.ndarray:
-        """Warped source patches (N, 64) for searching at levels L."""
+    def _templates(self, ids, J, Ls, Lnat, L) -> np.ndarray:
+        """Warped source patches (N, 64) for searching at levels L.
+
+        A point whose natural search level is Lnat (where its warped patch has unit scale)
+        is searched at L >= Lnat from source level Ls + (L - Lnat), so the template is
+        always sampled about one source pixel per template pixel.
+        """
         m = self.map
-        A = np.linalg.inv(J) * (2.0 ** (L - Ls))[:, None, None]  # level-L offsets -> source level-Ls
-        centers = to_level(m.src_uv[ids], Ls)
+        n_levels = self.config.features.levels
+        Lsrc = np.clip(Ls + (L - Lnat), 0, n_levels - 1)
+        A = np.linalg.inv(J) * (2.0 ** (L - Lsrc))[:, None, None]  # level-L offsets -> source level
+        centers = to_level(m.src_uv[ids], Lsrc)
         out = np.zeros((len(ids), PATCH * PATCH), np.float32)
-        keys = m.src_kf[ids] * 16 + Ls
+        keys = m.src_kf[ids] * 16 + Lsrc
         for key in np.unique(keys):
             rows = np.flatnonzero(keys == key)
             kf, lvl = int(key // 16), int(key % 16)
@@ -257,7 +264,9 @@ class Frontend:
             pos, _ = best_matches(levels[lvl], pred, r, zero_mean(templates[sel]), t.max_zssd_per_pixel * PATCH * PATCH)
             got = np.all(np.isfinite(pos), axis=1)
             if got.any():
-                refined, conv = refine_subpixel(levels[lvl].image, pos[got], templates[sel][got], t.subpixel_iterations)
+                refined, conv = refine_subpixel(
+                    levels[lvl].image, pos[got], templates[sel][got], t.subpixel_iterations, 3.0, t.max_zssd_per_pixel * PATCH * PATCH
+                )
                 idx = np.flatnonzero(got)[conv]
                 found_uv[np.searchsorted(rows, sel[idx])] = to_level0(refined[conv], lvl)
         return found_uv
@@ -268,16 +277,25 @@ class Frontend:
         if vis is None:
             return None
         ids, X, uv, J, Ls, L = vis
-        templates = self._templates(ids, J, Ls, L)
+        templates = self._templates(ids, J, Ls, L, L)
         T_cw = T_pred
         speed = np.linalg.norm(self.velocity[:3]) * self.camera.fx + np.linalg.norm(self.velocity[3:]) * self.camera.fx
         use_coarse = coarse if coarse is not None else speed > t.coarse_speed_px
-        found_ids, found_uv = [], []
         if use_coarse:
-            cand = np.flatnonzero(np.isin(L, t.coarse_levels))
-            cand = cand[np.linspace(0, len(cand) - 1, min(len(cand), t.coarse_max_points)).round().astype(int)] if len(cand) else cand
+            # Coarse stage: a few points searched at the top levels (any point can be: its
+            # template comes from a coarser source level), with a large radius.
+            top = max(t.coarse_levels)
+            Lc = np.clip(np.maximum(L, min(t.coarse_levels)), 0, top)
+            cand = np.flatnonzero(Lc >= min(t.coarse_levels))
+            if len(cand) > t.coarse_max_points:
+                cand = cand[np.linspace(0, len(cand) - 1, t.coarse_max_points).round().astype(int)]
             if len(cand) >= t.coarse_min_points:
-                fu = self._search(levels, cand, uv, L, templates, coarse_radius or t.coarse_radius)
+                tc = self._templates(ids[cand], J[cand], Ls[cand], L[cand], Lc[cand])
+                Lfull = L.copy()
+                Lfull[cand] = Lc[cand]
+                tfull = templates.copy()
+                tfull[cand] = tc
+                fu = self._search(levels, cand, uv, Lfull, tfull, coarse_radius or t.coarse_radius)
                 ok = np.all(np.isfinite(fu), axis=1)
                 if ok.sum() >= t.coarse_min_points // 2:
                     T_new = self.pose.refine(T_cw, fu[ok], X[cand[ok]])
