@@ -67,7 +67,7 @@ class KeyframeConfig:
 
 @dataclass(frozen=True)
 class MappingConfig:
-    shi_tomasi_min: float = 0.01  # min-eigenvalue score (cv2.cornerMinEigenVal units, 3x3 block)
+    shi_tomasi_min: float = 0.001  # min-eigenvalue score (cv2.cornerMinEigenVal units, 3x3 block)
     max_candidates_per_level: int = 250
     min_distance_to_existing_px: float = 10.0
     epipolar_band_px: float = 2.0  # distance of a corner to the epipolar segment (level px)

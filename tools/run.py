@@ -113,6 +113,10 @@ def run_log(
         raise InputError(output, "output must differ from the input")
     config = config or FrontendConfig()
     with LogReader(src) as reader:
+        if backend is None:
+            from vsplam.backend.backend import GtsamBackend
+
+            backend = GtsamBackend()
         camera = read_camera(reader)
         topic = image_topic(reader)
         total = reader.topics()[topic].message_count

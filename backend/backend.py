@@ -1,0 +1,99 @@
+"""The GTSAM backend behind the frontend's keyframe interface: a local bundle adjustment on
+every new keyframe and a global one periodically and at the end of a run."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from vsplam.backend.ba import BAResult, bundle_adjust
+from vsplam.backend.config import BAConfig
+from vsplam.datasets.mapdata import MapSnapshot
+from vsplam.frontend.interface import MapUpdate
+
+log = logging.getLogger(__name__)
+
+
+def covisible(snap: MapSnapshot, keyframe: int) -> list[int]:
+    """Other keyframes ordered by how many of ``keyframe``'s points they see (most first)."""
+    obs = snap.observations
+    pts = obs.point_ids[obs.keyframe_ids == keyframe]
+    rows = np.isin(obs.point_ids, pts) & (obs.keyframe_ids != keyframe)
+    ids, counts = np.unique(obs.keyframe_ids[rows], return_counts=True)
+    order = np.lexsort((ids, -counts))
+    return ids[order].tolist()
+
+
+class GtsamBackend:
+    """Local and global bundle adjustment. ``results`` keeps every BAResult of the run."""
+
+    def __init__(self, config: BAConfig | None = None):
+        self.config = config or BAConfig()
+        self.results: list[tuple[str, BAResult]] = []
+        self._keyframes = 0
+
+    def on_keyframe(self, snapshot: MapSnapshot, keyframe_id: int) -> MapUpdate | None:
+        self._keyframes += 1
+        c = self.config
+        if c.global_every and self._keyframes % c.global_every == 0:
+            return self._global(snapshot)
+        return self._local(snapshot, keyframe_id)
+
+    def on_finish(self, snapshot: MapSnapshot) -> MapUpdate | None:
+        return self._global(snapshot) if len(snapshot.keyframes) >= 2 else None
+
+    # -------------------------------------------------------------------------
+    def _local(self, snap: MapSnapshot, kid: int) -> MapUpdate | None:
+        c = self.config
+        free = [kid, *covisible(snap, kid)[: c.local_window - 1]]
+        obs = snap.observations
+        pts = np.unique(obs.point_ids[np.isin(obs.keyframe_ids, free)])
+        seeing = np.unique(obs.keyframe_ids[np.isin(obs.point_ids, pts)]).tolist()
+        fixed = [k for k in seeing if k not in free]
+        order = sorted(snap.keyframes.ids.tolist())
+        scale_pair = None
+        if not fixed:  # a young map: hold the oldest keyframe and the scale
+            oldest = order[0]
+            free = [k for k in free if k != oldest]
+            fixed = [oldest]
+            if not free:
+                return None
+            scale_pair = (oldest, min(free))
+        elif len(fixed) == 1:
+            scale_pair = (fixed[0], min(free, key=lambda k: abs(k - fixed[0])))
+        return self._run("local", snap, free, fixed, c.local_iterations, scale_pair)
+
+    def _global(self, snap: MapSnapshot) -> MapUpdate | None:
+        order = sorted(snap.keyframes.ids.tolist())
+        if len(order) < 2:
+            return None
+        return self._run("global", snap, order[1:], order[:1], self.config.global_iterations, (order[0], order[1]))
+
+    def _run(self, kind, snap, free, fixed, iterations, scale_pair) -> MapUpdate | None:
+        res = bundle_adjust(snap, np.array(free), np.array(fixed), self.config, iterations, scale_pair)
+        self.results.append((kind, res))
+        log.debug("%s BA: %d kf, %d obs, rms %.2f -> %.2f px, %.0f ms", kind, len(free), res.observations, res.initial_rms_px, res.final_rms_px, res.seconds * 1e3)
+        if res.status == "failed":
+            return None
+        return self._update(snap, res)
+
+    def _update(self, snap: MapSnapshot, res: BAResult) -> MapUpdate:
+        obs = snap.observations
+        removed = res.outlier_observations
+        if len(removed):
+            key = obs.point_ids * 1_000_003 + obs.keyframe_ids
+            gone = np.isin(key, removed[:, 0] * 1_000_003 + removed[:, 1])
+        else:
+            gone = np.zeros(len(obs), bool)
+        remaining = np.bincount(np.searchsorted(np.sort(snap.points.ids), obs.point_ids[~gone]), minlength=len(snap.points))
+        ids_sorted = np.sort(snap.points.ids)
+        weak = ids_sorted[remaining < self.config.min_observations]
+        return MapUpdate(
+            keyframe_ids=res.keyframe_ids,
+            T_world_cam=res.T_world_cam,
+            point_ids=res.point_ids,
+            xyz_world=res.xyz_world,
+            removed_points=weak,
+            removed_observations=removed,
+        )
