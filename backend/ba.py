@@ -41,7 +41,12 @@ class BAResult:
     seconds: float
 
 
-def reprojection_errors(snap: MapSnapshot, rows: np.ndarray, T_world_cam: dict[int, np.ndarray], xyz: dict[int, np.ndarray]) -> np.ndarray:
+def reprojection_errors(
+    snap: MapSnapshot,
+    rows: np.ndarray,
+    T_world_cam: dict[int, np.ndarray],
+    xyz: dict[int, np.ndarray],
+) -> np.ndarray:
     """Pixel errors (len(rows),) of observations ``rows`` for the given poses and points."""
     obs = snap.observations
     err = np.empty(len(rows))
@@ -77,8 +82,12 @@ def bundle_adjust(
     used = free | fixed
     in_free = np.isin(obs.keyframe_ids, list(free))
     cand_points = np.unique(obs.point_ids[in_free])
-    rows = np.flatnonzero(np.isin(obs.point_ids, cand_points) & np.isin(obs.keyframe_ids, list(used)))
-    counts = np.bincount(np.searchsorted(cand_points, obs.point_ids[rows]), minlength=len(cand_points))
+    rows = np.flatnonzero(
+        np.isin(obs.point_ids, cand_points) & np.isin(obs.keyframe_ids, list(used))
+    )
+    counts = np.bincount(
+        np.searchsorted(cand_points, obs.point_ids[rows]), minlength=len(cand_points)
+    )
     points = cand_points[counts >= 2]
     rows = rows[np.isin(obs.point_ids[rows], points)]
     kf_index = {int(k): i for i, k in enumerate(snap.keyframes.ids)}
@@ -89,7 +98,14 @@ def bundle_adjust(
     meas = cal.measurement(snap.camera, obs.uv[rows])
     noises = {}
     graph = gtsam.NonlinearFactorGraph()
-    for r, (p, k, lv) in enumerate(zip(obs.point_ids[rows].tolist(), obs.keyframe_ids[rows].tolist(), obs.level[rows].tolist(), strict=True)):
+    for r, (p, k, lv) in enumerate(
+        zip(
+            obs.point_ids[rows].tolist(),
+            obs.keyframe_ids[rows].tolist(),
+            obs.level[rows].tolist(),
+            strict=True,
+        )
+    ):
         if lv not in noises:
             noises[lv] = robust_noise(config, config.pixel_sigma * 2.0**lv)
         graph.add(cal.factor(gtsam.Point2(meas[r]), noises[lv], X(k), L(p), cal.K))
@@ -130,13 +146,17 @@ def bundle_adjust(
         its,
         float(initial_cost),
         float(graph.error(result)),
-        float(np.sqrt(np.mean(np.square(initial_err[np.isfinite(initial_err)])))) if len(rows) else 0.0,
+        float(np.sqrt(np.mean(np.square(initial_err[np.isfinite(initial_err)]))))
+        if len(rows)
+        else 0.0,
         float(np.sqrt(np.mean(np.square(final_err[np.isfinite(final_err)])))) if len(rows) else 0.0,
         np.array(free_sorted, np.int64),
         np.array([new_poses[k] for k in free_sorted]).reshape(-1, 4, 4),
         np.array(sorted(xyz), np.int64),
         np.array([new_xyz[p] for p in sorted(xyz)]).reshape(-1, 3),
-        np.c_[obs.point_ids[rows][out], obs.keyframe_ids[rows][out]].astype(np.int64).reshape(-1, 2),
+        np.c_[obs.point_ids[rows][out], obs.keyframe_ids[rows][out]]
+        .astype(np.int64)
+        .reshape(-1, 2),
         len(rows),
         time.perf_counter() - t0,
     )

@@ -68,12 +68,29 @@ class GtsamBackend:
         order = sorted(snap.keyframes.ids.tolist())
         if len(order) < 2:
             return None
-        return self._run("global", snap, order[1:], order[:1], self.config.global_iterations, (order[0], order[1]))
+        return self._run(
+            "global",
+            snap,
+            order[1:],
+            order[:1],
+            self.config.global_iterations,
+            (order[0], order[1]),
+        )
 
     def _run(self, kind, snap, free, fixed, iterations, scale_pair) -> MapUpdate | None:
-        res = bundle_adjust(snap, np.array(free), np.array(fixed), self.config, iterations, scale_pair)
+        res = bundle_adjust(
+            snap, np.array(free), np.array(fixed), self.config, iterations, scale_pair
+        )
         self.results.append((kind, res))
-        log.debug("%s BA: %d kf, %d obs, rms %.2f -> %.2f px, %.0f ms", kind, len(free), res.observations, res.initial_rms_px, res.final_rms_px, res.seconds * 1e3)
+        log.debug(
+            "%s BA: %d kf, %d obs, rms %.2f -> %.2f px, %.0f ms",
+            kind,
+            len(free),
+            res.observations,
+            res.initial_rms_px,
+            res.final_rms_px,
+            res.seconds * 1e3,
+        )
         if res.status == "failed":
             return None
         return self._update(snap, res)
@@ -86,7 +103,10 @@ class GtsamBackend:
             gone = np.isin(key, removed[:, 0] * 1_000_003 + removed[:, 1])
         else:
             gone = np.zeros(len(obs), bool)
-        remaining = np.bincount(np.searchsorted(np.sort(snap.points.ids), obs.point_ids[~gone]), minlength=len(snap.points))
+        remaining = np.bincount(
+            np.searchsorted(np.sort(snap.points.ids), obs.point_ids[~gone]),
+            minlength=len(snap.points),
+        )
         ids_sorted = np.sort(snap.points.ids)
         weak = ids_sorted[remaining < self.config.min_observations]
         return MapUpdate(

@@ -38,13 +38,25 @@ class Calibration:
 def calibration(camera: CameraModel) -> Calibration:
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
     if camera.distortion == "equidistant" and camera.is_distorted:
-        return Calibration("fisheye", gtsam.Cal3Fisheye(fx, fy, 0.0, cx, cy, *camera.coeffs), gtsam.GenericProjectionFactorCal3Fisheye)
+        return Calibration(
+            "fisheye",
+            gtsam.Cal3Fisheye(fx, fy, 0.0, cx, cy, *camera.coeffs),
+            gtsam.GenericProjectionFactorCal3Fisheye,
+        )
     if camera.distortion == "plumb_bob" and camera.is_distorted:
         if camera.coeffs[4] == 0.0:
             k1, k2, p1, p2, _ = camera.coeffs
-            return Calibration("radtan", gtsam.Cal3DS2(fx, fy, 0.0, cx, cy, k1, k2, p1, p2), gtsam.GenericProjectionFactorCal3DS2)
-        return Calibration("undistorted", gtsam.Cal3_S2(fx, fy, 0.0, cx, cy), gtsam.GenericProjectionFactorCal3_S2)
-    return Calibration("pinhole", gtsam.Cal3_S2(fx, fy, 0.0, cx, cy), gtsam.GenericProjectionFactorCal3_S2)
+            return Calibration(
+                "radtan",
+                gtsam.Cal3DS2(fx, fy, 0.0, cx, cy, k1, k2, p1, p2),
+                gtsam.GenericProjectionFactorCal3DS2,
+            )
+        return Calibration(
+            "undistorted", gtsam.Cal3_S2(fx, fy, 0.0, cx, cy), gtsam.GenericProjectionFactorCal3_S2
+        )
+    return Calibration(
+        "pinhole", gtsam.Cal3_S2(fx, fy, 0.0, cx, cy), gtsam.GenericProjectionFactorCal3_S2
+    )
 
 
 def robust_noise(config: BAConfig, sigma: float) -> gtsam.noiseModel.Base:
@@ -60,7 +72,9 @@ def robust_noise(config: BAConfig, sigma: float) -> gtsam.noiseModel.Base:
     return gtsam.noiseModel.Robust.Create(est, base)
 
 
-def distance_factor(key_a: int, key_b: int, distance: float, sigma: float = 1e-4) -> gtsam.CustomFactor:
+def distance_factor(
+    key_a: int, key_b: int, distance: float, sigma: float = 1e-4
+) -> gtsam.CustomFactor:
     """Fixes the distance between two poses' positions: the monocular scale."""
 
     def error(factor: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
@@ -78,7 +92,9 @@ def distance_factor(key_a: int, key_b: int, distance: float, sigma: float = 1e-4
 
 
 def pose_prior(key: int, T: np.ndarray) -> gtsam.PriorFactorPose3:
-    return gtsam.PriorFactorPose3(key, gtsam.Pose3(T), gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA))
+    return gtsam.PriorFactorPose3(
+        key, gtsam.Pose3(T), gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
+    )
 
 
-__all__ = ["L", "X", "Calibration", "calibration", "distance_factor", "pose_prior", "robust_noise"]
+__all__ = ["Calibration", "L", "X", "calibration", "distance_factor", "pose_prior", "robust_noise"]

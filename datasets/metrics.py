@@ -20,13 +20,19 @@ class MetricsError(VsplamError):
     """The metric cannot be computed (no overlap, too few poses, degenerate geometry)."""
 
 
-def associate(t_est: np.ndarray, t_gt: np.ndarray, max_dt_ns: int = 10_000_000) -> tuple[np.ndarray, np.ndarray]:
+def associate(
+    t_est: np.ndarray, t_gt: np.ndarray, max_dt_ns: int = 10_000_000
+) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (i_est, i_gt) of nearest timestamps within ``max_dt_ns`` (one-to-one,
     in time order)."""
     t_est, t_gt = np.asarray(t_est, np.int64), np.asarray(t_gt, np.int64)
     if len(t_gt) == 0 or len(t_est) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    j = np.clip(np.searchsorted(t_gt, t_est), 1, len(t_gt) - 1) if len(t_gt) > 1 else np.zeros(len(t_est), np.int64)
+    j = (
+        np.clip(np.searchsorted(t_gt, t_est), 1, len(t_gt) - 1)
+        if len(t_gt) > 1
+        else np.zeros(len(t_est), np.int64)
+    )
     if len(t_gt) > 1:
         left_closer = np.abs(t_est - t_gt[j - 1]) <= np.abs(t_gt[j] - t_est)
         j = np.where(left_closer, j - 1, j)
@@ -74,11 +80,15 @@ class AteResult:
     errors: np.ndarray
 
 
-def ate(est: Trajectory, gt: Trajectory, align: str = "sim3", max_dt_ns: int = 10_000_000) -> AteResult:
+def ate(
+    est: Trajectory, gt: Trajectory, align: str = "sim3", max_dt_ns: int = 10_000_000
+) -> AteResult:
     """Absolute trajectory error after alignment (``sim3``, ``se3``, ``scale`` or ``none``)."""
     i, j = associate(est.t_ns, gt.t_ns, max_dt_ns)
     if len(i) < 3:
-        raise MetricsError(f"only {len(i)} poses associate with the ground truth (tolerance {max_dt_ns / 1e6:.0f} ms)")
+        raise MetricsError(
+            f"only {len(i)} poses associate with the ground truth (tolerance {max_dt_ns / 1e6:.0f} ms)"
+        )
     p, q = est.positions[i], gt.positions[j]
     if align == "none":
         S = Sim3.identity()
@@ -90,4 +100,14 @@ def ate(est: Trajectory, gt: Trajectory, align: str = "sim3", max_dt_ns: int = 1
     else:
         raise MetricsError(f"unknown alignment {align!r}; valid: sim3, se3, scale, none")
     e = np.linalg.norm(S.apply(p) - q, axis=1)
-    return AteResult(float(np.sqrt((e**2).mean())), float(e.mean()), float(np.median(e)), float(e.std()), float(e.min()), float(e.max()), len(i), S, e)
+    return AteResult(
+        float(np.sqrt((e**2).mean())),
+        float(e.mean()),
+        float(np.median(e)),
+        float(e.std()),
+        float(e.min()),
+        float(e.max()),
+        len(i),
+        S,
+        e,
+    )

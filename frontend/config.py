@@ -142,5 +142,7 @@ def _build(cls: type, d: dict[str, Any], where: str) -> Any:
             try:
                 kwargs[name] = type(default)(value)
             except (TypeError, ValueError):
-                raise ConfigError(f"{where}.{name}: expected {type(default).__name__}, got {value!r}") from None
+                raise ConfigError(
+                    f"{where}.{name}: expected {type(default).__name__}, got {value!r}"
+                ) from None
     return cls(**kwargs)

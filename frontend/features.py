@@ -64,12 +64,19 @@ def detect_levels(images: list[np.ndarray], config: FeatureConfig, border: int) 
         thr = config.fast_thresholds[min(lvl, len(config.fast_thresholds) - 1)]
         fast = cv2.FastFeatureDetector_create(threshold=int(thr), nonmaxSuppression=True)
         kps = fast.detect(img)
-        pts = cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2) if kps else np.zeros((0, 2))
+        pts = (
+            cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2) if kps else np.zeros((0, 2))
+        )
         if len(pts) > config.max_corners_per_level:
             response = np.array([k.response for k in kps])
             pts = pts[np.sort(np.argsort(-response, kind="stable")[: config.max_corners_per_level])]
         h, w = img.shape[:2]
-        ok = (pts[:, 0] >= border) & (pts[:, 1] >= border) & (pts[:, 0] < w - border) & (pts[:, 1] < h - border)
+        ok = (
+            (pts[:, 0] >= border)
+            & (pts[:, 1] >= border)
+            & (pts[:, 0] < w - border)
+            & (pts[:, 1] < h - border)
+        )
         pts = pts[ok]
         out.append(Level(img, pts, cKDTree(pts) if len(pts) else None))
     return out
@@ -87,7 +94,9 @@ def grid_select(uv: np.ndarray, scores: np.ndarray, cell: float, max_count: int)
     """Indices of at most one point per grid cell (the best scored), best first."""
     if len(uv) == 0:
         return np.zeros(0, np.int64)
-    key = np.floor(uv[:, 1] / cell).astype(np.int64) * 100000 + np.floor(uv[:, 0] / cell).astype(np.int64)
+    key = np.floor(uv[:, 1] / cell).astype(np.int64) * 100000 + np.floor(uv[:, 0] / cell).astype(
+        np.int64
+    )
     order = np.lexsort((-scores, key))
     first = np.concatenate([[True], key[order][1:] != key[order][:-1]])
     picked = order[first]

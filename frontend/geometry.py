@@ -8,7 +8,9 @@ import numpy as np
 from vsplam.datasets.camera import CameraModel
 
 
-def project_points(camera: CameraModel, T_cw: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def project_points(
+    camera: CameraModel, T_cw: np.ndarray, X: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (N, 2) and z-depths (N,) of world points (N, 3) in a camera T_cw (world->cam)."""
     Xc = X @ T_cw[:3, :3].T + T_cw[:3, 3]
     uv, valid = camera.project(Xc)
@@ -56,7 +58,9 @@ def triangulate(
     """
     x1 = camera.unproject(uv1)
     x2 = camera.unproject(uv2)
-    Xh = cv2.triangulatePoints(T1_cw[:3], T2_cw[:3], x1.T.astype(np.float64), x2.T.astype(np.float64))
+    Xh = cv2.triangulatePoints(
+        T1_cw[:3], T2_cw[:3], x1.T.astype(np.float64), x2.T.astype(np.float64)
+    )
     with np.errstate(divide="ignore", invalid="ignore"):
         X = (Xh[:3] / Xh[3]).T
     err = np.full(len(X), np.inf)
@@ -65,7 +69,9 @@ def triangulate(
     c2 = -T2_cw[:3, :3].T @ T2_cw[:3, 3]
     r1, r2 = X - c1, X - c2
     with np.errstate(invalid="ignore"):
-        cosang = np.einsum("ij,ij->i", r1, r2) / (np.linalg.norm(r1, axis=1) * np.linalg.norm(r2, axis=1))
+        cosang = np.einsum("ij,ij->i", r1, r2) / (
+            np.linalg.norm(r1, axis=1) * np.linalg.norm(r2, axis=1)
+        )
     angle = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
     if ok.any():
         p1, z1 = project_points(camera, T1_cw, X[ok])

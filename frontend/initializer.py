@@ -26,7 +26,11 @@ from vsplam.frontend.geometry import triangulate
 
 log = logging.getLogger(__name__)
 
-_LK = {"winSize": (21, 21), "maxLevel": 3, "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+_LK = {
+    "winSize": (21, 21),
+    "maxLevel": 3,
+    "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+}
 
 
 @dataclass(frozen=True)
@@ -62,7 +66,9 @@ class Initializer:
         map points are centred on FAST corners, where the tracker searches for them."""
         c = self.config
         if corners is None or len(corners) == 0:
-            pts = cv2.goodFeaturesToTrack(gray, c.max_corners, 0.01, c.min_corner_distance, blockSize=3)
+            pts = cv2.goodFeaturesToTrack(
+                gray, c.max_corners, 0.01, c.min_corner_distance, blockSize=3
+            )
             corners = np.zeros((0, 2)) if pts is None else pts.reshape(-1, 2).astype(np.float64)
         else:
             scores = shi_tomasi(gray, corners)
@@ -74,22 +80,36 @@ class Initializer:
         self.cur_uv = self.ref_uv.copy()
         self.prev = gray
 
-    def track(self, gray: np.ndarray, index: int, corners: np.ndarray | None = None) -> InitResult | None:
+    def track(
+        self, gray: np.ndarray, index: int, corners: np.ndarray | None = None
+    ) -> InitResult | None:
         """Track the reference corners into ``gray``; try to initialise when there is parallax."""
-        if self.ref_image is None or index - self.ref_index > self.config.max_frames or len(self.cur_uv) < self.config.min_tracks:
+        if (
+            self.ref_image is None
+            or index - self.ref_index > self.config.max_frames
+            or len(self.cur_uv) < self.config.min_tracks
+        ):
             self.reset(gray, index, corners)
             return None
         p0 = self.cur_uv.astype(np.float32).reshape(-1, 1, 2)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev, gray, p0, None, **_LK)
         p0b, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev, p1, None, **_LK)
         fb = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
-        ok = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < 1.0) & self.camera.in_image(p1.reshape(-1, 2), 4)
+        ok = (
+            (st.ravel() == 1)
+            & (st2.ravel() == 1)
+            & (fb < 1.0)
+            & self.camera.in_image(p1.reshape(-1, 2), 4)
+        )
         self.ref_uv, self.cur_uv = self.ref_uv[ok], p1.reshape(-1, 2).astype(np.float64)[ok]
         self.prev = gray
         if len(self.cur_uv) < self.config.min_tracks:
             self.last_reason = f"only {len(self.cur_uv)} tracks"
             return None
-        if np.median(np.linalg.norm(self.cur_uv - self.ref_uv, axis=1)) < self.config.min_parallax_px:
+        if (
+            np.median(np.linalg.norm(self.cur_uv - self.ref_uv, axis=1))
+            < self.config.min_parallax_px
+        ):
             self.last_reason = "not enough parallax yet"
             return None
         return self._attempt()
@@ -99,20 +119,34 @@ class Initializer:
         n = len(self.ref_uv)
         matches = np.c_[np.arange(n), np.arange(n)].astype(np.uint32)
         geom = pycolmap.estimate_two_view_geometry(
-            self.colmap_camera, self.ref_uv + 0.5, self.colmap_camera, self.cur_uv + 0.5, matches, self.options
+            self.colmap_camera,
+            self.ref_uv + 0.5,
+            self.colmap_camera,
+            self.cur_uv + 0.5,
+            matches,
+            self.options,
         )
-        config = geom.config
         names = pycolmap.TwoViewGeometryConfiguration
-        if config in (names.PANORAMIC, names.PLANAR_OR_PANORAMIC, names.DEGENERATE, names.UNDEFINED):
+        config = names(int(geom.config))
+        if config in (
+            names.PANORAMIC,
+            names.PLANAR_OR_PANORAMIC,
+            names.DEGENERATE,
+            names.UNDEFINED,
+        ):
             self.last_reason = f"degenerate two-view geometry ({config.name}, e.g. pure rotation)"
             return None
-        inl = np.asarray(geom.inlier_matches)[:, 0] if len(geom.inlier_matches) else np.zeros(0, int)
+        inl = (
+            np.asarray(geom.inlier_matches)[:, 0] if len(geom.inlier_matches) else np.zeros(0, int)
+        )
         if len(inl) < c.min_inliers:
             self.last_reason = f"only {len(inl)} inliers"
             return None
         T_cur = np.eye(4)
         T_cur[:3, :4] = geom.cam2_from_cam1.matrix()
-        X, angle, err = triangulate(self.camera, np.eye(4), T_cur, self.ref_uv[inl], self.cur_uv[inl])
+        X, angle, err = triangulate(
+            self.camera, np.eye(4), T_cur, self.ref_uv[inl], self.cur_uv[inl]
+        )
         good = (angle >= c.min_point_angle_deg) & (err <= c.max_reprojection_px)
         if good.sum() < c.min_inliers:
             self.last_reason = f"only {good.sum()} well-triangulated points"
@@ -126,4 +160,12 @@ class Initializer:
         T_cur[:3, 3] *= scale
         model = "homography" if config == names.PLANAR else "essential"
         log.info("initialised from %d points (%s, median angle %.1f deg)", len(X), model, med_angle)
-        return InitResult(np.eye(4), T_cur, X * scale, self.ref_uv[inl][good], self.cur_uv[inl][good], med_angle, model)
+        return InitResult(
+            np.eye(4),
+            T_cur,
+            X * scale,
+            self.ref_uv[inl][good],
+            self.cur_uv[inl][good],
+            med_angle,
+            model,
+        )

@@ -31,7 +31,9 @@ class NewPoints:
     uv_other: np.ndarray  # (N, 2) level-0 pixel in the other keyframe
 
 
-def _segment_pairs(level, a: np.ndarray, b: np.ndarray, band: float) -> tuple[np.ndarray, np.ndarray]:
+def _segment_pairs(
+    level, a: np.ndarray, b: np.ndarray, band: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(query, corner) pairs with the corner within ``band`` of the segment a-b (level px)."""
     mid = (a + b) / 2
     half = np.linalg.norm(b - a, axis=1) / 2 + band
@@ -58,7 +60,10 @@ def new_points(
     """Triangulated new points between keyframe ``kf`` (their source) and ``other``."""
     T1 = invert_transform(kf.T_world_cam)
     T2 = invert_transform(other.T_world_cam)
-    dmin, dmax = depth_range[0] / config.depth_range_factor, depth_range[1] * config.depth_range_factor
+    dmin, dmax = (
+        depth_range[0] / config.depth_range_factor,
+        depth_range[1] * config.depth_range_factor,
+    )
     out = []
     for lvl, level in enumerate(kf.levels):
         if len(level.corners) == 0 or lvl >= len(other.levels):
@@ -74,7 +79,9 @@ def new_points(
             d, _ = cKDTree(existing_uv).query(uv0)
             keep = d >= config.min_distance_to_existing_px * max(1, 2**lvl) / 2
             cand, uv0 = cand[keep], uv0[keep]
-        pick = grid_select(level.corners[cand], scores[cand], 2 * PATCH, config.max_candidates_per_level)
+        pick = grid_select(
+            level.corners[cand], scores[cand], 2 * PATCH, config.max_candidates_per_level
+        )
         cand, uv0 = cand[pick], uv0[pick]
         if len(cand) == 0:
             continue
@@ -85,7 +92,12 @@ def new_points(
         far = (rays * dmax) @ R_wc.T + c_w
         e_near, z_near = project_points(camera, T2, near)
         e_far, z_far = project_points(camera, T2, far)
-        ok = np.all(np.isfinite(e_near), axis=1) & np.all(np.isfinite(e_far), axis=1) & (z_near > 0) & (z_far > 0)
+        ok = (
+            np.all(np.isfinite(e_near), axis=1)
+            & np.all(np.isfinite(e_far), axis=1)
+            & (z_near > 0)
+            & (z_far > 0)
+        )
         if not ok.any():
             continue
         idx = np.flatnonzero(ok)
@@ -118,5 +130,12 @@ def new_points(
         if good.any():
             out.append(NewPoints(X[good], np.full(good.sum(), lvl), uv_new[good], uv_other[good]))
     if not out:
-        return NewPoints(np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)))
-    return NewPoints(*(np.concatenate([getattr(p, f) for p in out]) for f in ("xyz", "level", "uv_new", "uv_other")))
+        return NewPoints(
+            np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2))
+        )
+    return NewPoints(
+        *(
+            np.concatenate([getattr(p, f) for p in out])
+            for f in ("xyz", "level", "uv_new", "uv_other")
+        )
+    )

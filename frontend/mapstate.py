@@ -46,11 +46,15 @@ class MapState:
         self.attempts = np.zeros(cap, np.int64)
         self.found = np.zeros(cap, np.int64)
         self.n = 0
-        self._obs: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []  # (pids, kf, uv, level)
+        self._obs: list[
+            tuple[np.ndarray, int, np.ndarray, np.ndarray]
+        ] = []  # (pids, kf, uv, level)
         self._removed_obs: set[tuple[int, int]] = set()
 
     # -------------------------------------------------------------- keyframes
-    def add_keyframe(self, t_ns: int, T_world_cam: np.ndarray, levels: list[Level], sbi: np.ndarray, segment: int) -> int:
+    def add_keyframe(
+        self, t_ns: int, T_world_cam: np.ndarray, levels: list[Level], sbi: np.ndarray, segment: int
+    ) -> int:
         kid = self._next_kf
         self._next_kf += 1
         self.keyframes[kid] = KeyframeData(kid, t_ns, T_world_cam.copy(), levels, sbi, segment)
@@ -60,7 +64,9 @@ class MapState:
         return [k for k in self.keyframes.values() if k.segment == segment]
 
     # ----------------------------------------------------------------- points
-    def add_points(self, xyz: np.ndarray, src_kf: int, src_level: np.ndarray, src_uv: np.ndarray, segment: int) -> np.ndarray:
+    def add_points(
+        self, xyz: np.ndarray, src_kf: int, src_level: np.ndarray, src_uv: np.ndarray, segment: int
+    ) -> np.ndarray:
         m = len(xyz)
         while self.n + m > len(self.xyz):
             self._grow()
@@ -75,7 +81,16 @@ class MapState:
         return ids
 
     def _grow(self) -> None:
-        for name in ("xyz", "src_kf", "src_level", "src_uv", "segment", "alive", "attempts", "found"):
+        for name in (
+            "xyz",
+            "src_kf",
+            "src_level",
+            "src_uv",
+            "segment",
+            "alive",
+            "attempts",
+            "found",
+        ):
             a = getattr(self, name)
             b = np.zeros((2 * len(a), *a.shape[1:]), a.dtype)
             b[: len(a)] = a
@@ -84,9 +99,13 @@ class MapState:
     def live_ids(self, segment: int) -> np.ndarray:
         return np.flatnonzero(self.alive[: self.n] & (self.segment[: self.n] == segment))
 
-    def add_observations(self, pids: np.ndarray, kf: int, uv: np.ndarray, level: np.ndarray) -> None:
+    def add_observations(
+        self, pids: np.ndarray, kf: int, uv: np.ndarray, level: np.ndarray
+    ) -> None:
         if len(pids):
-            self._obs.append((np.asarray(pids, np.int64), kf, np.asarray(uv, float), np.asarray(level, np.int64)))
+            self._obs.append(
+                (np.asarray(pids, np.int64), kf, np.asarray(uv, float), np.asarray(level, np.int64))
+            )
 
     def observations(self) -> Observations:
         if not self._obs:
@@ -97,12 +116,19 @@ class MapState:
         lv = np.concatenate([o[3] for o in self._obs])
         keep = self.alive[pids] & np.isin(kfs, list(self.keyframes))
         if self._removed_obs:
-            removed = np.array([(p, k) in self._removed_obs for p, k in zip(pids.tolist(), kfs.tolist(), strict=True)])
+            removed = np.array(
+                [
+                    (p, k) in self._removed_obs
+                    for p, k in zip(pids.tolist(), kfs.tolist(), strict=True)
+                ]
+            )
             keep &= ~removed
         return Observations(pids[keep], kfs[keep], uv[keep], lv[keep])
 
     # ------------------------------------------------------------------ depth
-    def depth_stats(self, T_world_cam: np.ndarray, segment: int) -> tuple[float, float, float] | None:
+    def depth_stats(
+        self, T_world_cam: np.ndarray, segment: int
+    ) -> tuple[float, float, float] | None:
         """(min, mean, max) depth of the segment's live points in front of a camera."""
         ids = self.live_ids(segment)
         if len(ids) == 0:
@@ -129,10 +155,14 @@ class MapState:
             ids = ids[self.segment[ids] == segment]
         kf_set = {k.id for k in kfs}
         ids = ids[np.isin(self.src_kf[ids], list(kf_set))]
-        points = MapPoints(ids, self.xyz[ids], self.src_kf[ids], self.src_level[ids], self.src_uv[ids])
+        points = MapPoints(
+            ids, self.xyz[ids], self.src_kf[ids], self.src_level[ids], self.src_uv[ids]
+        )
         obs = self.observations()
         keep = np.isin(obs.point_ids, ids) & np.isin(obs.keyframe_ids, list(kf_set))
-        observations = Observations(obs.point_ids[keep], obs.keyframe_ids[keep], obs.uv[keep], obs.level[keep])
+        observations = Observations(
+            obs.point_ids[keep], obs.keyframe_ids[keep], obs.uv[keep], obs.level[keep]
+        )
         return MapSnapshot(t_ns, self.camera, keyframes, points, observations)
 
     def apply(self, update: MapUpdate) -> None:

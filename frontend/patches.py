@@ -95,7 +95,13 @@ def refine_subpixel(
     T = templates.reshape(n, PATCH, PATCH).astype(np.float64)
     gx = np.gradient(T, axis=2).reshape(n, -1)
     gy = np.gradient(T, axis=1).reshape(n, -1)
-    H = np.stack([np.stack([(gx * gx).sum(1), (gx * gy).sum(1)], -1), np.stack([(gx * gy).sum(1), (gy * gy).sum(1)], -1)], -2)
+    H = np.stack(
+        [
+            np.stack([(gx * gx).sum(1), (gx * gy).sum(1)], -1),
+            np.stack([(gx * gy).sum(1), (gy * gy).sum(1)], -1),
+        ],
+        -2,
+    )
     det = H[:, 0, 0] * H[:, 1, 1] - H[:, 0, 1] ** 2
     ok = det > 1e-6
     Hinv = np.zeros_like(H)

@@ -77,7 +77,12 @@ class Frontend:
         backend: receives map snapshots at keyframes (bundle adjustment).
     """
 
-    def __init__(self, camera: CameraModel, config: FrontendConfig | None = None, backend: KeyframeSink | None = None):
+    def __init__(
+        self,
+        camera: CameraModel,
+        config: FrontendConfig | None = None,
+        backend: KeyframeSink | None = None,
+    ):
         self.camera = camera
         self.config = config or FrontendConfig()
         self.backend = backend or NoBackend()
@@ -95,6 +100,9 @@ class Frontend:
         self.good_streak = 0
         self._init_levels = None
         self._init_t = 0
+        self.last_keyframe: int | None = None
+        # Per tracked frame: (t_ns, segment, reference keyframe, T_kf_cam at tracking time).
+        self.anchors: list[tuple[int, int, int, np.ndarray]] = []
 
     # ------------------------------------------------------------------ frames
     def process(self, t_ns: int, gray: np.ndarray) -> FrameResult:
@@ -102,7 +110,9 @@ class Frontend:
         stages: dict[str, float] = {}
         t0 = time.perf_counter()
         if gray.shape != (self.camera.height, self.camera.width):
-            raise ValueError(f"frame {self.index} is {gray.shape[1]}x{gray.shape[0]}, calibration {self.camera.width}x{self.camera.height}")
+            raise ValueError(
+                f"frame {self.index} is {gray.shape[1]}x{gray.shape[0]}, calibration {self.camera.width}x{self.camera.height}"
+            )
         cfg = self.config
         images = build_pyramid(gray, cfg.features.levels)
         levels = detect_levels(images, cfg.features, cfg.tracking.border)
@@ -140,8 +150,10 @@ class Frontend:
                 self.lost_frames = 0
             T_prev = self.T_cw
             self.T_cw = tracked.T_cw
-            self.velocity = motion.delta(self.T_cw, T_prev) if self.state == "tracking" else np.zeros(6)
-            self._count(tracked)
+            self.velocity = (
+                motion.delta(self.T_cw, T_prev) if self.state == "tracking" else np.zeros(6)
+            )
+            self._cull_bad_points()
             self.frames_since_kf += 1
             if self.state == "tracking" and quality == "good" and self._need_keyframe():
                 t2 = time.perf_counter()
@@ -149,7 +161,26 @@ class Frontend:
                 events.append("keyframe")
                 stages["mapping"] = (time.perf_counter() - t2) * 1e3
         pose = None if tracked is None or quality == "lost" else invert_transform(tracked.T_cw)
+        if pose is not None:
+            self._anchor(t_ns, pose)
         return self._result(t_ns, pose, quality, events, tracked, new_kf, stages)
+
+    def _anchor(self, t_ns: int, T_world_cam: np.ndarray) -> None:
+        if self.last_keyframe is not None and self.last_keyframe in self.map.keyframes:
+            kf = self.map.keyframes[self.last_keyframe]
+            self.anchors.append(
+                (t_ns, self.segment, kf.id, invert_transform(kf.T_world_cam) @ T_world_cam)
+            )
+
+    def refined_trajectory(self) -> list[tuple[int, int, np.ndarray]]:
+        """(t_ns, segment, T_world_cam) of every tracked frame, re-expressed through the
+        final pose of the keyframe it was tracked against: the trajectory after BA."""
+        out = []
+        for t, seg, kid, T_kf_cam in self.anchors:
+            kf = self.map.keyframes.get(kid)
+            if kf is not None:
+                out.append((t, seg, kf.T_world_cam @ T_kf_cam))
+        return out
 
     def finish(self) -> None:
         """End of the run: let the backend do its final (global) refinement."""
@@ -172,12 +203,18 @@ class Frontend:
             seg = self.segment
             sbi_cfg = self.config.reloc
             k0 = self.map.add_keyframe(
-                self._init_t, invert_transform(res.T_cw_ref), self._init_levels,
-                small_blurry_image(self._init_gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma), seg,
+                self._init_t,
+                invert_transform(res.T_cw_ref),
+                self._init_levels,
+                small_blurry_image(self._init_gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma),
+                seg,
             )
             k1 = self.map.add_keyframe(
-                t_ns, invert_transform(res.T_cw_cur), levels,
-                small_blurry_image(gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma), seg,
+                t_ns,
+                invert_transform(res.T_cw_cur),
+                levels,
+                small_blurry_image(gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma),
+                seg,
             )
             ids = self.map.add_points(res.X, k0, np.zeros(len(res.X), np.int64), res.uv_ref, seg)
             self.map.add_observations(ids, k0, res.uv_ref, np.zeros(len(ids), np.int64))
@@ -191,17 +228,32 @@ class Frontend:
             self.frames_since_kf = 0
             events.append("initialized")
             new_kf = k1
+            self.last_keyframe = k1
             pose = invert_transform(self.T_cw)
+            self._anchor(t_ns, pose)
             log.info("segment %d initialised at frame %d with %d points", seg, self.index, len(ids))
         stages["initialization"] = (time.perf_counter() - t1) * 1e3
         quality = "good" if res is not None else "initializing"
         empty = np.zeros(0, np.int64)
         n = len(self.map.live_ids(self.segment)) if res is not None else 0
         lv = self.config.features.levels
-        return FrameResult(self.index, t_ns, pose, self.segment, quality, tuple(events), n, n, (n,) + (0,) * (lv - 1), (n,) + (0,) * (lv - 1),
-                           self.map.live_ids(self.segment) if res is not None else empty,
-                           res.uv_cur if res is not None else np.zeros((0, 2)),
-                           np.zeros(n, np.int64), new_kf, stages)
+        return FrameResult(
+            self.index,
+            t_ns,
+            pose,
+            self.segment,
+            quality,
+            tuple(events),
+            n,
+            n,
+            (n,) + (0,) * (lv - 1),
+            (n,) + (0,) * (lv - 1),
+            self.map.live_ids(self.segment) if res is not None else empty,
+            res.uv_cur if res is not None else np.zeros((0, 2)),
+            np.zeros(n, np.int64),
+            new_kf,
+            stages,
+        )
 
     def _new_segment(self) -> None:
         self.segment += 1
@@ -220,18 +272,28 @@ class Frontend:
             return None
         X = m.xyz[ids]
         uv, z = project_points(self.camera, T_cw, X)
-        vis = (z > 0.01) & np.all(np.isfinite(uv), axis=1) & self.camera.in_image(np.nan_to_num(uv, nan=-1e9), self.config.tracking.border)
+        vis = (
+            (z > 0.01)
+            & np.all(np.isfinite(uv), axis=1)
+            & self.camera.in_image(np.nan_to_num(uv, nan=-1e9), self.config.tracking.border)
+        )
         ids, X, uv = ids[vis], X[vis], uv[vis]
         if len(ids) == 0:
             return None
         kf_ids = m.src_kf[ids]
-        T_sw = np.stack([invert_transform(m.keyframes[k].T_world_cam) for k in kf_ids.tolist()]) if len(ids) else np.zeros((0, 4, 4))
+        T_sw = (
+            np.stack([invert_transform(m.keyframes[k].T_world_cam) for k in kf_ids.tolist()])
+            if len(ids)
+            else np.zeros((0, 4, 4))
+        )
         J = patch_warps(self.camera, T_cw, T_sw, X, m.src_uv[ids], uv)
         det = np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0])
         ok = det > 1e-6
         ids, X, uv, J, det = ids[ok], X[ok], uv[ok], J[ok], det[ok]
         Ls = m.src_level[ids]
-        L = np.clip(np.round(Ls + 0.5 * np.log2(det)), 0, self.config.features.levels - 1).astype(np.int64)
+        L = np.clip(np.round(Ls + 0.5 * np.log2(det)), 0, self.config.features.levels - 1).astype(
+            np.int64
+        )
         return ids, X, uv, J, Ls, L
 
     def _templates(self, ids, J, Ls, Lnat, L) -> np.ndarray:
@@ -261,17 +323,30 @@ class Frontend:
             sel = rows[L[rows] == lvl]
             pred = to_level(uv_pred[sel], lvl)
             r = np.full(len(sel), max(radius / 2.0**lvl, t.min_search_radius_level))
-            pos, _ = best_matches(levels[lvl], pred, r, zero_mean(templates[sel]), t.max_zssd_per_pixel * PATCH * PATCH)
+            pos, _ = best_matches(
+                levels[lvl],
+                pred,
+                r,
+                zero_mean(templates[sel]),
+                t.max_zssd_per_pixel * PATCH * PATCH,
+            )
             got = np.all(np.isfinite(pos), axis=1)
             if got.any():
                 refined, conv = refine_subpixel(
-                    levels[lvl].image, pos[got], templates[sel][got], t.subpixel_iterations, 3.0, t.max_zssd_per_pixel * PATCH * PATCH
+                    levels[lvl].image,
+                    pos[got],
+                    templates[sel][got],
+                    t.subpixel_iterations,
+                    3.0,
+                    t.max_zssd_per_pixel * PATCH * PATCH,
                 )
                 idx = np.flatnonzero(got)[conv]
                 found_uv[np.searchsorted(rows, sel[idx])] = to_level0(refined[conv], lvl)
         return found_uv
 
-    def _track(self, levels, T_pred: np.ndarray, coarse: bool | None, coarse_radius: float | None = None) -> _Tracked | None:
+    def _track(
+        self, levels, T_pred: np.ndarray, coarse: bool | None, coarse_radius: float | None = None
+    ) -> _Tracked | None:
         t = self.config.tracking
         vis = self._visible(T_pred)
         if vis is None:
@@ -279,7 +354,10 @@ class Frontend:
         ids, X, uv, J, Ls, L = vis
         templates = self._templates(ids, J, Ls, L, L)
         T_cw = T_pred
-        speed = np.linalg.norm(self.velocity[:3]) * self.camera.fx + np.linalg.norm(self.velocity[3:]) * self.camera.fx
+        speed = (
+            np.linalg.norm(self.velocity[:3]) * self.camera.fx
+            + np.linalg.norm(self.velocity[3:]) * self.camera.fx
+        )
         use_coarse = coarse if coarse is not None else speed > t.coarse_speed_px
         if use_coarse:
             # Coarse stage: a few points searched at the top levels (any point can be: its
@@ -303,14 +381,32 @@ class Frontend:
                         T_cw = T_new
                         uv, _ = project_points(self.camera, T_cw, X)
         # Fine stage: every visible point (spread over the image if there are too many).
-        good = np.flatnonzero(np.all(np.isfinite(uv), axis=1) & self.camera.in_image(np.nan_to_num(uv, nan=-1e9), t.border))
+        good = np.flatnonzero(
+            np.all(np.isfinite(uv), axis=1)
+            & self.camera.in_image(np.nan_to_num(uv, nan=-1e9), t.border)
+        )
         if len(good) > t.fine_max_points:
             good = good[np.linspace(0, len(good) - 1, t.fine_max_points).round().astype(int)]
-        fu = self._search(levels, good, uv, L, templates, coarse_radius if coarse_radius and not use_coarse else t.fine_radius)
+        fu = self._search(
+            levels,
+            good,
+            uv,
+            L,
+            templates,
+            coarse_radius if coarse_radius and not use_coarse else t.fine_radius,
+        )
         ok = np.all(np.isfinite(fu), axis=1)
         attempted_per_level = np.bincount(L[good], minlength=len(levels))
         if ok.sum() < t.min_found_for_pose:
-            return _Tracked(T_cw, ids[:0], np.zeros((0, 2)), L[:0], len(good), attempted_per_level, np.zeros(len(levels), np.int64))
+            return _Tracked(
+                T_cw,
+                ids[:0],
+                np.zeros((0, 2)),
+                L[:0],
+                len(good),
+                attempted_per_level,
+                np.zeros(len(levels), np.int64),
+            )
         rows = good[ok]
         T_new = self.pose.refine(T_cw, fu[ok], X[rows])
         if T_new is not None:
@@ -324,7 +420,9 @@ class Frontend:
         m = self.map
         m.attempts[ids[good]] += 1
         m.found[ids[rows]] += 1
-        return _Tracked(T_cw, ids[rows], meas, L[rows], len(good), attempted_per_level, found_per_level)
+        return _Tracked(
+            T_cw, ids[rows], meas, L[rows], len(good), attempted_per_level, found_per_level
+        )
 
     def _quality(self, tracked: _Tracked | None) -> str:
         t = self.config.tracking
@@ -335,7 +433,8 @@ class Frontend:
             return "lost"
         return "good" if frac >= t.quality_good else "poor"
 
-    def _count(self, tracked: _Tracked) -> None:
+    def _cull_bad_points(self) -> None:
+        """PTAM's rule: points that keep failing to be found are deleted."""
         m = self.map
         bad = (m.attempts[: m.n] > 20) & (m.found[: m.n] < 0.2 * m.attempts[: m.n])
         m.alive[: m.n] &= ~bad
@@ -353,7 +452,9 @@ class Frontend:
         if self.T_cw is not None:
             candidates.insert(0, self.T_cw)
         for T in candidates:
-            tracked = self._track(levels, T, coarse=True, coarse_radius=2 * self.config.tracking.coarse_radius)
+            tracked = self._track(
+                levels, T, coarse=True, coarse_radius=2 * self.config.tracking.coarse_radius
+            )
             if self._quality(tracked) != "lost":
                 return tracked
         return None
@@ -369,16 +470,26 @@ class Frontend:
         stats = self.map.depth_stats(invert_transform(self.T_cw), self.segment)
         if stats is None:
             return False
-        return dist / stats[1] > k.min_distance_over_depth or self.frames_since_kf >= k.max_frames_between
+        return (
+            dist / stats[1] > k.min_distance_over_depth
+            or self.frames_since_kf >= k.max_frames_between
+        )
 
     def _add_keyframe(self, t_ns, gray, levels, tracked: _Tracked) -> int:
         sbi_cfg = self.config.reloc
         T_wc = invert_transform(tracked.T_cw)
-        kid = self.map.add_keyframe(t_ns, T_wc, levels, small_blurry_image(gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma), self.segment)
+        kid = self.map.add_keyframe(
+            t_ns,
+            T_wc,
+            levels,
+            small_blurry_image(gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma),
+            self.segment,
+        )
         self.map.add_observations(tracked.ids, kid, tracked.uv, tracked.level)
         self._map_new_points(kid, tracked.uv)
         self._run_backend(kid)
         self.frames_since_kf = 0
+        self.last_keyframe = kid
         return kid
 
     def _map_new_points(self, kid: int, existing_uv: np.ndarray) -> None:
@@ -391,7 +502,9 @@ class Frontend:
         stats = m.depth_stats(kf.T_world_cam, self.segment)
         if stats is None:
             return
-        new = new_points(self.camera, kf, other, existing_uv, (stats[0], stats[2]), self.config.mapping)
+        new = new_points(
+            self.camera, kf, other, existing_uv, (stats[0], stats[2]), self.config.mapping
+        )
         if len(new.xyz):
             ids = m.add_points(new.xyz, kid, new.level, new.uv_new, self.segment)
             m.add_observations(ids, kid, new.uv_new, new.level)
@@ -410,10 +523,37 @@ class Frontend:
         n_levels = self.config.features.levels
         if tracked is None:
             zeros = (0,) * n_levels
-            return FrameResult(self.index, t_ns, pose, self.segment, quality, tuple(events), 0, 0, zeros, zeros,
-                               np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.int64), new_kf, stages)
+            return FrameResult(
+                self.index,
+                t_ns,
+                pose,
+                self.segment,
+                quality,
+                tuple(events),
+                0,
+                0,
+                zeros,
+                zeros,
+                np.zeros(0, np.int64),
+                np.zeros((0, 2)),
+                np.zeros(0, np.int64),
+                new_kf,
+                stages,
+            )
         return FrameResult(
-            self.index, t_ns, pose, self.segment, quality, tuple(events), tracked.attempted, len(tracked.ids),
-            tuple(int(x) for x in tracked.attempted_per_level), tuple(int(x) for x in tracked.found_per_level),
-            tracked.ids, tracked.uv, tracked.level, new_kf, stages,
+            self.index,
+            t_ns,
+            pose,
+            self.segment,
+            quality,
+            tuple(events),
+            tracked.attempted,
+            len(tracked.ids),
+            tuple(int(x) for x in tracked.attempted_per_level),
+            tuple(int(x) for x in tracked.found_per_level),
+            tracked.ids,
+            tracked.uv,
+            tracked.level,
+            new_kf,
+            stages,
         )

@@ -61,6 +61,13 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="file (folder for colmap)")
     p.add_argument("--topic", help="pose topic (default /slam/pose, else /groundtruth/pose)")
     p.add_argument("--overwrite", action="store_true")
+    p = sub.add_parser("run", help="track and map a camera log (frontend + bundle adjustment)")
+    p.add_argument("log", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--config", type=Path, help="YAML with 'frontend:' and/or 'backend:' sections")
+    p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")
+    p.add_argument("--max-frames", type=int)
     from vsplam.tools import sim_cli
 
     sim_cli.add_parser(sub)
@@ -70,9 +77,14 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("--count", type=int, default=12, help="number of frames, evenly spaced")
     p.add_argument("--overwrite", action="store_true")
     p = sub.add_parser("bench", help="benchmarks (figures and ratios against a peer)")
-    p.add_argument("which", choices=("io", "sim"))
+    p.add_argument("which", choices=("io", "sim", "run"))
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument(
+        "--log",
+        type=Path,
+        help="bench run: the camera log (default: 7-Scenes if present, else the demo)",
+    )
     return parser
 
 
@@ -153,10 +165,55 @@ def _bench(args: argparse.Namespace) -> int:
         from vsplam.tools import bench_io
 
         print(bench_io.format_result(bench_io.run(frames=args.frames, repeats=args.repeats)))
+    elif args.which == "run":
+        from vsplam.tools import bench_run
+
+        print(bench_run.format_result(bench_run.run(args.log)))
     else:
         from vsplam.tools import bench_sim
 
         print(bench_sim.format_result(bench_sim.run(frames=args.frames, repeats=args.repeats)))
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from vsplam.tools.run import load_configs, run_log
+
+    frontend_cfg, backend_cfg = load_configs(args.config)
+    backend = None
+    if args.no_ba:
+        from vsplam.frontend.interface import NoBackend
+
+        backend = NoBackend()
+    elif backend_cfg is not None:
+        from vsplam.backend.backend import GtsamBackend
+
+        backend = GtsamBackend(backend_cfg)
+    bar = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(unit="frame", file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+    try:
+        report = run_log(
+            args.log,
+            args.output,
+            config=frontend_cfg,
+            backend=backend,
+            overwrite=args.overwrite,
+            max_frames=args.max_frames,
+            progress=progress,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    print(report.summary())
     return 0
 
 
@@ -181,6 +238,7 @@ COMMANDS = {
     "export": _export,
     "bench": _bench,
     "sim": _sim,
+    "run": _run,
     "sheet": _sheet,
 }
 

@@ -69,19 +69,35 @@ def _annotations(r: FrameResult) -> ImageAnnotations:
 def _write_frame(w: LogWriter, r: FrameResult) -> None:
     t = r.t_ns
     if r.T_world_cam is not None:
-        w.write(topics.SLAM_POSE, messages.pose_in_frame(t, r.T_world_cam, f"{topics.MAP_FRAME}{r.segment}"), t)
+        w.write(
+            topics.SLAM_POSE,
+            messages.pose_in_frame(t, r.T_world_cam, f"{topics.MAP_FRAME}{r.segment}"),
+            t,
+        )
     w.write(
         topics.SLAM_TRACKING,
         schemas.TrackingStats(
-            timestamp_ns=t, frame_index=r.index, attempted=r.attempted, found=r.found,
-            attempted_per_level=list(r.attempted_per_level), found_per_level=list(r.found_per_level),
-            quality=r.quality, events=list(r.events), segment=r.segment,
+            timestamp_ns=t,
+            frame_index=r.index,
+            attempted=r.attempted,
+            found=r.found,
+            attempted_per_level=list(r.attempted_per_level),
+            found_per_level=list(r.found_per_level),
+            quality=r.quality,
+            events=list(r.events),
+            segment=r.segment,
         ),
         t,
     )
     w.write(
         topics.SLAM_FEATURE_TRACKS,
-        schemas.FeatureTracks(timestamp_ns=t, point_ids=r.point_ids.tolist(), u=r.uv[:, 0].tolist(), v=r.uv[:, 1].tolist(), level=r.levels.tolist()),
+        schemas.FeatureTracks(
+            timestamp_ns=t,
+            point_ids=r.point_ids.tolist(),
+            u=r.uv[:, 0].tolist(),
+            v=r.uv[:, 1].tolist(),
+            level=r.levels.tolist(),
+        ),
         t,
     )
     w.write(topics.SLAM_FEATURES, _annotations(r), t)
@@ -91,10 +107,37 @@ def _write_map(w: LogWriter, frontend: Frontend, t: int) -> None:
     snap = frontend.map.snapshot(t)
     frame = f"{topics.MAP_FRAME}{frontend.segment}"
     seg = snap.keyframes.segment == frontend.segment
-    w.write(topics.SLAM_KEYFRAMES, messages.poses_in_frame(t, snap.keyframes.T_world_cam[seg], frame), t)
+    w.write(
+        topics.SLAM_KEYFRAMES, messages.poses_in_frame(t, snap.keyframes.T_world_cam[seg], frame), t
+    )
     cur = np.isin(snap.points.source_keyframe, snap.keyframes.ids[seg])
-    w.write(topics.SLAM_MAP, messages.point_cloud_msg(t, snap.points.xyz_world[cur], None, frame), t)
+    w.write(
+        topics.SLAM_MAP, messages.point_cloud_msg(t, snap.points.xyz_world[cur], None, frame), t
+    )
     w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(snap), t)
+
+
+def load_configs(path: str | Path | None) -> tuple[FrontendConfig, object | None]:
+    """Frontend and backend configs from a YAML file with ``frontend:`` / ``backend:``
+    sections (unknown keys are errors); defaults without a file."""
+    if path is None:
+        return FrontendConfig(), None
+    import yaml
+
+    from vsplam.backend.config import BAConfig
+    from vsplam.datasets.errors import ConfigError
+    from vsplam.frontend.config import _build
+
+    try:
+        d = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc})") from None
+    unknown = set(d) - {"frontend", "backend"}
+    if unknown:
+        raise ConfigError(f"{path}: unknown sections {sorted(unknown)}; valid: backend, frontend")
+    front = _build(FrontendConfig, d.get("frontend", {}), "frontend")
+    back = _build(BAConfig, d["backend"], "backend") if "backend" in d else None
+    return front, back
 
 
 def run_log(
@@ -142,7 +185,10 @@ def run_log(
                     continue
                 report.decode_ms.append((time.perf_counter() - t0) * 1e3)
                 if gray.shape != (camera.height, camera.width):
-                    raise InputError(src, f"frame {i} is {gray.shape[1]}x{gray.shape[0]}, the calibration {camera.width}x{camera.height}")
+                    raise InputError(
+                        src,
+                        f"frame {i} is {gray.shape[1]}x{gray.shape[0]}, the calibration {camera.width}x{camera.height}",
+                    )
                 result = frontend.process(frame.t_ns, gray)
                 _write_frame(writer, result)
                 if result.new_keyframe is not None:
@@ -156,6 +202,12 @@ def run_log(
             frontend.finish()
             t_end = frame.t_ns if report.frames else 0
             _write_map(writer, frontend, t_end)
+            for t, seg, T in frontend.refined_trajectory():
+                writer.write(
+                    topics.SLAM_POSE_REFINED,
+                    messages.pose_in_frame(t, T, f"{topics.MAP_FRAME}{seg}"),
+                    t,
+                )
         report.seconds = time.perf_counter() - start
         report.keyframes = len(frontend.map.keyframes)
         report.points = int(frontend.map.alive[: frontend.map.n].sum())

@@ -1,0 +1,170 @@
+"""Bundle adjustment on synthetic scenes with known answers."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from vsplam.backend.ba import bundle_adjust, reprojection_errors
+from vsplam.backend.backend import GtsamBackend
+from vsplam.backend.config import BAConfig
+from vsplam.backend.graph import L, X, calibration, robust_noise
+from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.mapdata import Keyframes, MapPoints, MapSnapshot, Observations
+from vsplam.datasets.poses import invert_transform, make_transform
+
+CAM = CameraModel(640, 480, 500.0, 505.0, 321.3, 238.7)
+NOISE_PX = 1.0
+
+
+def scene(n_kf: int = 10, n_pts: int = 400, outliers: float = 0.0, seed: int = 0):
+    """Keyframes on an arc looking at points 3-6 m away; observations with 1 px noise."""
+    rng = np.random.default_rng(seed)
+    T = []
+    for k in range(n_kf):
+        R = Rotation.from_euler("yx", [0.04 * k, 0.01 * k]).as_matrix()
+        T.append(make_transform(R, [0.15 * k, 0.02 * np.sin(k), 0.01 * k]))
+    T = np.array(T)
+    P = np.c_[
+        rng.uniform(-2.5, 3.5, n_pts), rng.uniform(-1.5, 1.5, n_pts), rng.uniform(3, 6, n_pts)
+    ]
+    obs_p, obs_k, obs_uv = [], [], []
+    for k in range(n_kf):
+        uv, valid = CAM.project(
+            P @ invert_transform(T[k])[:3, :3].T + invert_transform(T[k])[:3, 3]
+        )
+        ok = np.flatnonzero(valid & CAM.in_image(uv))
+        obs_p += ok.tolist()
+        obs_k += [k] * len(ok)
+        obs_uv.append(uv[ok] + rng.normal(0, NOISE_PX, (len(ok), 2)))
+    obs_uv = np.concatenate(obs_uv)
+    bad = rng.random(len(obs_uv)) < outliers
+    obs_uv[bad] += rng.uniform(20, 60, (bad.sum(), 2)) * rng.choice([-1, 1], (bad.sum(), 2))
+    truth = (T, P)
+    # Perturbed initial values (keyframe 0 exact: it is the gauge).
+    T0 = T.copy()
+    for k in range(1, n_kf):
+        dR = Rotation.from_rotvec(rng.normal(0, 0.01, 3)).as_matrix()
+        # Keyframe 1 keeps its true distance to keyframe 0: that distance is the scale.
+        dt = np.zeros(3) if k == 1 else rng.normal(0, 0.02, 3)
+        T0[k] = make_transform(dR @ T[k, :3, :3], T[k, :3, 3] + dt)
+    P0 = P + rng.normal(0, 0.05, P.shape)
+    snap = MapSnapshot(
+        0,
+        CAM,
+        Keyframes(np.arange(n_kf), np.arange(n_kf) * 10, T0, np.zeros(n_kf)),
+        MapPoints(np.arange(n_pts), P0, np.zeros(n_pts), np.zeros(n_pts), np.zeros((n_pts, 2))),
+        Observations(np.array(obs_p), np.array(obs_k), obs_uv, np.zeros(len(obs_p))),
+    ).check()
+    return snap, truth, bad
+
+
+def pose_errors(T_est: np.ndarray, T_true: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(T_est[:, :3, 3] - T_true[:, :3, 3], axis=1)
+
+
+def test_ba_reaches_the_noise_level_and_improves_poses() -> None:
+    snap, (T, _P), _ = scene()
+    n = len(snap.keyframes)
+    res = bundle_adjust(
+        snap, np.arange(1, n), np.array([0]), BAConfig(kernel="none"), 30, scale_pair=(0, 1)
+    )
+    assert res.status in ("converged", "max_iterations")
+    assert res.initial_rms_px > 5 * NOISE_PX
+    # 1 px per axis: the 2D error's RMS is sqrt(2) px, less the degrees of freedom BA absorbs
+    # (6 per free pose, 3 per point, minus the fixed scale): E[rms^2] = 2 s^2 (1 - dof / 2M).
+    dof = 6 * (n - 1) - 1 + 3 * len(snap.points)
+    expected = np.sqrt(2 * NOISE_PX**2 * (1 - dof / (2 * res.observations)))
+    assert res.final_rms_px == pytest.approx(expected, rel=0.05)
+    before = pose_errors(snap.keyframes.T_world_cam[1:], T[1:])
+    after = pose_errors(res.T_world_cam, T[1:])
+    assert after.mean() < 0.3 * before.mean()
+
+
+def test_gauge_and_scale_stay_fixed() -> None:
+    snap, _, _ = scene()
+    n = len(snap.keyframes)
+    d0 = np.linalg.norm(snap.keyframes.T_world_cam[1, :3, 3] - snap.keyframes.T_world_cam[0, :3, 3])
+    res = bundle_adjust(snap, np.arange(1, n), np.array([0]), BAConfig(), 30, scale_pair=(0, 1))
+    d1 = np.linalg.norm(res.T_world_cam[0, :3, 3] - snap.keyframes.T_world_cam[0, :3, 3])
+    assert d1 == pytest.approx(d0, abs=1e-3)
+    assert 0 not in res.keyframe_ids  # the fixed keyframe is not returned as changed
+
+
+def test_robust_kernel_resists_ten_percent_gross_outliers() -> None:
+    snap, (T, _), bad = scene(outliers=0.10, seed=3)
+    clean_snap, _, _ = scene(outliers=0.0, seed=3)
+    n = len(snap.keyframes)
+    clean = bundle_adjust(
+        clean_snap, np.arange(1, n), np.array([0]), BAConfig(kernel="none"), 40, scale_pair=(0, 1)
+    )
+    err_clean = pose_errors(clean.T_world_cam, T[1:]).max()  # what 1 px noise alone allows
+    robust = bundle_adjust(
+        snap, np.arange(1, n), np.array([0]), BAConfig(kernel="huber"), 40, scale_pair=(0, 1)
+    )
+    plain = bundle_adjust(
+        snap, np.arange(1, n), np.array([0]), BAConfig(kernel="none"), 40, scale_pair=(0, 1)
+    )
+    err_r = pose_errors(robust.T_world_cam, T[1:]).max()
+    err_p = pose_errors(plain.T_world_cam, T[1:]).max()
+    assert err_r < 4 * err_clean, f"robust BA pose error {err_r:.3f} m (clean {err_clean:.3f} m)"
+    assert err_p > 3 * err_r, "without the kernel the outliers should move the poses"
+    flagged = {tuple(x) for x in robust.outlier_observations.tolist()}
+    obs = snap.observations
+    true_bad = {
+        (int(p), int(k)) for p, k in zip(obs.point_ids[bad], obs.keyframe_ids[bad], strict=True)
+    }
+    assert len(flagged & true_bad) > 0.9 * len(true_bad)
+
+
+def test_graph_cost_equals_numpy_reprojection_errors() -> None:
+    snap, _, _ = scene(n_kf=4, n_pts=60)
+    cfg = BAConfig(kernel="none", pixel_sigma=1.5)
+    cal = calibration(CAM)
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    obs = snap.observations
+    noise = robust_noise(cfg, cfg.pixel_sigma)
+    for p, k, uv in zip(obs.point_ids.tolist(), obs.keyframe_ids.tolist(), obs.uv, strict=True):
+        graph.add(cal.factor(gtsam.Point2(uv), noise, X(k), L(p), cal.K))
+    for k, Tk in zip(snap.keyframes.ids.tolist(), snap.keyframes.T_world_cam, strict=True):
+        values.insert(X(k), gtsam.Pose3(Tk))
+    for p, P in zip(snap.points.ids.tolist(), snap.points.xyz_world, strict=True):
+        values.insert(L(p), gtsam.Point3(P))
+    e = reprojection_errors(
+        snap,
+        np.arange(len(obs)),
+        {int(k): T for k, T in zip(snap.keyframes.ids, snap.keyframes.T_world_cam, strict=True)},
+        {int(p): P for p, P in zip(snap.points.ids, snap.points.xyz_world, strict=True)},
+    )
+    assert graph.error(values) == pytest.approx(0.5 * np.sum((e / cfg.pixel_sigma) ** 2), rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "camera",
+    [
+        CameraModel(
+            640, 480, 500, 505, 321.3, 238.7, "plumb_bob", (-0.2, 0.05, 0.001, -0.001, 0.0)
+        ),
+        CameraModel(640, 480, 300, 305, 321.3, 238.7, "equidistant", (0.05, -0.01, 0.002, -0.0005)),
+    ],
+    ids=["Cal3DS2", "Cal3Fisheye"],
+)
+def test_distorted_calibrations_project_like_the_camera_model(camera: CameraModel) -> None:
+    cal = calibration(camera)
+    rng = np.random.default_rng(0)
+    P = np.c_[rng.uniform(-1, 1, 20), rng.uniform(-1, 1, 20), rng.uniform(2, 4, 20)]
+    uv, _ = camera.project(P)
+    cam = gtsam.PinholeCameraCal3DS2 if cal.model == "radtan" else gtsam.PinholeCameraCal3Fisheye
+    g = cam(gtsam.Pose3(), cal.K)
+    got = np.array([g.project(gtsam.Point3(p)) for p in P])
+    np.testing.assert_allclose(got, uv, atol=1e-6)
+
+
+def test_backend_update_removes_outliers_and_weak_points() -> None:
+    snap, _, _bad = scene(outliers=0.05, seed=5)
+    update = GtsamBackend(BAConfig(local_window=4)).on_keyframe(snap, int(snap.keyframes.ids[-1]))
+    assert update is not None and len(update.keyframe_ids) >= 1
+    assert len(update.removed_observations) > 0

@@ -1,0 +1,251 @@
+"""The frontend on simulated logs with exact ground truth, its parts, and bad input."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import shared, textured_image
+from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.errors import CalibrationError, InputError
+from vsplam.datasets.log import messages, topics
+from vsplam.datasets.log.access import read_map_snapshot, read_trajectory
+from vsplam.datasets.log.reader import LogReader
+from vsplam.datasets.log.writer import LogWriter
+from vsplam.datasets.metrics import ate
+from vsplam.datasets.poses import invert_transform
+from vsplam.datasets.sim.render import Renderer
+from vsplam.datasets.sim.robot import Mount, RobotPath, pattern
+from vsplam.datasets.sim.simulate import DEFAULT_CAMERA, SimConfig, simulate
+from vsplam.datasets.sim.world import demo_world
+from vsplam.frontend.config import FrontendConfig, InitConfig
+from vsplam.frontend.features import Level
+from vsplam.frontend.initializer import Initializer
+from vsplam.frontend.interface import NoBackend
+from vsplam.frontend.patches import best_matches, integer_patches, refine_subpixel, zero_mean
+from vsplam.tools.run import run_log
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory) -> dict:
+    tmp = tmp_path_factory.mktemp("frontend")
+    world = demo_world()
+    traj = pattern("circle", (4.0, 3.0), 2.0, 0.3).camera_trajectory(Mount())
+    keep = traj.t_ns <= 10 * 10**9
+    from vsplam.datasets.trajectory import Trajectory
+
+    src = tmp / "sim.mcap"
+    simulate(world, Trajectory(traj.t_ns[keep], traj.T_world_cam[keep]), src, config=SimConfig())
+    out = tmp / "out.mcap"
+    report = run_log(src, out)
+    return {"src": src, "out": out, "report": report, "tmp": tmp}
+
+
+def test_simulated_log_is_never_lost_and_accurate(demo_run) -> None:
+    with LogReader(demo_run["out"]) as r:
+        est = read_trajectory(r, topics.SLAM_POSE)
+        stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
+    with LogReader(demo_run["src"]) as r:
+        gt = read_trajectory(r, topics.GT_POSE)
+    init = next(i for i, s in enumerate(stats) if "initialized" in s.events)
+    after = stats[init:]
+    assert init < 60, f"initialised only at frame {init}"
+    assert all(s.quality != "lost" for s in after), "tracking was lost on a smooth trajectory"
+    assert {s.segment for s in after} == {0}
+    res = ate(est, gt, "sim3")
+    assert res.pairs == len(after)
+    assert res.rmse < 0.005 * gt.path_length(), (
+        f"ATE {res.rmse:.4f} m on a {gt.path_length():.2f} m path"
+    )
+
+
+def test_output_log_holds_what_evaluation_needs(demo_run) -> None:
+    with LogReader(demo_run["out"]) as r:
+        topics_ = r.topics()
+        for t in (
+            topics.SLAM_POSE,
+            topics.SLAM_POSE_REFINED,
+            topics.SLAM_TRACKING,
+            topics.SLAM_FEATURE_TRACKS,
+            topics.SLAM_FEATURES,
+            topics.SLAM_KEYFRAMES,
+            topics.SLAM_MAP,
+            topics.SLAM_MAP_SNAPSHOT,
+            topics.CALIBRATION,
+        ):
+            assert t in topics_, t
+        assert topics_[topics.SLAM_TRACKING].message_count == demo_run["report"].frames
+        snap = read_map_snapshot(r).check()
+        tracks = [m.message for m in r.messages([topics.SLAM_FEATURE_TRACKS])]
+    assert len(snap.keyframes) >= 5 and len(snap.points) > 500
+    # Feature tracks name live map points and their pixels.
+    last = tracks[-1]
+    assert len(last.point_ids) == len(last.u) > 50
+    # Map points lie on the world's surfaces (after the Sim(3) alignment of the keyframes).
+    with LogReader(demo_run["src"]) as r:
+        gt = read_trajectory(r, topics.GT_POSE)
+    kf_gt = np.array([gt.T_world_cam[np.searchsorted(gt.t_ns, t)] for t in snap.keyframes.t_ns])
+    from vsplam.datasets.metrics import umeyama
+
+    S = umeyama(snap.keyframes.T_world_cam[:, :3, 3], kf_gt[:, :3, 3])
+    P = S.apply(snap.points.xyz_world)
+    world = demo_world()
+    d = np.min([np.abs((P - np.asarray(s.origin)) @ s.normal) for s in world.surfaces()], axis=0)
+    assert np.median(d) < 0.03, (
+        f"median distance of map points to the true surfaces {np.median(d):.3f} m"
+    )
+
+
+def test_run_is_deterministic(demo_run) -> None:
+    a, b = demo_run["tmp"] / "a.mcap", demo_run["tmp"] / "b.mcap"
+    run_log(demo_run["src"], a, max_frames=90)
+    run_log(demo_run["src"], b, max_frames=90)
+    assert hashlib.sha256(a.read_bytes()).digest() == hashlib.sha256(b.read_bytes()).digest()
+
+
+def test_run_without_bundle_adjustment_works(demo_run) -> None:
+    out = demo_run["tmp"] / "noba.mcap"
+    report = run_log(demo_run["src"], out, backend=NoBackend(), max_frames=150)
+    assert report.tracked > 80 and report.segments == 1
+
+
+def test_patch_search_and_subpixel_refinement_find_a_known_shift() -> None:
+    rng = np.random.default_rng(0)
+    img = textured_image(rng, 200, 160)
+    shift = np.array([2.3, -1.6])
+    moved = cv2.warpAffine(
+        img, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (200, 160), flags=cv2.INTER_LINEAR
+    )
+    fast = cv2.FastFeatureDetector_create(10)
+    corners = cv2.KeyPoint_convert(fast.detect(img)).astype(np.float64)
+    corners = corners[(corners > 20).all(1) & (corners[:, 0] < 180) & (corners[:, 1] < 140)][:40]
+    moved_corners = cv2.KeyPoint_convert(fast.detect(moved)).astype(np.float64)
+    from scipy.spatial import cKDTree
+
+    level = Level(moved, moved_corners, cKDTree(moved_corners))
+    templates = integer_patches(img, corners)
+    pos, _ = best_matches(
+        level, corners + shift, np.full(len(corners), 4.0), zero_mean(templates), 500 * 64
+    )
+    ok = np.all(np.isfinite(pos), axis=1)
+    assert ok.mean() > 0.6
+    refined, conv = refine_subpixel(moved, pos[ok], templates[ok], 10)
+    err = np.linalg.norm(refined[conv] - (corners[ok][conv] + shift), axis=1)
+    assert conv.mean() > 0.8 and np.median(err) < 0.1, np.median(err)
+
+
+def _render_frames(poses: np.ndarray) -> list[np.ndarray]:
+    r = Renderer(demo_world(), DEFAULT_CAMERA)
+    return [r.render(T).image for T in poses]
+
+
+def _camera_poses(path: RobotPath, n: int) -> np.ndarray:
+    times = np.linspace(path.t_ns[0], path.t_ns[-1], n).round().astype(np.int64)
+    return path.resample(times).camera_trajectory(Mount()).T_world_cam
+
+
+def test_initialization_refuses_a_pure_rotation() -> None:
+    theta = np.linspace(0.0, 0.6, 40)
+    path = RobotPath(np.arange(40) * 33_333_333, np.tile([[4.0, 1.5]], (40, 1)), theta)
+    init = Initializer(DEFAULT_CAMERA, InitConfig(min_parallax_px=15), seed=0)
+    results = [init.track(img, i) for i, img in enumerate(_render_frames(_camera_poses(path, 40)))]
+    assert all(r is None for r in results)
+    assert "degenerate" in init.last_reason or "angle" in init.last_reason
+
+
+def test_initialization_recovers_the_relative_pose() -> None:
+    # Sideways motion (the heading stays along +x): plenty of parallax on the far wall.
+    path = RobotPath(np.array([0, 2 * 10**9]), np.array([[2.0, 1.5], [2.0, 2.5]]), np.zeros(2))
+    poses = _camera_poses(path, 40)
+    init = Initializer(DEFAULT_CAMERA, InitConfig(), seed=0)
+    res = None
+    for i, img in enumerate(_render_frames(poses)):
+        res = init.track(img, i)
+        if res is not None:
+            break
+    assert res is not None, init.last_reason
+    T_true = invert_transform(poses[i]) @ poses[init.ref_index]  # cam_i from cam_ref
+    dR = res.T_cw_cur[:3, :3].T @ T_true[:3, :3]
+    assert np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))) < 0.3
+    t_est, t_true = res.T_cw_cur[:3, 3], T_true[:3, 3]
+    cos = t_est @ t_true / np.linalg.norm(t_est) / np.linalg.norm(t_true)
+    assert cos > np.cos(np.radians(3.0))
+    assert np.median(res.X[:, 2]) == pytest.approx(1.0)
+
+
+def _log_with(tmp: Path, frames: list[np.ndarray], camera: CameraModel | None) -> Path:
+    path = tmp / "in.mcap"
+    with LogWriter(path) as w:
+        if camera is not None:
+            w.write(topics.CALIBRATION, messages.calibration_msg(camera), 0)
+        for i, f in enumerate(frames):
+            t = i * 33_333_333
+            w.write(
+                topics.IMAGE,
+                messages.compressed_image_msg(t, cv2.imencode(".png", f)[1].tobytes(), "png"),
+                t,
+            )
+    return path
+
+
+def test_bad_input_gives_clear_errors(tmp_path: Path) -> None:
+    img = textured_image(np.random.default_rng(1))
+    with pytest.raises(CalibrationError, match="no camera calibration"):
+        run_log(
+            _log_with(tmp_path / "a", [img], None) if (tmp_path / "a").mkdir() is None else None,
+            tmp_path / "o.mcap",
+        )
+    (tmp_path / "b").mkdir()
+    with pytest.raises(InputError, match="no images"):
+        run_log(_log_with(tmp_path / "b", [], DEFAULT_CAMERA), tmp_path / "o.mcap")
+    (tmp_path / "c").mkdir()
+    with pytest.raises(InputError, match="frame 0 is 320x240"):
+        run_log(
+            _log_with(tmp_path / "c", [cv2.resize(img, (320, 240))], DEFAULT_CAMERA),
+            tmp_path / "o.mcap",
+        )
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_black_and_frozen_video_does_not_crash(tmp_path: Path) -> None:
+    black = np.zeros((480, 640), np.uint8)
+    frames = [black] * 10 + [textured_image(np.random.default_rng(2))] * 10
+    out = tmp_path / "o.mcap"
+    report = run_log(_log_with(tmp_path, frames, DEFAULT_CAMERA), out)
+    assert report.frames == 20 and report.tracked == 0
+    with LogReader(out) as r:
+        assert {m.message.quality for m in r.messages([topics.SLAM_TRACKING])} == {"initializing"}
+
+
+def test_config_round_trips_and_rejects_unknown_keys() -> None:
+    cfg = FrontendConfig()
+    assert FrontendConfig.from_dict(__import__("yaml").safe_load(cfg.to_yaml())) == cfg
+    from vsplam.datasets.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown keys"):
+        FrontendConfig.from_dict({"tracking": {"radius": 3}})
+
+
+@pytest.mark.slow
+def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
+    """The real benchmark (about 25 s): every frame after initialisation tracked in one
+    segment; ATE with bundle adjustment (measured 3.7 cm with fx = 525)."""
+    from vsplam.datasets.importers.sevenscenes import convert_7scenes
+
+    src = shared("7scenes_redkitchen") / "data"
+    log = tmp_path / "k.mcap"
+    convert_7scenes(src, log, intrinsics=(525.0, 525.0, 320.0, 240.0))
+    out = tmp_path / "o.mcap"
+    run_log(log, out)
+    with LogReader(out) as r:
+        stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
+        est = read_trajectory(r, topics.SLAM_POSE_REFINED)
+    with LogReader(log) as r:
+        gt = read_trajectory(r, topics.GT_POSE)
+    init = next(i for i, s in enumerate(stats) if "initialized" in s.events)
+    assert {s.segment for s in stats[init:]} == {0}
+    assert ate(est, gt).rmse < 0.05
