@@ -124,7 +124,16 @@ def bundle_adjust(
     initial_cost = graph.error(values)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(iterations)
-    params.setOrderingType(config.ordering)
+    params.setRelativeErrorTol(config.relative_tolerance)
+    if config.ordering == "SCHUR":
+        ordering = gtsam.Ordering()
+        for p in sorted(xyz):
+            ordering.push_back(L(p))
+        for k in sorted(poses):
+            ordering.push_back(X(k))
+        params.setOrdering(ordering)
+    else:
+        params.setOrderingType(config.ordering)
     status = "converged"
     try:
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)

@@ -175,6 +175,41 @@ class MapSnapshot:
             raise ValueError("a map point's source keyframe is unknown")
         return self
 
+    def restricted(self, keyframe_ids: np.ndarray) -> MapSnapshot:
+        """The part of the map seen from some keyframes: those keyframes, their observations,
+        and the points they observe."""
+        kf = self.keyframes
+        keep_kf = np.isin(kf.ids, keyframe_ids)
+        obs = self.observations
+        keep_obs = np.isin(obs.keyframe_ids, kf.ids[keep_kf])
+        keep_pts = np.isin(self.points.ids, obs.point_ids[keep_obs])
+        p = self.points
+        return MapSnapshot(
+            self.t_ns,
+            self.camera,
+            Keyframes(
+                kf.ids[keep_kf],
+                kf.t_ns[keep_kf],
+                kf.T_world_cam[keep_kf],
+                kf.segment[keep_kf],
+                kf.image_topic,
+            ),
+            MapPoints(
+                p.ids[keep_pts],
+                p.xyz_world[keep_pts],
+                p.source_keyframe[keep_pts],
+                p.source_level[keep_pts],
+                p.source_uv[keep_pts],
+                p.rgb[keep_pts],
+            ),
+            Observations(
+                obs.point_ids[keep_obs],
+                obs.keyframe_ids[keep_obs],
+                obs.uv[keep_obs],
+                obs.level[keep_obs],
+            ),
+        )
+
     def point_index(self, ids: np.ndarray) -> np.ndarray:
         """Row indices in ``points`` of the given point ids (all must exist)."""
         order = np.argsort(self.points.ids)

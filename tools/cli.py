@@ -77,7 +77,7 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("--count", type=int, default=12, help="number of frames, evenly spaced")
     p.add_argument("--overwrite", action="store_true")
     p = sub.add_parser("bench", help="benchmarks (figures and ratios against a peer)")
-    p.add_argument("which", choices=("io", "sim", "run"))
+    p.add_argument("which", choices=("io", "sim", "run", "ba"))
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument(
@@ -165,6 +165,10 @@ def _bench(args: argparse.Namespace) -> int:
         from vsplam.tools import bench_io
 
         print(bench_io.format_result(bench_io.run(frames=args.frames, repeats=args.repeats)))
+    elif args.which == "ba":
+        from vsplam.tools import bench_ba
+
+        print(bench_ba.format_result(bench_ba.run(repeats=min(args.repeats, 3))))
     elif args.which == "run":
         from vsplam.tools import bench_run
 
