@@ -111,3 +111,95 @@ def ate(
         S,
         e,
     )
+
+
+@dataclass(frozen=True)
+class RpeResult:
+    delta: float
+    unit: str
+    trans_rmse: float
+    trans_mean: float
+    trans_median: float
+    rot_rmse_deg: float
+    rot_mean_deg: float
+    pairs: int
+    trans_errors: np.ndarray
+    rot_errors_deg: np.ndarray
+
+
+def _pairs_by_delta(
+    t_ns: np.ndarray, positions: np.ndarray, delta: float, unit: str
+) -> tuple[np.ndarray, np.ndarray]:
+    n = len(t_ns)
+    if unit == "frames":
+        d = round(delta)
+        if d < 1:
+            raise MetricsError("RPE delta in frames must be >= 1")
+        i = np.arange(n - d)
+        return i, i + d
+    if unit == "s":
+        j = np.searchsorted(t_ns, t_ns + int(delta * 1e9))
+    elif unit == "m":
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(positions, axis=0), axis=1))])
+        j = np.searchsorted(s, s + delta)
+    else:
+        raise MetricsError(f"unknown RPE unit {unit!r}; valid: frames, m, s")
+    i = np.arange(n)
+    ok = j < n
+    return i[ok], j[ok]
+
+
+def rpe(
+    est: Trajectory,
+    gt: Trajectory,
+    delta: float = 1,
+    unit: str = "frames",
+    align: str = "sim3",
+    max_dt_ns: int = 10_000_000,
+) -> RpeResult:
+    """Relative pose error over pairs ``delta`` apart (frames, metres or seconds along the
+    ground truth). With ``align`` including scale, the estimate's translations are scaled
+    first (as evo's ``--correct_scale``). Pairs are formed like evo: on associated poses."""
+    i, j = associate(est.t_ns, gt.t_ns, max_dt_ns)
+    if len(i) < 3:
+        raise MetricsError(f"only {len(i)} poses associate with the ground truth")
+    P, Q = est.T_world_cam[i].copy(), gt.T_world_cam[j]
+    if align in ("sim3", "scale"):
+        P[:, :3, 3] *= ate(est, gt, align, max_dt_ns).alignment.s
+    a, b = _pairs_by_delta(gt.t_ns[j], Q[:, :3, 3], delta, unit)
+    if len(a) == 0:
+        raise MetricsError(f"no pose pairs {delta} {unit} apart")
+    from vsplam.datasets.poses import invert_transform
+
+    E = invert_transform(invert_transform(Q[a]) @ Q[b]) @ (invert_transform(P[a]) @ P[b])
+    te = np.linalg.norm(E[:, :3, 3], axis=1)
+    cos = np.clip((np.trace(E[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1, 1)
+    re = np.degrees(np.arccos(cos))
+    return RpeResult(
+        delta,
+        unit,
+        float(np.sqrt((te**2).mean())),
+        float(te.mean()),
+        float(np.median(te)),
+        float(np.sqrt((re**2).mean())),
+        float(re.mean()),
+        len(a),
+        te,
+        re,
+    )
+
+
+def scale_drift(
+    est: Trajectory, gt: Trajectory, window: int = 30, max_dt_ns: int = 10_000_000
+) -> np.ndarray:
+    """Local scale (GT distance / estimated distance) over sliding windows of associated
+    poses, normalised by the global Sim(3) scale: 1 everywhere means no drift."""
+    i, j = associate(est.t_ns, gt.t_ns, max_dt_ns)
+    if len(i) <= window:
+        return np.zeros(0)
+    p, q = est.positions[i], gt.positions[j]
+    de = np.linalg.norm(p[window:] - p[:-window], axis=1)
+    dg = np.linalg.norm(q[window:] - q[:-window], axis=1)
+    ok = de > 1e-9
+    s = ate(est, gt, "sim3", max_dt_ns).alignment.s
+    return dg[ok] / (de[ok] * s)

@@ -233,23 +233,41 @@ class Frontend:
             self._anchor(t_ns, pose)
             log.info("segment %d initialised at frame %d with %d points", seg, self.index, len(ids))
         stages["initialization"] = (time.perf_counter() - t1) * 1e3
-        quality = "good" if res is not None else "initializing"
-        empty = np.zeros(0, np.int64)
-        n = len(self.map.live_ids(self.segment)) if res is not None else 0
         lv = self.config.features.levels
+        if res is None:
+            zeros = (0,) * lv
+            return FrameResult(
+                self.index,
+                t_ns,
+                None,
+                self.segment,
+                "initializing",
+                (),
+                0,
+                0,
+                zeros,
+                zeros,
+                np.zeros(0, np.int64),
+                np.zeros((0, 2)),
+                np.zeros(0, np.int64),
+                None,
+                stages,
+            )
+        n = len(ids)
+        per_level = (n,) + (0,) * (lv - 1)
         return FrameResult(
             self.index,
             t_ns,
             pose,
             self.segment,
-            quality,
+            "good",
             tuple(events),
             n,
             n,
-            (n,) + (0,) * (lv - 1),
-            (n,) + (0,) * (lv - 1),
-            self.map.live_ids(self.segment) if res is not None else empty,
-            res.uv_cur if res is not None else np.zeros((0, 2)),
+            per_level,
+            per_level,
+            ids,
+            res.uv_cur,
             np.zeros(n, np.int64),
             new_kf,
             stages,

@@ -165,3 +165,27 @@ def test_sim_errors_are_one_line(tmp_path: Path, capsys) -> None:
 def test_bench_sim_prints_figures(capsys) -> None:
     code, text, _ = run(capsys, "bench", "sim", "--frames", "10", "--repeats", "1")
     assert code == 0 and "frames/s" in text and "warpPerspective" in text
+
+
+def test_run_and_eval_on_the_demo(tmp_path: Path, capsys) -> None:
+    log = tmp_path / "d.mcap"
+    assert run(capsys, "sim", "--demo", "--duration", "5", "-o", str(log))[0] == 0
+    out = tmp_path / "o.mcap"
+    code, text, err = run(capsys, "run", str(log), "-o", str(out))
+    assert code == 0, err
+    assert "151 frames" in text
+    code, text, err = run(
+        capsys, "eval", str(out), "--gt", str(log), "-o", str(tmp_path / "report")
+    )
+    assert code == 0, err
+    assert "ATE rmse" in text and "Q1" in text
+    import json
+
+    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    assert metrics["segments"]["map0"]["ate_rmse"] < 0.05
+    assert all(
+        (tmp_path / "report" / f).stat().st_size > 1000
+        for f in ("trajectory.png", "error.png", "tracks.png")
+    )
+    code, _, err = run(capsys, "eval", str(out), "--gt", str(out))
+    assert code == 2 and "no ground truth" in err

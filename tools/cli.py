@@ -68,6 +68,16 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, help="YAML with 'frontend:' and/or 'backend:' sections")
     p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")
     p.add_argument("--max-frames", type=int)
+    p = sub.add_parser("eval", help="compare a run with ground truth (ATE/RPE, Q1-Q3, map)")
+    p.add_argument("log", type=Path, help="output log of vsplam run")
+    p.add_argument(
+        "--gt", type=Path, required=True, help="log with /groundtruth/pose (the run's input)"
+    )
+    p.add_argument("--align", default="sim3", choices=("sim3", "se3", "scale", "none"))
+    p.add_argument(
+        "-o", "--output", type=Path, help="report folder (metrics.json, summary.md, plots)"
+    )
+    p.add_argument("--overwrite", action="store_true")
     from vsplam.tools import sim_cli
 
     sim_cli.add_parser(sub)
@@ -221,6 +231,16 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval(args: argparse.Namespace) -> int:
+    from vsplam.tools.evaluate import evaluate, format_eval, write_report
+
+    res = evaluate(args.log, args.gt, args.align)
+    print(format_eval(res))
+    if args.output:
+        print(write_report(res, args.output, args.overwrite))
+    return 0
+
+
 def _sim(args: argparse.Namespace) -> int:
     from vsplam.tools import sim_cli
 
@@ -243,6 +263,7 @@ COMMANDS = {
     "bench": _bench,
     "sim": _sim,
     "run": _run,
+    "eval": _eval,
     "sheet": _sheet,
 }
 

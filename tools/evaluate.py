@@ -1,0 +1,292 @@
+"""``vsplam eval``: a run compared to ground truth, printed and written as a report folder
+(metrics.json, summary.md and PNG plots). ``vsplam compare``: runs side by side."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vsplam.datasets.errors import InputError
+from vsplam.datasets.fileio import atomic_path
+from vsplam.datasets.log import topics
+from vsplam.datasets.log.access import read_map_snapshot
+from vsplam.datasets.log.messages import transform_from_pose_msg
+from vsplam.datasets.log.reader import LogReader
+from vsplam.datasets.metrics import MetricsError, ate, rpe, scale_drift
+from vsplam.datasets.trackstats import track_stats
+from vsplam.datasets.trajectory import Trajectory
+
+
+def read_segments(reader: LogReader, topic: str) -> dict[str, Trajectory]:
+    """Poses of a topic grouped by frame_id (one trajectory per map segment)."""
+    by: dict[str, tuple[list[int], list[np.ndarray]]] = {}
+    for m in reader.messages([topic]):
+        t = m.log_time_ns
+        ts, Ts = by.setdefault(m.message.frame_id, ([], []))
+        if ts and t <= ts[-1]:
+            continue
+        ts.append(t)
+        Ts.append(transform_from_pose_msg(m.message.pose))
+    return {k: Trajectory(np.array(v[0]), np.stack(v[1])) for k, v in sorted(by.items()) if v[0]}
+
+
+@dataclass
+class EvalResult:
+    run: Path
+    gt: Path
+    align: str
+    frames: int
+    tracked: int
+    breaks: int
+    segments: dict[str, dict] = field(default_factory=dict)
+    q1: float = 0.0
+    q2: float = 0.0
+    q3: float = 0.0
+    map: dict = field(default_factory=dict)
+    track_lengths: np.ndarray | None = None
+
+    @property
+    def main(self) -> dict:
+        return max(self.segments.values(), key=lambda s: s["poses"]) if self.segments else {}
+
+    def to_json(self) -> dict:
+        return {
+            "run": str(self.run),
+            "ground_truth": str(self.gt),
+            "align": self.align,
+            "frames": self.frames,
+            "tracked_fraction": self.tracked / self.frames if self.frames else 0.0,
+            "breaks": self.breaks,
+            "segments": self.segments,
+            "Q1": self.q1,
+            "Q2": self.q2,
+            "Q3": self.q3,
+            "map": self.map,
+        }
+
+
+def _surface_distance(P: np.ndarray, surfaces) -> np.ndarray:
+    best = np.full(len(P), np.inf)
+    for s in surfaces:
+        o, u, v = (np.asarray(x, float) for x in (s.origin, s.u, s.v))
+        a = np.clip((P - o) @ u / (u @ u), 0, 1)
+        b = np.clip((P - o) @ v / (v @ v), 0, 1)
+        best = np.minimum(best, np.linalg.norm(P - (o + a[:, None] * u + b[:, None] * v), axis=1))
+    return best
+
+
+def evaluate(
+    run: str | Path, gt_log: str | Path, align: str = "sim3", tau: float = 0.05
+) -> EvalResult:
+    run, gt_log = Path(run), Path(gt_log)
+    with LogReader(gt_log) as r:
+        if r.schema_of(topics.GT_POSE) is None:
+            raise InputError(gt_log, f"no ground truth ({topics.GT_POSE}) in the log")
+        gts = read_segments(r, topics.GT_POSE)
+        gt = next(iter(gts.values()))
+        world = None
+        if r.schema_of(topics.SIM_WORLD_DESCRIPTION):
+            from vsplam.datasets.sim.world import World
+
+            world = World.from_yaml(
+                next(r.messages([topics.SIM_WORLD_DESCRIPTION])).message.yaml, gt_log
+            )
+    with LogReader(run) as r:
+        topic = (
+            topics.SLAM_POSE_REFINED if r.schema_of(topics.SLAM_POSE_REFINED) else topics.SLAM_POSE
+        )
+        if r.schema_of(topic) is None:
+            raise InputError(
+                run, "no estimated poses (/slam/pose) in the log: is it a vsplam run output?"
+            )
+        segs = read_segments(r, topic)
+        stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
+        tracks = [m.message for m in r.messages([topics.SLAM_FEATURE_TRACKS])]
+        snap = read_map_snapshot(r)
+    res = EvalResult(
+        run,
+        gt_log,
+        align,
+        len(stats),
+        sum(len(t) for t in segs.values()),
+        sum("new_map" in s.events for s in stats),
+    )
+    for name, est in segs.items():
+        try:
+            a = ate(est, gt, align)
+            entry = {
+                "poses": a.pairs,
+                "ate_rmse": a.rmse,
+                "ate_mean": a.mean,
+                "ate_median": a.median,
+                "ate_std": a.std,
+                "ate_max": a.max,
+                "scale": a.alignment.s,
+            }
+            for delta, unit in ((1, "frames"), (1.0, "m")):
+                try:
+                    rp = rpe(est, gt, delta, unit, align)
+                    entry[f"rpe_{delta:g}{unit}_trans_rmse"] = rp.trans_rmse
+                    entry[f"rpe_{delta:g}{unit}_rot_rmse_deg"] = rp.rot_rmse_deg
+                except MetricsError as exc:
+                    entry[f"rpe_{delta:g}{unit}"] = str(exc)
+            drift = scale_drift(est, gt)
+            if len(drift):
+                entry["scale_drift_min"], entry["scale_drift_max"] = (
+                    float(drift.min()),
+                    float(drift.max()),
+                )
+            entry["gt_path_m"] = float(gt.path_length())
+            entry["_alignment"] = a.alignment
+            entry["_errors"] = a.errors
+        except MetricsError as exc:
+            entry = {"poses": len(est), "error": str(exc)}
+        res.segments[name] = entry
+    found = np.array([s.found for s in stats])
+    attempted = np.array([s.attempted for s in stats])
+    tracked = np.array([s.quality in ("good", "poor") for s in stats])
+    ts = track_stats(
+        found,
+        attempted,
+        tracked,
+        [np.asarray(t.point_ids) for t in tracks],
+        [np.c_[t.u, t.v] if len(t.u) else np.zeros((0, 2)) for t in tracks],
+    )
+    res.q1, res.q2, res.q3, res.track_lengths = ts.q1, ts.q2, ts.q3, ts.track_lengths
+    main = res.main
+    if world is not None and snap is not None and "_alignment" in main:
+        seg_id = int(
+            next(k for k, v in res.segments.items() if v is main).removeprefix(topics.MAP_FRAME)
+            or 0
+        )
+        part = snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg_id])
+        P = main["_alignment"].apply(part.points.xyz_world)
+        d = _surface_distance(P, world.surfaces())
+        res.map = {
+            "points": len(P),
+            "accuracy_median_m": float(np.median(d)) if len(d) else math.nan,
+            "accuracy_p90_m": float(np.percentile(d, 90)) if len(d) else math.nan,
+        }
+        res.map.update(_completeness(world, P, tau))
+    return res
+
+
+def _completeness(world, P: np.ndarray, tau: float, spacing: float = 0.1) -> dict:
+    from scipy.spatial import cKDTree
+
+    samples = []
+    for s in world.surfaces():
+        lu, lv = s.size
+        a, b = np.meshgrid(np.arange(spacing / 2, lu, spacing), np.arange(spacing / 2, lv, spacing))
+        o, u, v = (np.asarray(x, float) for x in (s.origin, s.u, s.v))
+        samples.append(o + a.ravel()[:, None] * u / lu + b.ravel()[:, None] * v / lv)
+    S = np.concatenate(samples)
+    if len(P) == 0:
+        return {"completeness": 0.0, "tau_m": tau}
+    d, _ = cKDTree(P).query(S)
+    return {"completeness": float((d <= tau).mean()), "tau_m": tau, "truth_samples": len(S)}
+
+
+def format_eval(r: EvalResult) -> str:
+    lines = [
+        f"{r.run} against {r.gt} (alignment {r.align})",
+        f"  frames {r.frames}, tracked {r.tracked} ({100 * r.tracked / max(r.frames, 1):.1f}%), breaks {r.breaks}",
+    ]
+    for name, s in r.segments.items():
+        if "error" in s:
+            lines.append(f"  {name}: {s['poses']} poses: {s['error']}")
+            continue
+        lines.append(
+            f"  {name}: {s['poses']} poses, ATE rmse {s['ate_rmse'] * 100:.2f} cm (median {s['ate_median'] * 100:.2f}, max {s['ate_max'] * 100:.2f}), "
+            f"{100 * s['ate_rmse'] / max(s['gt_path_m'], 1e-9):.2f}% of the {s['gt_path_m']:.2f} m path"
+        )
+        if "rpe_1frames_trans_rmse" in s:
+            lines.append(
+                f"      RPE per frame {s['rpe_1frames_trans_rmse'] * 1000:.2f} mm / {s['rpe_1frames_rot_rmse_deg']:.3f} deg"
+            )
+    lines.append(f"  Q1 {r.q1:.3f}   Q2 {r.q2:.1f} frames   Q3 {r.q3:.1f} px")
+    if r.map:
+        lines.append(
+            f"  map: {r.map['points']} points, accuracy median {r.map['accuracy_median_m'] * 100:.1f} cm, p90 {r.map['accuracy_p90_m'] * 100:.1f} cm, completeness {r.map['completeness']:.3f} (tau {r.map['tau_m']} m)"
+        )
+    return "\n".join(lines)
+
+
+def _clean(d):
+    if isinstance(d, dict):
+        return {k: _clean(v) for k, v in d.items() if not k.startswith("_")}
+    if isinstance(d, float | np.floating):
+        return None if not math.isfinite(d) else float(d)
+    if isinstance(d, np.integer):
+        return int(d)
+    return d
+
+
+def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with atomic_path(folder, overwrite) as tmp:
+        tmp.mkdir()
+        (tmp / "metrics.json").write_text(json.dumps(_clean(r.to_json()), indent=2))
+        (tmp / "summary.md").write_text(
+            "# vsplam evaluation\n\n```\n"
+            + format_eval(r)
+            + "\n```\n\n![trajectory](trajectory.png)\n![error](error.png)\n![tracks](tracks.png)\n"
+        )
+        with LogReader(r.gt) as g:
+            gt = next(iter(read_segments(g, topics.GT_POSE).values()))
+        with LogReader(r.run) as rr:
+            topic = (
+                topics.SLAM_POSE_REFINED
+                if rr.schema_of(topics.SLAM_POSE_REFINED)
+                else topics.SLAM_POSE
+            )
+            segs = read_segments(rr, topic)
+        fig, ax = plt.subplots(figsize=(7, 6))
+        ax.plot(gt.positions[:, 0], gt.positions[:, 1], "k-", lw=1, label="ground truth")
+        for name, s in r.segments.items():
+            if "_alignment" in s:
+                P = s["_alignment"].apply(segs[name].positions)
+                sc = ax.scatter(
+                    P[:, 0],
+                    P[:, 1],
+                    c=np.r_[s["_errors"], np.zeros(max(0, len(P) - len(s["_errors"])))][: len(P)]
+                    * 100,
+                    s=4,
+                    cmap="viridis",
+                    label=f"estimate {name}",
+                )
+        if any("_alignment" in s for s in r.segments.values()):
+            fig.colorbar(sc, ax=ax, label="ATE (cm)")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(loc="best", fontsize=8)
+        ax.set_title("top view, estimate aligned by " + r.align)
+        fig.savefig(tmp / "trajectory.png", dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        fig, ax = plt.subplots(figsize=(8, 3))
+        for name, s in r.segments.items():
+            if "_errors" in s:
+                t = segs[name].t_ns[: len(s["_errors"])] * 1e-9
+                ax.plot(t, s["_errors"] * 100, label=name)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("ATE (cm)")
+        ax.legend(fontsize=8)
+        fig.savefig(tmp / "error.png", dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        fig, ax = plt.subplots(figsize=(5, 3))
+        if r.track_lengths is not None and len(r.track_lengths):
+            ax.hist(r.track_lengths, bins=40)
+        ax.set_xlabel("frames per track")
+        ax.set_ylabel("points")
+        fig.savefig(tmp / "tracks.png", dpi=120, bbox_inches="tight")
+        plt.close(fig)
+    return Path(folder)
