@@ -11,6 +11,7 @@ import numpy as np
 
 from vsplam.backend.config import BAConfig
 from vsplam.backend.graph import L, X, calibration, distance_factor, pose_prior, robust_noise
+from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.mapdata import MapSnapshot
 from vsplam.datasets.poses import invert_transform
 
@@ -39,6 +40,8 @@ class BAResult:
     outlier_observations: np.ndarray  # (M, 2) (point id, keyframe id)
     observations: int
     seconds: float
+    camera: CameraModel | None = None  # refined intrinsics, if asked
+    covariances: dict[int, np.ndarray] | None = None  # keyframe id -> (6, 6), if asked
 
 
 def reprojection_errors(
@@ -62,6 +65,47 @@ def reprojection_errors(
     return err
 
 
+INTRINSICS = ("none", "focal", "focal_pp", "all")
+K_KEY = gtsam.symbol("k", 0)
+_GENERAL = {
+    "pinhole": gtsam.GeneralSFMFactor2Cal3_S2,
+    "undistorted": gtsam.GeneralSFMFactor2Cal3_S2,
+    "radtan": gtsam.GeneralSFMFactor2Cal3DS2,
+    "fisheye": gtsam.GeneralSFMFactor2Cal3Fisheye,
+}
+_PRIOR = {
+    "pinhole": gtsam.PriorFactorCal3_S2,
+    "undistorted": gtsam.PriorFactorCal3_S2,
+    "radtan": gtsam.PriorFactorCal3DS2,
+    "fisheye": gtsam.PriorFactorCal3Fisheye,
+}
+
+
+def _intrinsics_prior(cal, what: str) -> gtsam.NonlinearFactor:
+    """Which calibration parameters may move: (fx, fy, s, u0, v0, distortion...)."""
+    n = cal.K.dim()
+    loose, tight = 1e4, 1e-6
+    sig = np.full(n, tight)
+    sig[:2] = loose  # focal lengths
+    if what in ("focal_pp", "all"):
+        sig[3:5] = loose
+    if what == "all":
+        sig[5:] = 1.0
+    return _PRIOR[cal.model](K_KEY, cal.K, gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
+def _camera_from(cal_model: str, K, camera: CameraModel) -> CameraModel:
+    from dataclasses import replace
+
+    v = np.asarray(K.vector()).ravel()
+    fields = {"fx": v[0], "fy": v[1], "cx": v[3], "cy": v[4]}
+    if cal_model == "radtan":
+        fields["coeffs"] = (v[5], v[6], v[7], v[8], 0.0)
+    elif cal_model == "fisheye":
+        fields["coeffs"] = tuple(v[5:9])
+    return replace(camera, **fields)
+
+
 def bundle_adjust(
     snap: MapSnapshot,
     free_keyframes: np.ndarray,
@@ -69,13 +113,21 @@ def bundle_adjust(
     config: BAConfig,
     iterations: int,
     scale_pair: tuple[int, int] | None = None,
+    refine_intrinsics: str = "none",
+    covariance: bool = False,
 ) -> BAResult:
     """Adjust the free keyframes and every point they see (twice or more) in ``snap``.
 
     Fixed keyframes that see those points enter as constants (strong priors). With
     ``scale_pair`` (fixed keyframe, free keyframe) their distance is held: the monocular
-    scale when no two keyframes are fixed.
+    scale when no two keyframes are fixed. ``refine_intrinsics`` makes the calibration a
+    variable (focal lengths; with the principal point; or all, distortion included);
+    ``covariance`` returns the marginal covariances of the free keyframe poses.
     """
+    if refine_intrinsics not in INTRINSICS:
+        raise ValueError(
+            f"refine_intrinsics must be one of {INTRINSICS}, got {refine_intrinsics!r}"
+        )
     t0 = time.perf_counter()
     obs = snap.observations
     free, fixed = set(map(int, free_keyframes)), set(map(int, fixed_keyframes))
@@ -108,8 +160,14 @@ def bundle_adjust(
     ):
         if lv not in noises:
             noises[lv] = robust_noise(config, config.pixel_sigma * 2.0**lv)
-        graph.add(cal.factor(gtsam.Point2(meas[r]), noises[lv], X(k), L(p), cal.K))
+        if refine_intrinsics == "none":
+            graph.add(cal.factor(gtsam.Point2(meas[r]), noises[lv], X(k), L(p), cal.K))
+        else:
+            graph.add(_GENERAL[cal.model](gtsam.Point2(meas[r]), noises[lv], X(k), L(p), K_KEY))
     values = gtsam.Values()
+    if refine_intrinsics != "none":
+        values.insert(K_KEY, cal.K)
+        graph.add(_intrinsics_prior(cal, refine_intrinsics))
     for k, T in poses.items():
         values.insert(X(k), gtsam.Pose3(T))
         if k in fixed:
@@ -131,6 +189,8 @@ def bundle_adjust(
             ordering.push_back(L(p))
         for k in sorted(poses):
             ordering.push_back(X(k))
+        if refine_intrinsics != "none":
+            ordering.push_back(K_KEY)
         params.setOrdering(ordering)
     else:
         params.setOrderingType(config.ordering)
@@ -145,8 +205,29 @@ def bundle_adjust(
         log.warning("bundle adjustment failed: %s", exc)
         result, its, status = values, 0, "failed"
     new_poses = {k: result.atPose3(X(k)).matrix() for k in poses}
+    refined_camera = None
+    if refine_intrinsics != "none" and status != "failed":
+        K_new = {
+            "pinhole": result.atCal3_S2,
+            "undistorted": result.atCal3_S2,
+            "radtan": result.atCal3DS2,
+            "fisheye": result.atCal3Fisheye,
+        }[cal.model](K_KEY)
+        refined_camera = _camera_from(cal.model, K_new, snap.camera)
+    covs = None
+    if covariance and status != "failed":
+        try:
+            marginals = gtsam.Marginals(graph, result)
+            covs = {k: np.asarray(marginals.marginalCovariance(X(k))) for k in sorted(free)}
+        except RuntimeError as exc:
+            log.warning("marginal covariances unavailable (%s)", str(exc).strip().splitlines()[0])
     new_xyz = {p: np.asarray(result.atPoint3(L(p))) for p in xyz}
-    final_err = reprojection_errors(snap, rows, new_poses, new_xyz)
+    err_snap = (
+        snap
+        if refined_camera is None
+        else MapSnapshot(snap.t_ns, refined_camera, snap.keyframes, snap.points, snap.observations)
+    )
+    final_err = reprojection_errors(err_snap, rows, new_poses, new_xyz)
     sig = config.pixel_sigma * 2.0 ** obs.level[rows]
     out = final_err > config.outlier_sigmas * sig
     free_sorted = sorted(free)
@@ -168,4 +249,6 @@ def bundle_adjust(
         .reshape(-1, 2),
         len(rows),
         time.perf_counter() - t0,
+        refined_camera,
+        covs,
     )

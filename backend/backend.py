@@ -32,6 +32,8 @@ class GtsamBackend:
         self.config = config or BAConfig()
         self.results: list[tuple[str, BAResult]] = []
         self._keyframes = 0
+        self.refined_camera = None
+        self.covariances: dict[int, np.ndarray] | None = None
 
     def on_keyframe(self, snapshot: MapSnapshot, keyframe_id: int) -> MapUpdate | None:
         self._keyframes += 1
@@ -41,7 +43,10 @@ class GtsamBackend:
         return self._local(snapshot, keyframe_id)
 
     def on_finish(self, snapshot: MapSnapshot) -> MapUpdate | None:
-        return self._global(snapshot) if len(snapshot.keyframes) >= 2 else None
+        if len(snapshot.keyframes) < 2:
+            return None
+        c = self.config
+        return self._global(snapshot, c.refine_intrinsics, c.covariance)
 
     # -------------------------------------------------------------------------
     def _local(self, snap: MapSnapshot, kid: int) -> MapUpdate | None:
@@ -64,7 +69,9 @@ class GtsamBackend:
             scale_pair = (fixed[0], min(free, key=lambda k: abs(k - fixed[0])))
         return self._run("local", snap, free, fixed, c.local_iterations, scale_pair)
 
-    def _global(self, snap: MapSnapshot) -> MapUpdate | None:
+    def _global(
+        self, snap: MapSnapshot, intrinsics: str = "none", covariance: bool = False
+    ) -> MapUpdate | None:
         order = sorted(snap.keyframes.ids.tolist())
         if len(order) < 2:
             return None
@@ -75,12 +82,27 @@ class GtsamBackend:
             order[:1],
             self.config.global_iterations,
             (order[0], order[1]),
+            intrinsics,
+            covariance,
         )
 
-    def _run(self, kind, snap, free, fixed, iterations, scale_pair) -> MapUpdate | None:
+    def _run(
+        self, kind, snap, free, fixed, iterations, scale_pair, intrinsics="none", covariance=False
+    ) -> MapUpdate | None:
         res = bundle_adjust(
-            snap, np.array(free), np.array(fixed), self.config, iterations, scale_pair
+            snap,
+            np.array(free),
+            np.array(fixed),
+            self.config,
+            iterations,
+            scale_pair,
+            intrinsics,
+            covariance,
         )
+        if res.camera is not None:
+            self.refined_camera = res.camera
+        if res.covariances is not None:
+            self.covariances = res.covariances
         self.results.append((kind, res))
         log.debug(
             "%s BA: %d kf, %d obs, rms %.2f -> %.2f px, %.0f ms",

@@ -38,9 +38,15 @@ class BAConfig:
     min_observations: int = 2
     ordering: str = "SCHUR"  # points first, then poses; measured fastest (bench ba)
     relative_tolerance: float = 1e-3  # stop when an iteration lowers the cost by less (relative)
+    refine_intrinsics: str = "none"  # in the final global BA: none | focal | focal_pp | all
+    covariance: bool = False  # marginal covariances of the keyframe poses after the final BA
 
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:
             raise ConfigError(f"backend.kernel must be one of {KERNELS}, got {self.kernel!r}")
+        if self.refine_intrinsics not in ("none", "focal", "focal_pp", "all"):
+            raise ConfigError(
+                f"backend.refine_intrinsics must be none, focal, focal_pp or all, got {self.refine_intrinsics!r}"
+            )
         if self.ordering not in ORDERINGS:
             raise ConfigError(f"backend.ordering must be one of {ORDERINGS}, got {self.ordering!r}")

@@ -19,12 +19,14 @@ CAM = CameraModel(640, 480, 500.0, 505.0, 321.3, 238.7)
 NOISE_PX = 1.0
 
 
-def scene(n_kf: int = 10, n_pts: int = 400, outliers: float = 0.0, seed: int = 0):
+def scene(
+    n_kf: int = 10, n_pts: int = 400, outliers: float = 0.0, seed: int = 0, turn: float = 0.04
+):
     """Keyframes on an arc looking at points 3-6 m away; observations with 1 px noise."""
     rng = np.random.default_rng(seed)
     T = []
     for k in range(n_kf):
-        R = Rotation.from_euler("yx", [0.04 * k, 0.01 * k]).as_matrix()
+        R = Rotation.from_euler("yx", [turn * k, 0.01 * k]).as_matrix()
         T.append(make_transform(R, [0.15 * k, 0.02 * np.sin(k), 0.01 * k]))
     T = np.array(T)
     P = np.c_[
@@ -168,3 +170,78 @@ def test_backend_update_removes_outliers_and_weak_points() -> None:
     update = GtsamBackend(BAConfig(local_window=4)).on_keyframe(snap, int(snap.keyframes.ids[-1]))
     assert update is not None and len(update.keyframe_ids) >= 1
     assert len(update.removed_observations) > 0
+
+
+def test_intrinsics_refinement_recovers_the_focal_length() -> None:
+    from dataclasses import replace
+
+    snap, (_T, _P), _ = scene(n_kf=12, n_pts=800, seed=7, turn=0.08)
+    wrong = replace(CAM, fx=CAM.fx * 1.04, fy=CAM.fy * 1.04)  # a 4% wrong calibration
+    bad = MapSnapshot(snap.t_ns, wrong, snap.keyframes, snap.points, snap.observations)
+    n = len(snap.keyframes)
+    res = bundle_adjust(
+        bad,
+        np.arange(1, n),
+        np.array([0]),
+        BAConfig(),
+        60,
+        scale_pair=(0, 1),
+        refine_intrinsics="focal",
+    )
+    assert res.camera is not None
+    # From 4% off to within 1.5% (focal length and depth trade off in a narrow view).
+    assert res.camera.fx == pytest.approx(CAM.fx, rel=0.015) and res.camera.fy == pytest.approx(
+        CAM.fy, rel=0.015
+    )
+    assert (res.camera.cx, res.camera.cy) == pytest.approx((wrong.cx, wrong.cy), abs=1e-3)  # held
+
+
+def test_covariances_are_symmetric_positive_definite() -> None:
+    snap, _, _ = scene(n_kf=6, n_pts=200)
+    res = bundle_adjust(
+        snap, np.arange(1, 6), np.array([0]), BAConfig(), 20, scale_pair=(0, 1), covariance=True
+    )
+    assert set(res.covariances) == {1, 2, 3, 4, 5}
+    for C in res.covariances.values():
+        assert C.shape == (6, 6) and np.allclose(C, C.T, atol=1e-12)
+        assert np.linalg.eigvalsh(C).min() > 0
+    # Farther from the fixed keyframe, the position is less certain.
+    assert np.trace(res.covariances[5][3:, 3:]) > np.trace(res.covariances[1][3:, 3:])
+
+
+def test_bal_files_read_write_and_solve(tmp_path) -> None:
+    from conftest import shared
+    from vsplam.backend.bal import problem_from_map, read_bal, solve_bal, write_bal
+
+    path = shared("gtsam_ba") / "examples/Data/dubrovnik-3-7-pre.txt"
+    prob = read_bal(path)
+    assert (len(prob.focal), len(prob.points), len(prob.obs_uv)) == (3, 7, 19)
+    # Our camera model and GTSAM's Cal3Bundler agree on the projections.
+    import gtsam
+
+    sfm = gtsam.SfmData.FromBalFile(str(path))
+    cam0 = sfm.camera(0)
+    np.testing.assert_allclose(
+        prob.camera(0).project(
+            (prob.points[:1] @ invert_transform(prob.T_world_cam[0])[:3, :3].T)
+            + invert_transform(prob.T_world_cam[0])[:3, 3]
+        )[0][0],
+        cam0.project(sfm.track(0).point3()),
+        atol=1e-6,
+    )
+    solved = solve_bal(prob)
+    assert solved.final_rms_px < 0.5 * solved.initial_rms_px
+    out = write_bal(solved.problem, tmp_path / "solved.txt")
+    again = read_bal(out)
+    np.testing.assert_allclose(again.points, solved.problem.points, atol=1e-9)
+    # Any vsplam map can be written as a BAL problem and read back unchanged.
+    snap, _, _ = scene(n_kf=4, n_pts=50)
+    bal = problem_from_map(snap)
+    back = read_bal(write_bal(bal, tmp_path / "map.txt"))
+    np.testing.assert_allclose(back.T_world_cam, bal.T_world_cam, atol=1e-9)
+    a = np.lexsort((bal.obs_point, bal.obs_camera))
+    b = np.lexsort((back.obs_point, back.obs_camera))
+    np.testing.assert_allclose(back.obs_uv[b], bal.obs_uv[a], atol=1e-9)
+    np.testing.assert_allclose(
+        np.sort(back.reprojection_errors()), np.sort(bal.reprojection_errors()), atol=1e-6
+    )

@@ -67,6 +67,12 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--config", type=Path, help="YAML with 'frontend:' and/or 'backend:' sections")
     p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")
+    p.add_argument(
+        "--refine-intrinsics",
+        choices=("none", "focal", "focal_pp", "all"),
+        help="in the final global BA",
+    )
+    p.add_argument("--covariance", action="store_true", help="write keyframe pose covariances")
     p.add_argument("--max-frames", type=int)
     p = sub.add_parser("eval", help="compare a run with ground truth (ATE/RPE, Q1-Q3, map)")
     p.add_argument("log", type=Path, help="output log of vsplam run")
@@ -194,6 +200,16 @@ def _run(args: argparse.Namespace) -> int:
     from vsplam.tools.run import load_configs, run_log
 
     frontend_cfg, backend_cfg = load_configs(args.config)
+    if args.refine_intrinsics or args.covariance:
+        from dataclasses import replace
+
+        from vsplam.backend.config import BAConfig
+
+        backend_cfg = replace(
+            backend_cfg or BAConfig(),
+            refine_intrinsics=args.refine_intrinsics or "none",
+            covariance=args.covariance,
+        )
     backend = None
     if args.no_ba:
         from vsplam.frontend.interface import NoBackend
@@ -228,6 +244,9 @@ def _run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     print(report.summary())
+    if report.refined_camera is not None:
+        c = report.refined_camera
+        print(f"refined intrinsics: fx={c.fx:.2f} fy={c.fy:.2f} cx={c.cx:.2f} cy={c.cy:.2f}")
     return 0
 
 

@@ -43,6 +43,7 @@ class RunReport:
     seconds: float = 0.0
     stage_ms: dict[str, list[float]] = field(default_factory=dict)
     decode_ms: list[float] = field(default_factory=list)
+    refined_camera: object | None = None
 
     @property
     def fps(self) -> float:
@@ -202,6 +203,22 @@ def run_log(
             frontend.finish()
             t_end = frame.t_ns if report.frames else 0
             _write_map(writer, frontend, t_end)
+            refined = getattr(backend, "refined_camera", None)
+            if refined is not None:
+                writer.write(
+                    topics.SLAM_CALIBRATION, messages.calibration_msg(refined, t_end), t_end
+                )
+                report.refined_camera = refined
+            covs = getattr(backend, "covariances", None)
+            if covs:
+                ids = sorted(covs)
+                msg = schemas.PoseCovariances(
+                    timestamp_ns=t_end,
+                    keyframe_ids=ids,
+                    covariance=np.concatenate([covs[k].ravel() for k in ids]).tolist(),
+                    frame_id=f"{topics.MAP_FRAME}0",
+                )
+                writer.write(topics.SLAM_KEYFRAME_COVARIANCE, msg, t_end)
             for t, seg, T in frontend.refined_trajectory():
                 writer.write(
                     topics.SLAM_POSE_REFINED,

@@ -74,6 +74,12 @@ _MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("omega", "double", True),
         ("info_yaml", "string", False),
     ],
+    "PoseCovariances": [
+        ("timestamp_ns", "int64", False),
+        ("keyframe_ids", "int64", True),
+        ("covariance", "double", True),  # 36 per keyframe, row-major, GTSAM tangent (rot, trans)
+        ("frame_id", "string", False),
+    ],
     "WorldDescription": [
         ("timestamp_ns", "int64", False),
         ("format", "string", False),
@@ -112,5 +118,13 @@ FeatureTracks = _CLASSES["FeatureTracks"]
 MapSnapshotMsg = _CLASSES["MapSnapshot"]
 PlanProfile = _CLASSES["PlanProfile"]
 WorldDescription = _CLASSES["WorldDescription"]
+PoseCovariances = _CLASSES["PoseCovariances"]
 
-__all__ = ["FeatureTracks", "MapSnapshotMsg", "PlanProfile", "TrackingStats", "WorldDescription"]
+__all__ = [
+    "FeatureTracks",
+    "MapSnapshotMsg",
+    "PlanProfile",
+    "PoseCovariances",
+    "TrackingStats",
+    "WorldDescription",
+]
