@@ -189,3 +189,9 @@ def test_run_and_eval_on_the_demo(tmp_path: Path, capsys) -> None:
     )
     code, _, err = run(capsys, "eval", str(out), "--gt", str(out))
     assert code == 2 and "no ground truth" in err
+    code, text, err = run(
+        capsys, "compare", str(out), str(out)
+    )  # the input comes from the metadata
+    assert code == 0, err
+    assert text.count(str(out)) == 2 and "ATE cm" in text
+    assert (tmp_path / "report" / "map.png").stat().st_size > 1000

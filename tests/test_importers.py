@@ -57,7 +57,12 @@ def test_7scenes_gives_back_exact_jpeg_bytes_and_poses(tmp_path: Path) -> None:
             assert f.t_ns == round(i * 1e9 / 30)
         traj = read_trajectory(r, topics.GT_POSE)
         cam = read_camera(r)
+        depth = list(r.messages([topics.DEPTH]))
+        assert r.metadata["vsplam.depth"]["scale_m"] == "0.001"
     assert (cam.fx, cam.fy, cam.cx, cam.cy) == (585.0, 585.0, 320.0, 240.0)
+    assert (
+        len(depth) == 60 and depth[1].message.data == (src / "frame-000010.depth.png").read_bytes()
+    )
     for i in range(0, 600, 7):
         T = np.loadtxt(src / f"frame-{i:06d}.pose.txt")
         # Positions are stored exactly; rotations as unit quaternions, i.e. the nearest

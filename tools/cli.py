@@ -84,6 +84,10 @@ def _add_parsers() -> argparse.ArgumentParser:
         "-o", "--output", type=Path, help="report folder (metrics.json, summary.md, plots)"
     )
     p.add_argument("--overwrite", action="store_true")
+    p = sub.add_parser("compare", help="runs side by side (ATE, RPE, Q1-Q3, breaks)")
+    p.add_argument("runs", type=Path, nargs="+")
+    p.add_argument("--gt", type=Path, help="ground-truth log (default: each run's input)")
+    p.add_argument("--align", default="sim3", choices=("sim3", "se3", "scale", "none"))
     from vsplam.tools import sim_cli
 
     sim_cli.add_parser(sub)
@@ -260,6 +264,13 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compare(args: argparse.Namespace) -> int:
+    from vsplam.tools.evaluate import compare_runs
+
+    print(compare_runs(args.runs, args.gt, args.align))
+    return 0
+
+
 def _sim(args: argparse.Namespace) -> int:
     from vsplam.tools import sim_cli
 
@@ -283,6 +294,7 @@ COMMANDS = {
     "sim": _sim,
     "run": _run,
     "eval": _eval,
+    "compare": _compare,
     "sheet": _sheet,
 }
 

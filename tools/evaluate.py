@@ -48,6 +48,8 @@ class EvalResult:
     q3: float = 0.0
     map: dict = field(default_factory=dict)
     track_lengths: np.ndarray | None = None
+    map_points: np.ndarray | None = None  # aligned map points of the main segment
+    truth_points: np.ndarray | None = None
 
     @property
     def main(self) -> dict:
@@ -89,12 +91,15 @@ def evaluate(
         gts = read_segments(r, topics.GT_POSE)
         gt = next(iter(gts.values()))
         world = None
+        truth_cloud = None
         if r.schema_of(topics.SIM_WORLD_DESCRIPTION):
             from vsplam.datasets.sim.world import World
 
             world = World.from_yaml(
                 next(r.messages([topics.SIM_WORLD_DESCRIPTION])).message.yaml, gt_log
             )
+        else:
+            truth_cloud = depth_ground_truth(r, gt)
     with LogReader(run) as r:
         topic = (
             topics.SLAM_POSE_REFINED if r.schema_of(topics.SLAM_POSE_REFINED) else topics.SLAM_POSE
@@ -172,6 +177,28 @@ def evaluate(
             "accuracy_p90_m": float(np.percentile(d, 90)) if len(d) else math.nan,
         }
         res.map.update(_completeness(world, P, tau))
+        res.map_points = P
+    elif truth_cloud is not None and snap is not None and "_alignment" in main:
+        from scipy.spatial import cKDTree
+
+        seg_id = int(
+            next(k for k, v in res.segments.items() if v is main).removeprefix(topics.MAP_FRAME)
+            or 0
+        )
+        part = snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg_id])
+        P = main["_alignment"].apply(part.points.xyz_world)
+        d, _ = cKDTree(truth_cloud).query(P)
+        dt, _ = cKDTree(P).query(truth_cloud)
+        res.map = {
+            "points": len(P),
+            "truth": "depth images fused with GT poses",
+            "truth_points": len(truth_cloud),
+            "accuracy_median_m": float(np.median(d)),
+            "accuracy_p90_m": float(np.percentile(d, 90)),
+            "completeness": float((dt <= tau).mean()),
+            "tau_m": tau,
+        }
+        res.map_points, res.truth_points = P, truth_cloud
     return res
 
 
@@ -211,7 +238,7 @@ def format_eval(r: EvalResult) -> str:
     lines.append(f"  Q1 {r.q1:.3f}   Q2 {r.q2:.1f} frames   Q3 {r.q3:.1f} px")
     if r.map:
         lines.append(
-            f"  map: {r.map['points']} points, accuracy median {r.map['accuracy_median_m'] * 100:.1f} cm, p90 {r.map['accuracy_p90_m'] * 100:.1f} cm, completeness {r.map['completeness']:.3f} (tau {r.map['tau_m']} m)"
+            f"  map ({r.map.get('truth', 'world surfaces')}): {r.map['points']} points, accuracy median {r.map['accuracy_median_m'] * 100:.1f} cm, p90 {r.map['accuracy_p90_m'] * 100:.1f} cm, completeness {r.map['completeness']:.3f} (tau {r.map['tau_m']} m)"
         )
     return "\n".join(lines)
 
@@ -238,7 +265,7 @@ def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> 
         (tmp / "summary.md").write_text(
             "# vsplam evaluation\n\n```\n"
             + format_eval(r)
-            + "\n```\n\n![trajectory](trajectory.png)\n![error](error.png)\n![tracks](tracks.png)\n"
+            + "\n```\n\n![trajectory](trajectory.png)\n![error](error.png)\n![map](map.png)\n![tracks](tracks.png)\n"
         )
         with LogReader(r.gt) as g:
             gt = next(iter(read_segments(g, topics.GT_POSE).values()))
@@ -282,6 +309,34 @@ def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> 
         ax.legend(fontsize=8)
         fig.savefig(tmp / "error.png", dpi=120, bbox_inches="tight")
         plt.close(fig)
+        fig, ax = plt.subplots(figsize=(7, 6))
+        if r.truth_points is not None:
+            T = r.truth_points[:: max(1, len(r.truth_points) // 20000)]
+            ax.scatter(T[:, 0], T[:, 1], s=1, c="0.75", label="truth (depth)")
+        with LogReader(r.gt) as g:
+            if g.schema_of(topics.SIM_WORLD_DESCRIPTION):
+                from vsplam.datasets.sim.world import World
+
+                w = World.from_yaml(next(g.messages([topics.SIM_WORLD_DESCRIPTION])).message.yaml)
+                outline = np.vstack([w.boundary(), w.boundary()[:1]])
+                ax.plot(outline[:, 0], outline[:, 1], "k-", lw=1, label="walls")
+                for fp in w.obstacle_polygons():
+                    fp = np.vstack([fp, fp[:1]])
+                    ax.plot(fp[:, 0], fp[:, 1], "k-", lw=1)
+        if r.map_points is not None:
+            ax.scatter(
+                r.map_points[:, 0],
+                r.map_points[:, 1],
+                s=2,
+                c="tab:red",
+                label="map points (aligned)",
+            )
+        ax.plot(gt.positions[:, 0], gt.positions[:, 1], "b-", lw=1, label="camera (GT)")
+        ax.set_aspect("equal")
+        ax.legend(loc="best", fontsize=8)
+        ax.set_title("map, top view")
+        fig.savefig(tmp / "map.png", dpi=120, bbox_inches="tight")
+        plt.close(fig)
         fig, ax = plt.subplots(figsize=(5, 3))
         if r.track_lengths is not None and len(r.track_lengths):
             ax.hist(r.track_lengths, bins=40)
@@ -290,3 +345,83 @@ def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> 
         fig.savefig(tmp / "tracks.png", dpi=120, bbox_inches="tight")
         plt.close(fig)
     return Path(folder)
+
+
+def depth_ground_truth(
+    reader: LogReader, gt: Trajectory, stride: int = 4, voxel: float = 0.02
+) -> np.ndarray | None:
+    """A ground-truth point cloud (N, 3) fused from the log's depth images and GT poses
+    (voxel-downsampled), or None if the log has no depth. Depth images are 16-bit PNG with
+    the ``vsplam.depth`` scale (7-Scenes), or 32FC1 z-depth in metres (the simulator)."""
+    import cv2
+
+    from vsplam.datasets.log.access import read_camera
+    from vsplam.datasets.poses import interpolate_poses
+
+    if reader.schema_of(topics.DEPTH) is None:
+        return None
+    cam_topic = topics.DEPTH_CALIBRATION if reader.schema_of(topics.DEPTH_CALIBRATION) else None
+    cam = read_camera(reader, cam_topic)
+    scale = float(reader.metadata.get("vsplam.depth", {}).get("scale_m", 1.0))
+    vv, uu = np.mgrid[0 : cam.height : stride, 0 : cam.width : stride]
+    uv = np.c_[uu.ravel(), vv.ravel()].astype(float)
+    rays = np.c_[cam.unproject(uv), np.ones(len(uv))]
+    clouds = []
+    for m in reader.messages([topics.DEPTH]):
+        msg = m.message
+        if hasattr(msg, "format"):
+            d = (
+                cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED).astype(
+                    np.float64
+                )
+                * scale
+            )
+        else:
+            d = np.frombuffer(msg.data, "<f4").reshape(msg.height, msg.width).astype(np.float64)
+        z = d[::stride, ::stride].ravel()
+        T, inside = interpolate_poses(np.array([m.log_time_ns]), gt.t_ns, gt.T_world_cam)
+        if len(inside) == 0:
+            continue
+        ok = z > 0
+        P = rays[ok] * z[ok, None]
+        clouds.append(P @ T[0, :3, :3].T + T[0, :3, 3])
+    if not clouds:
+        return None
+    P = np.concatenate(clouds)
+    _, keep = np.unique(np.floor(P / voxel).astype(np.int64), axis=0, return_index=True)
+    return P[np.sort(keep)]
+
+
+def compare_runs(runs: list[Path], gt: Path | None = None, align: str = "sim3") -> str:
+    """A side-by-side table of runs (like evo_res). Each run is compared with ``gt``, or
+    with the input log named in its metadata."""
+    rows = []
+    for run in runs:
+        target = gt
+        if target is None:
+            with LogReader(run) as r:
+                src = r.metadata.get(topics.METADATA_SOURCE, {}).get("input")
+            if not src:
+                raise InputError(run, "no --gt given and the run does not name its input log")
+            target = Path(src)
+        res = evaluate(run, target, align)
+        m = res.main
+        rows.append(
+            (
+                str(run),
+                f"{100 * res.tracked / max(res.frames, 1):.1f}",
+                str(res.breaks),
+                f"{m['ate_rmse'] * 100:.2f}" if "ate_rmse" in m else "-",
+                f"{m.get('rpe_1frames_trans_rmse', float('nan')) * 1000:.2f}",
+                f"{res.q1:.3f}",
+                f"{res.q2:.1f}",
+                f"{res.q3:.1f}",
+            )
+        )
+    head = ("run", "tracked %", "breaks", "ATE cm", "RPE mm/frame", "Q1", "Q2", "Q3")
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
+    def line(cells):
+        return "  ".join(
+            c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+        )
+    return "\n".join([line(head), line(tuple("-" * w for w in widths)), *(line(r) for r in rows)])

@@ -163,6 +163,9 @@ def write_sequence(
     source: dict[str, str] | None = None,
     overwrite: bool = False,
     recompress: str | None = None,
+    depth_frames: list[SourceFrame] | None = None,
+    depth_camera: CameraModel | None = None,
+    depth_scale: float = 0.001,
 ) -> ImportReport:
     """Write calibration, images and ground truth to a new log.
 
@@ -175,6 +178,9 @@ def write_sequence(
             (their times are frame times); otherwise they are interpolated at the image times.
         source: metadata describing the source (kind, path, ...).
         recompress: ``png`` or ``jpeg`` to re-encode every image; default passes bytes through.
+        depth_frames: 16-bit PNG depth images (bytes passed through) for /camera/depth, with
+            the depth camera's calibration on /camera/depth_calibration and ``depth_scale``
+            (metres per unit) in the ``vsplam.depth`` metadata.
     """
     output = Path(output)
     if output.exists() and not overwrite:
@@ -214,6 +220,21 @@ def write_sequence(
             raise InputError(source.get("path") if source else None, "no images to import")
         if ground_truth is not None and len(ground_truth):
             _write_ground_truth(writer, ground_truth, np.array(frame_times), gt_at_frames, report)
+        if depth_frames:
+            cam = depth_camera or camera
+            writer.write(
+                topics.DEPTH_CALIBRATION,
+                messages.calibration_msg(cam, depth_frames[0].t_ns),
+                depth_frames[0].t_ns,
+            )
+            writer.add_metadata(
+                "vsplam.depth", {"scale_m": str(depth_scale), "encoding": "16-bit png"}
+            )
+            for f in depth_frames:
+                data = f.path.read_bytes()
+                writer.write(
+                    topics.DEPTH, messages.compressed_image_msg(f.t_ns, data, "png"), f.t_ns
+                )
         writer.add_metadata(
             "vsplam.import",
             {

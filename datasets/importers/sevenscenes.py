@@ -25,6 +25,12 @@ from vsplam.datasets.trajectory import Trajectory
 log = logging.getLogger(__name__)
 
 DEFAULT_INTRINSICS = (585.0, 585.0, 320.0, 240.0)
+DEPTH_INTRINSICS = (
+    585.0,
+    585.0,
+    320.0,
+    240.0,
+)  # the depth camera (SOURCE.md), whose poses are the GT
 WIDTH, HEIGHT = 640, 480
 _FRAME = re.compile(r"frame-(\d+)\.color\.(png|jpg)$")
 
@@ -93,6 +99,11 @@ def convert_7scenes(
                 gt_t.append(t_ns)
                 gt_T.append(T)
     gt = Trajectory(np.array(gt_t), np.array(gt_T)) if gt_t else None
+    depth = [
+        SourceFrame(round(index * 1e9 / fps), src / f"frame-{index:06d}.depth.png")
+        for index, _ in frames
+        if (src / f"frame-{index:06d}.depth.png").is_file()
+    ]
     return write_sequence(
         output,
         camera,
@@ -102,4 +113,7 @@ def convert_7scenes(
         source={"kind": "7scenes", "path": str(src), "fps": str(fps)},
         overwrite=overwrite,
         recompress=recompress,
+        depth_frames=depth,
+        depth_camera=CameraModel(WIDTH, HEIGHT, *DEPTH_INTRINSICS),
+        depth_scale=0.001,
     )

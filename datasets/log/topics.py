@@ -3,6 +3,7 @@
 IMAGE = "/camera/image"
 CALIBRATION = "/camera/calibration"
 DEPTH = "/camera/depth"
+DEPTH_CALIBRATION = "/camera/depth_calibration"
 GT_POSE = "/groundtruth/pose"
 SLAM_POSE = "/slam/pose"
 SLAM_POSE_REFINED = "/slam/pose_refined"
