@@ -420,8 +420,11 @@ def compare_runs(runs: list[Path], gt: Path | None = None, align: str = "sim3") 
         )
     head = ("run", "tracked %", "breaks", "ATE cm", "RPE mm/frame", "Q1", "Q2", "Q3")
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
+
     def line(cells):
         return "  ".join(
-            c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+            c.rjust(w) if i else c.ljust(w)
+            for i, (c, w) in enumerate(zip(cells, widths, strict=True))
         )
+
     return "\n".join([line(head), line(tuple("-" * w for w in widths)), *(line(r) for r in rows)])
