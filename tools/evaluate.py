@@ -50,6 +50,7 @@ class EvalResult:
     track_lengths: np.ndarray | None = None
     map_points: np.ndarray | None = None  # aligned map points of the main segment
     truth_points: np.ndarray | None = None
+    whole: dict = field(default_factory=dict)  # every segment aligned on its own, errors pooled
 
     @property
     def main(self) -> dict:
@@ -64,6 +65,7 @@ class EvalResult:
             "tracked_fraction": self.tracked / self.frames if self.frames else 0.0,
             "breaks": self.breaks,
             "segments": self.segments,
+            "whole_run": self.whole,
             "Q1": self.q1,
             "Q2": self.q2,
             "Q3": self.q3,
@@ -151,6 +153,10 @@ def evaluate(
         except MetricsError as exc:
             entry = {"poses": len(est), "error": str(exc)}
         res.segments[name] = entry
+    errs = [v["_errors"] for v in res.segments.values() if "_errors" in v]
+    if errs:
+        e = np.concatenate(errs)
+        res.whole = {"segments": len(segs), "poses": len(e), "ate_rmse": float(np.sqrt(np.mean(e**2))), "ate_max": float(e.max())}
     found = np.array([s.found for s in stats])
     attempted = np.array([s.attempted for s in stats])
     tracked = np.array([s.quality in ("good", "poor") for s in stats])
@@ -235,6 +241,8 @@ def format_eval(r: EvalResult) -> str:
             lines.append(
                 f"      RPE per frame {s['rpe_1frames_trans_rmse'] * 1000:.2f} mm / {s['rpe_1frames_rot_rmse_deg']:.3f} deg"
             )
+    if r.whole and r.whole["segments"] > 1:
+        lines.append(f"  whole run ({r.whole['segments']} segments, each aligned): ATE rmse {r.whole['ate_rmse'] * 100:.2f} cm over {r.whole['poses']} poses")
     lines.append(f"  Q1 {r.q1:.3f}   Q2 {r.q2:.1f} frames   Q3 {r.q3:.1f} px")
     if r.map:
         lines.append(
