@@ -88,8 +88,9 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("runs", type=Path, nargs="+")
     p.add_argument("--gt", type=Path, help="ground-truth log (default: each run's input)")
     p.add_argument("--align", default="sim3", choices=("sim3", "se3", "scale", "none"))
-    from vsplam.tools import sim_cli
+    from vsplam.tools import plan_cli, sim_cli
 
+    plan_cli.add_parser(sub)
     sim_cli.add_parser(sub)
     p = sub.add_parser("sheet", help="a PNG contact sheet of a log's images")
     p.add_argument("log", type=Path)
@@ -271,6 +272,17 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plan(args: argparse.Namespace) -> int:
+    from vsplam.tools.plan_cli import run_plan
+
+    _, info = run_plan(args)
+    print(
+        f"{args.output}: {info['length_m']:.2f} m in {info['duration_s']:.2f} s, phi {info['phi_rad_per_m']:.2f} rad/m, "
+        f"solved in {info['solve_ms']:.0f} ms, largest violation of (7) {100 * info['max_violation_of_phi']:.2f}% of phi"
+    )
+    return 0
+
+
 def _sim(args: argparse.Namespace) -> int:
     from vsplam.tools import sim_cli
 
@@ -295,6 +307,7 @@ COMMANDS = {
     "run": _run,
     "eval": _eval,
     "compare": _compare,
+    "plan": _plan,
     "sheet": _sheet,
 }
 

@@ -156,7 +156,12 @@ def evaluate(
     errs = [v["_errors"] for v in res.segments.values() if "_errors" in v]
     if errs:
         e = np.concatenate(errs)
-        res.whole = {"segments": len(segs), "poses": len(e), "ate_rmse": float(np.sqrt(np.mean(e**2))), "ate_max": float(e.max())}
+        res.whole = {
+            "segments": len(segs),
+            "poses": len(e),
+            "ate_rmse": float(np.sqrt(np.mean(e**2))),
+            "ate_max": float(e.max()),
+        }
     found = np.array([s.found for s in stats])
     attempted = np.array([s.attempted for s in stats])
     tracked = np.array([s.quality in ("good", "poor") for s in stats])
@@ -242,7 +247,9 @@ def format_eval(r: EvalResult) -> str:
                 f"      RPE per frame {s['rpe_1frames_trans_rmse'] * 1000:.2f} mm / {s['rpe_1frames_rot_rmse_deg']:.3f} deg"
             )
     if r.whole and r.whole["segments"] > 1:
-        lines.append(f"  whole run ({r.whole['segments']} segments, each aligned): ATE rmse {r.whole['ate_rmse'] * 100:.2f} cm over {r.whole['poses']} poses")
+        lines.append(
+            f"  whole run ({r.whole['segments']} segments, each aligned): ATE rmse {r.whole['ate_rmse'] * 100:.2f} cm over {r.whole['poses']} poses"
+        )
     lines.append(f"  Q1 {r.q1:.3f}   Q2 {r.q2:.1f} frames   Q3 {r.q3:.1f} px")
     if r.map:
         lines.append(
