@@ -46,6 +46,7 @@ class PathConfig:
     clearance_m: float = 0.1  # beyond the obstacle radius
     ipopt_max_iter: int = 300
     length_weight: float = 1e-2
+    max_violation: float = 0.05  # of phi on the dense grid, beyond which a solve is a failure
 
 
 @dataclass(frozen=True)
@@ -383,7 +384,11 @@ def plan_path(
     )
     path = PlannedPath(tuple(segments), phi, ok, ", ".join(statuses), ms, goal_err, 0.0, its)
     viol = check_heading_rate(path, config.dense_points)
-    return PlannedPath(path.segments, phi, ok, path.message, ms, goal_err, viol, its)
+    message = path.message
+    if viol > config.max_violation:  # the bound is broken badly between collocation points
+        ok = False
+        message += f"; (7) exceeded by {100 * viol:.0f}% of phi between collocation points"
+    return PlannedPath(path.segments, phi, ok, message, ms, goal_err, viol, its)
 
 
 def _waypoints(start, goal, phi, config) -> list[tuple[float, float, float]]:
@@ -392,14 +397,20 @@ def _waypoints(start, goal, phi, config) -> list[tuple[float, float, float]]:
     alpha = math.atan2(goal[1] - start[1], goal[0] - start[0])
     radius = 1.0 / max(phi, 1e-6)
     if abs(_wrap(start[2] - alpha)) > lim:
-        d = min(radius, 0.5 * math.hypot(goal[0] - start[0], goal[1] - start[1]))
+        # far enough for the remaining turn (up to lim) to fit within phi
+        d = min(
+            max(1.5 * lim * radius, 0.5), 0.45 * math.hypot(goal[0] - start[0], goal[1] - start[1])
+        )
         w = (start[0] + d * math.cos(start[2]), start[1] + d * math.sin(start[2]))
         th = math.atan2(goal[1] - w[1], goal[0] - w[0])
         th = start[2] + max(-lim, min(lim, _wrap(th - start[2])))
         pts.insert(1, (w[0], w[1], th))
     alpha = math.atan2(pts[-1][1] - pts[-2][1], pts[-1][0] - pts[-2][0])
     if abs(_wrap(goal[2] - alpha)) > lim:
-        d = min(radius, 0.5 * math.hypot(goal[0] - pts[-2][0], goal[1] - pts[-2][1]))
+        d = min(
+            max(1.5 * lim * radius, 0.5),
+            0.45 * math.hypot(goal[0] - pts[-2][0], goal[1] - pts[-2][1]),
+        )
         w = (goal[0] - d * math.cos(goal[2]), goal[1] - d * math.sin(goal[2]))
         th = math.atan2(w[1] - pts[-2][1], w[0] - pts[-2][0])
         th = goal[2] + max(-lim, min(lim, _wrap(th - goal[2])))

@@ -158,3 +158,31 @@ def test_plan_cli_writes_a_plan_that_sim_accepts(tmp_path: Path, capsys) -> None
     err = capsys.readouterr().err
     assert code == 2 and "start (4.00, 3.00) is off the map or within" in err
     assert demo_world() is not None
+
+
+def test_rrt_baseline(tmp_path: Path, capsys) -> None:
+    pytest.importorskip("ompl", reason="the RRT baseline needs OMPL (pip install -e '.[plan]')")
+    from vsplam.tools.cli import main
+
+    out = tmp_path / "rrt.mcap"
+    code = main(
+        [
+            "plan",
+            "demo",
+            "--start",
+            "1.0,1.0,0.0",
+            "--goal",
+            "6.5,5.0,0.8",
+            "--planner",
+            "rrt",
+            "-o",
+            str(out),
+        ]
+    )
+    assert code == 0 and "rrt path" in capsys.readouterr().out
+    assert (
+        main(
+            ["sim", "demo", "--trajectory", str(out), "-o", str(tmp_path / "s.mcap"), "--fps", "2"]
+        )
+        == 0
+    )

@@ -98,7 +98,7 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("--count", type=int, default=12, help="number of frames, evenly spaced")
     p.add_argument("--overwrite", action="store_true")
     p = sub.add_parser("bench", help="benchmarks (figures and ratios against a peer)")
-    p.add_argument("which", choices=("io", "sim", "run", "ba"))
+    p.add_argument("which", choices=("io", "sim", "run", "ba", "plan"))
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument(
@@ -190,6 +190,10 @@ def _bench(args: argparse.Namespace) -> int:
         from vsplam.tools import bench_ba
 
         print(bench_ba.format_result(bench_ba.run(repeats=min(args.repeats, 3))))
+    elif args.which == "plan":
+        from vsplam.tools import bench_plan
+
+        print(bench_plan.format_result(bench_plan.run(pairs=min(args.frames, 50))))
     elif args.which == "run":
         from vsplam.tools import bench_run
 
@@ -276,10 +280,12 @@ def _plan(args: argparse.Namespace) -> int:
     from vsplam.tools.plan_cli import run_plan
 
     _, info = run_plan(args)
-    print(
-        f"{args.output}: {info['length_m']:.2f} m in {info['duration_s']:.2f} s, phi {info['phi_rad_per_m']:.2f} rad/m, "
-        f"solved in {info['solve_ms']:.0f} ms, largest violation of (7) {100 * info['max_violation_of_phi']:.2f}% of phi"
-    )
+    line = f"{args.output}: {info['planner']} path {info['length_m']:.2f} m in {info['duration_s']:.2f} s"
+    line += f", solved in {info['solve_ms']:.0f} ms"
+    if "phi_rad_per_m" in info:
+        line += f", phi {info['phi_rad_per_m']:.2f} rad/m"
+        line += f", largest violation of (7) {100 * info['max_violation_of_phi']:.2f}% of phi"
+    print(line)
     return 0
 
 

@@ -28,7 +28,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("map", help="world YAML, demo, KIND[:SEED], or a simulator log (.mcap)")
     p.add_argument("--start", required=True, help="x,y,theta (m, m, rad)")
     p.add_argument("--goal", required=True, help="x,y,theta")
-    p.add_argument("--planner", default="flat", choices=("flat",))
+    p.add_argument(
+        "--planner",
+        default="flat",
+        choices=("flat", "rrt"),
+        help="rrt: the unconstrained baseline (OMPL)",
+    )
     p.add_argument("-o", "--output", type=Path, required=True, help="plan log (.mcap)")
     p.add_argument("--plots", type=Path, help="folder for PNG plots (paper Fig. 2 and 3)")
     p.add_argument("--robot-radius", type=float, default=0.25)
@@ -63,26 +68,26 @@ def _world(spec: str) -> World:
     return world_from_spec(spec)
 
 
-def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
-    world = _world(args.map)
-    start, goal = _pose(args.start, "start"), _pose(args.goal, "goal")
-    robot = RobotLimits()
-    budget = TrackerBudget(TrackingConfig().fine_radius, args.fps, args.focal)
+def plan_on_world(
+    world: World, start, goal, budget: TrackerBudget, robot: RobotLimits, robot_radius: float
+):
+    """(path, profile, info) of the flatness planner with depth-driven limits; raises
+    InputError with the reason when there is no admissible path."""
     for name, p in (("start", start), ("goal", goal)):
-        if not world.inside_free_space(np.array([p[:2]]), args.robot_radius)[0]:
+        if not world.inside_free_space(np.array([p[:2]]), robot_radius)[0]:
             raise InputError(
                 None,
-                f"{name} ({p[0]:.2f}, {p[1]:.2f}) is off the map or within {args.robot_radius} m of a wall or obstacle",
+                f"{name} ({p[0]:.2f}, {p[1]:.2f}) is off the map or within {robot_radius} m of a wall or obstacle",
             )
     # Curvature bound from the scene depth along the straight line (its median), clipped
     # to what a wheeled robot can turn.
     line = np.linspace(start[:2], goal[:2], 20)
     heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
-    z_min = float(np.median([median_depth(world, x, y, heading) for x, y in line]))
+    z_med = float(np.median([median_depth(world, x, y, heading) for x, y in line]))
     w_max = omega_max(budget, robot)
-    v_line = float(v_max_from_depth(np.array([z_min]), budget, robot)[0])
+    v_line = float(v_max_from_depth(np.array([z_med]), budget, robot)[0])
     phi = min(w_max / v_line, MAX_PHI)
-    path = plan_path(start, goal, phi, PathConfig(), obstacle_circles(world, args.robot_radius))
+    path = plan_path(start, goal, phi, PathConfig(), obstacle_circles(world, robot_radius))
     if not path.success:
         raise InputError(
             None,
@@ -90,7 +95,7 @@ def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
         )
     s = path.sample()
     xy = np.c_[s["x"], s["y"]]
-    inside = world.inside_free_space(xy, 0.5 * args.robot_radius)
+    inside = world.inside_free_space(xy, 0.5 * robot_radius)
     if not inside.all():
         k = int(np.flatnonzero(~inside)[0])
         raise InputError(
@@ -107,19 +112,62 @@ def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
     v_lim = v_max_from_depth(depth, budget, robot, clearance(world, xy))
     prof = time_scale(s, v_lim, w_max)
     info = {
+        "planner": "flat",
         "phi_rad_per_m": phi,
         "omega_max": w_max,
         "v_max_line": v_line,
-        "min_depth_m": z_min,
+        "median_depth_m": z_med,
         "solve_ms": path.solve_ms,
         "max_violation_of_phi": path.max_violation,
         "segments": len(path.segments),
         "duration_s": prof.duration,
         "length_m": float(np.sum(np.hypot(np.diff(s["x"]), np.diff(s["y"])))),
     }
+    return path, prof, info
+
+
+def plan_rrt(world: World, start, goal, robot: RobotLimits, robot_radius: float, seed: int = 0):
+    import time as _time
+
+    from vsplam.planning.rrt import drive, rrt_waypoints
+
+    t0 = _time.perf_counter()
+    wp = rrt_waypoints(world, start[:2], goal[:2], robot_radius, seed)
+    if wp is None:
+        raise InputError(None, "RRT found no path between start and goal")
+    prof = drive(wp, start[2], goal[2], robot)
+    info = {
+        "planner": "rrt",
+        "solve_ms": (_time.perf_counter() - t0) * 1e3,
+        "duration_s": prof.duration,
+        "length_m": float(np.sum(np.hypot(*np.diff(wp, axis=0).T))),
+        "waypoints": len(wp),
+    }
+    return prof, info
+
+
+def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
+    world = _world(args.map)
+    start, goal = _pose(args.start, "start"), _pose(args.goal, "goal")
+    robot = RobotLimits()
+    budget = TrackerBudget(TrackingConfig().fine_radius, args.fps, args.focal)
+    if args.planner == "rrt":
+        prof, info = plan_rrt(world, start, goal, robot, args.robot_radius)
+        _write(args.output, prof, info, args.overwrite)
+        return prof, info
+    path, prof, info = plan_on_world(world, start, goal, budget, robot, args.robot_radius)
     _write(args.output, prof, info, args.overwrite)
     if args.plots:
-        _plots(args.plots, path, prof, s, start, goal, phi, args.overwrite)
+        _plots(
+            args.plots,
+            path,
+            prof,
+            path.sample(),
+            start,
+            goal,
+            info["phi_rad_per_m"],
+            args.overwrite,
+        )
     return prof, info
 
 
@@ -143,7 +191,7 @@ def _write(output: Path, prof: Profile, info: dict, overwrite: bool) -> None:
             topics.PLAN_PROFILE,
             schemas.PlanProfile(
                 timestamp_ns=0,
-                planner="flat",
+                planner=info["planner"],
                 t=prof.t.tolist(),
                 q=prof.q.tolist(),
                 x=prof.x.tolist(),

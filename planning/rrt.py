@@ -1,0 +1,120 @@
+"""The paper's unconstrained baseline: RRT (OMPL, extra ``plan``) in the free space, driven at
+the robot's maximum speed with turns on the spot at its maximum turn rate."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+from vsplam.datasets.errors import VsplamError
+from vsplam.datasets.sim.world import World
+from vsplam.planning.limits import RobotLimits
+from vsplam.planning.timescale import Profile
+
+
+def rrt_waypoints(
+    world: World,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    robot_radius: float,
+    seed: int = 0,
+    time_s: float = 1.0,
+    step_m: float = 0.5,
+) -> np.ndarray | None:
+    """(N, 2) RRT waypoints from start to goal, or None if none was found in ``time_s``."""
+    try:
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+    except ImportError:
+        raise VsplamError("the RRT baseline needs OMPL: pip install -e '.[plan]'") from None
+    ou.setLogLevel(ou.LOG_WARN)
+    ou.RNG.setSeed(int(seed) + 1)  # OMPL treats seed 0 as "random"
+    x0, y0, x1, y1 = world.bounds()
+    space = ob.RealVectorStateSpace(2)
+    bounds = ob.RealVectorBounds(2)
+    bounds.setLow(0, x0)
+    bounds.setLow(1, y0)
+    bounds.setHigh(0, x1)
+    bounds.setHigh(1, y1)
+    space.setBounds(bounds)
+    space.setLongestValidSegmentFraction(0.02 / max(x1 - x0, y1 - y0))
+    ss = og.SimpleSetup(space)
+    ss.setStateValidityChecker(
+        lambda s: bool(world.inside_free_space(np.array([[s[0], s[1]]]), robot_radius)[0])
+    )
+    a, b = space.allocState(), space.allocState()
+    a[0], a[1] = start
+    b[0], b[1] = goal
+    ss.setStartAndGoalStates(a, b, 0.05)
+    planner = og.RRT(ss.getSpaceInformation())
+    planner.setRange(step_m)
+    ss.setPlanner(planner)
+    ss.solve(time_s)
+    if not ss.haveExactSolutionPath():
+        return None
+    path = ss.getSolutionPath()
+    return np.array(
+        [(path.getState(i)[0], path.getState(i)[1]) for i in range(path.getStateCount())]
+    )
+
+
+def drive(
+    waypoints: np.ndarray,
+    start_theta: float,
+    goal_theta: float,
+    robot: RobotLimits,
+    dt: float = 0.01,
+) -> Profile:
+    """Turn on the spot towards each waypoint at omega_max, then drive at v_max."""
+    ts, xs, ys, ths, vs, ws = (
+        [0.0],
+        [waypoints[0, 0]],
+        [waypoints[0, 1]],
+        [start_theta],
+        [0.0],
+        [0.0],
+    )
+
+    def turn_to(target: float) -> None:
+        d = math.remainder(target - ths[-1], 2 * math.pi)
+        n = max(1, math.ceil(abs(d) / robot.omega_max / dt))
+        for _k in range(1, n + 1):
+            ts.append(ts[-1] + abs(d) / robot.omega_max / n)
+            xs.append(xs[-1])
+            ys.append(ys[-1])
+            ths.append(ths[-1] + d / n)
+            vs.append(0.0)
+            ws.append(math.copysign(robot.omega_max, d))
+
+    for p, q in itertools.pairwise(waypoints):
+        turn_to(math.atan2(q[1] - p[1], q[0] - p[0]))
+        L = float(np.hypot(*(q - p)))
+        n = max(1, math.ceil(L / robot.v_max / dt))
+        for k in range(1, n + 1):
+            ts.append(ts[-1] + L / robot.v_max / n)
+            xs.append(p[0] + (q[0] - p[0]) * k / n)
+            ys.append(p[1] + (q[1] - p[1]) * k / n)
+            ths.append(ths[-1])
+            vs.append(robot.v_max)
+            ws.append(0.0)
+    turn_to(goal_theta)
+    t = np.array(ts)
+    keep = np.concatenate([[True], np.diff(t) > 1e-9])
+    arr = [np.array(v)[keep] for v in (ts, xs, ys, ths, vs, ws)]
+    n = len(arr[0])
+    return Profile(
+        np.linspace(0, 1, n),
+        arr[0],
+        arr[1],
+        arr[2],
+        arr[3],
+        arr[4],
+        arr[5],
+        np.ones(n),
+        np.ones(n),
+        np.zeros(0),
+        np.zeros(0),
+    )
