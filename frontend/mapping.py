@@ -20,7 +20,7 @@ from vsplam.frontend.config import MappingConfig
 from vsplam.frontend.features import grid_select, shi_tomasi, to_level, to_level0
 from vsplam.frontend.geometry import project_points, triangulate
 from vsplam.frontend.mapstate import KeyframeData
-from vsplam.frontend.patches import PATCH, integer_patches, refine_subpixel, zero_mean
+from vsplam.frontend.patches import PATCH, best_pairs, integer_patches, refine_subpixel, zero_mean
 
 
 @dataclass(frozen=True)
@@ -107,14 +107,7 @@ def new_points(
         if len(q) == 0:
             continue
         templates = integer_patches(level.image, level.corners[cand[idx]])
-        tz = zero_mean(templates)
-        uc, inv = np.unique(c, return_inverse=True)
-        patches = zero_mean(integer_patches(target.image, target.corners[uc]))[inv]
-        diff = patches - tz[q]
-        ssd = np.einsum("ij,ij->i", diff, diff)
-        order = np.lexsort((ssd, q))
-        first = np.concatenate([[True], q[order][1:] != q[order][:-1]])
-        best = order[first]
+        best, ssd = best_pairs(target.image, target.corners, q, c, zero_mean(templates))
         best = best[ssd[best] < config.max_zssd_per_pixel * PATCH * PATCH]
         if len(best) == 0:
             continue

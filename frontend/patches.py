@@ -44,6 +44,20 @@ def integer_patches(image: np.ndarray, corners: np.ndarray) -> np.ndarray:
     return image.ravel()[idx].astype(np.float32)
 
 
+def best_pairs(
+    image: np.ndarray, corners: np.ndarray, q: np.ndarray, c: np.ndarray, templates_zm: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """For candidate pairs (query q, corner c): the index of each query's lowest zero-mean SSD
+    pair (ties: the first), and every pair's SSD."""
+    uniq, inv = np.unique(c, return_inverse=True)
+    patches = zero_mean(integer_patches(image, corners[uniq]))[inv]
+    diff = patches - templates_zm[q]
+    ssd = np.einsum("ij,ij->i", diff, diff)
+    order = np.lexsort((ssd, q))
+    first = np.concatenate([[True], q[order][1:] != q[order][:-1]])
+    return order[first], ssd
+
+
 def best_matches(
     level: Level,
     predictions: np.ndarray,
@@ -61,13 +75,7 @@ def best_matches(
     q, c = level.corners_near(predictions, radii)
     if len(q) == 0:
         return pos, score
-    uniq, inv = np.unique(c, return_inverse=True)
-    patches = zero_mean(integer_patches(level.image, level.corners[uniq]))[inv]
-    diff = patches - templates_zm[q]
-    ssd = np.einsum("ij,ij->i", diff, diff)
-    order = np.lexsort((ssd, q))
-    first = np.concatenate([[True], q[order][1:] != q[order][:-1]])
-    best = order[first]
+    best, ssd = best_pairs(level.image, level.corners, q, c, templates_zm)
     ok = ssd[best] < max_zssd
     rows = q[best][ok]
     pos[rows] = level.corners[c[best][ok]]

@@ -235,24 +235,7 @@ class Frontend:
         stages["initialization"] = (time.perf_counter() - t1) * 1e3
         lv = self.config.features.levels
         if res is None:
-            zeros = (0,) * lv
-            return FrameResult(
-                self.index,
-                t_ns,
-                None,
-                self.segment,
-                "initializing",
-                (),
-                0,
-                0,
-                zeros,
-                zeros,
-                np.zeros(0, np.int64),
-                np.zeros((0, 2)),
-                np.zeros(0, np.int64),
-                None,
-                stages,
-            )
+            return self._result(t_ns, None, "initializing", [], None, None, stages)
         n = len(ids)
         per_level = (n,) + (0,) * (lv - 1)
         return FrameResult(

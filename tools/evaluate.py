@@ -174,13 +174,15 @@ def evaluate(
     )
     res.q1, res.q2, res.q3, res.track_lengths = ts.q1, ts.q2, ts.q3, ts.track_lengths
     main = res.main
-    if world is not None and snap is not None and "_alignment" in main:
-        seg_id = int(
-            next(k for k, v in res.segments.items() if v is main).removeprefix(topics.MAP_FRAME)
-            or 0
-        )
-        part = snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg_id])
-        P = main["_alignment"].apply(part.points.xyz_world)
+    if snap is None or "_alignment" not in main or (world is None and truth_cloud is None):
+        return res
+    # The map of the main (largest) segment, in the ground truth's frame.
+    seg_name = next(k for k, v in res.segments.items() if v is main)
+    seg_id = int(seg_name.removeprefix(topics.MAP_FRAME) or 0)
+    part = snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg_id])
+    P = main["_alignment"].apply(part.points.xyz_world)
+    res.map_points = P
+    if world is not None:
         d = _surface_distance(P, world.surfaces())
         res.map = {
             "points": len(P),
@@ -188,16 +190,9 @@ def evaluate(
             "accuracy_p90_m": float(np.percentile(d, 90)) if len(d) else math.nan,
         }
         res.map.update(_completeness(world, P, tau))
-        res.map_points = P
-    elif truth_cloud is not None and snap is not None and "_alignment" in main:
+    else:
         from scipy.spatial import cKDTree
 
-        seg_id = int(
-            next(k for k, v in res.segments.items() if v is main).removeprefix(topics.MAP_FRAME)
-            or 0
-        )
-        part = snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg_id])
-        P = main["_alignment"].apply(part.points.xyz_world)
         d, _ = cKDTree(truth_cloud).query(P)
         dt, _ = cKDTree(P).query(truth_cloud)
         res.map = {
@@ -209,7 +204,7 @@ def evaluate(
             "completeness": float((dt <= tau).mean()),
             "tau_m": tau,
         }
-        res.map_points, res.truth_points = P, truth_cloud
+        res.truth_points = truth_cloud
     return res
 
 
