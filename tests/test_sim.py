@@ -289,3 +289,16 @@ def test_patterns_and_mount() -> None:
     np.testing.assert_allclose(T[:3, 1], [0, 0, -1], atol=1e-12)  # image down = world down
     with pytest.raises(InputError, match="unknown trajectory pattern"):
         pattern("spiral", (0, 0), 1.0)
+
+
+def test_colour_rendering_uses_surface_tints() -> None:
+    world = World(((0.0, -3.0, 6.0, 3.0),), 3.0, True, seed=1)
+    T = look((1.0, 0.0, 1.5))
+    grey = Renderer(world, PINHOLE).render(T).image
+    colour = Renderer(world, PINHOLE, RenderConfig(color=True)).render(T).image
+    assert colour.shape == (480, 640, 3) and grey.shape == (480, 640)
+    wall = next(s for s in world.surfaces() if s.name.startswith("wall") and s.normal[0] < -0.5)
+    block = (slice(220, 260), slice(300, 340))
+    b, g, r = colour[block].reshape(-1, 3).mean(axis=0) / grey[block].mean()
+    # the far wall's tint (r, g, b) shows in the channel ratios (BGR image)
+    assert np.argmax([r, g, b]) == int(np.argmax(wall.tint))
