@@ -521,25 +521,16 @@ class Frontend:
 
     # ------------------------------------------------------------------ output
     def _result(self, t_ns, pose, quality, events, tracked, new_kf, stages) -> FrameResult:
-        n_levels = self.config.features.levels
-        if tracked is None:
-            zeros = (0,) * n_levels
-            return FrameResult(
-                self.index,
-                t_ns,
-                pose,
-                self.segment,
-                quality,
-                tuple(events),
-                0,
-                0,
-                zeros,
-                zeros,
+        if tracked is None:  # nothing tracked: report zero counts and no features
+            zeros = np.zeros(self.config.features.levels, np.int64)
+            tracked = _Tracked(
+                np.eye(4),
                 np.zeros(0, np.int64),
                 np.zeros((0, 2)),
                 np.zeros(0, np.int64),
-                new_kf,
-                stages,
+                0,
+                zeros,
+                zeros,
             )
         return FrameResult(
             self.index,
