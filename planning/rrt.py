@@ -1,21 +1,37 @@
 """The paper's unconstrained baseline: RRT (OMPL, extra ``plan``) in the free space, driven at
-the robot's maximum speed with turns on the spot at its maximum turn rate."""
+the robot's maximum speed with turns on the spot at its maximum turn rate.
+
+The free space is anything with ``bounds()`` and ``inside_free_space(xy, margin)``
+(:class:`FreeSpace`): a simulator :class:`World`, or the obstacle grid of a run's map
+(:class:`vsplam.planning.map_inputs.OccupancyGrid`)."""
 
 from __future__ import annotations
 
 import itertools
 import math
+from typing import Protocol
 
 import numpy as np
 
 from vsplam.datasets.errors import VsplamError
-from vsplam.datasets.sim.world import World
 from vsplam.planning.limits import RobotLimits
 from vsplam.planning.timescale import Profile
 
 
+class FreeSpace(Protocol):
+    """A 2D free space: its extent and a state-validity check."""
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1) metres."""
+        ...
+
+    def inside_free_space(self, xy: np.ndarray, margin: float = ...) -> np.ndarray:
+        """(N,) bool: points (N, 2) at least ``margin`` metres inside the free space."""
+        ...
+
+
 def rrt_waypoints(
-    world: World,
+    world: FreeSpace,
     start: tuple[float, float],
     goal: tuple[float, float],
     robot_radius: float,

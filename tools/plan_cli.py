@@ -1,8 +1,10 @@
-"""``vsplam plan``: a heading-constrained path and velocity profile on a world's map."""
+"""``vsplam plan``: a heading-constrained path and velocity profile on a map: a simulator world,
+or the map a ``vsplam run`` has built (its output log; see :mod:`vsplam.planning.map_inputs`)."""
 
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 from pathlib import Path
 
@@ -17,17 +19,46 @@ from vsplam.datasets.sim.world import World, world_from_spec
 from vsplam.frontend.config import TrackingConfig
 from vsplam.planning.flatness import PathConfig, plan_path
 from vsplam.planning.limits import RobotLimits, TrackerBudget, omega_max, v_max_from_depth
+from vsplam.planning.map_inputs import (
+    MapInputs,
+    camera_height_from_sim_log,
+    input_log_of,
+    load_run_map,
+    map_inputs,
+    plan_path_on_grid,
+)
 from vsplam.planning.timescale import Profile, time_scale
+from vsplam.planning.viewpoints import Viewpoint, find_viewpoints
 from vsplam.planning.world_inputs import clearance, median_depth, obstacle_circles
+
+log = logging.getLogger(__name__)
 
 MAX_PHI = 2.0  # rad/m: a 0.5 m turning radius
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="plan a SLAM-aware path and velocity profile")
-    p.add_argument("map", help="world YAML, demo, KIND[:SEED], or a simulator log (.mcap)")
+    p.add_argument(
+        "map",
+        help="world YAML, demo, KIND[:SEED], a simulator log, or the output log of `vsplam run`",
+    )
     p.add_argument("--start", required=True, help="x,y,theta (m, m, rad)")
-    p.add_argument("--goal", required=True, help="x,y,theta")
+    p.add_argument(
+        "--goal",
+        required=True,
+        help="x,y,theta, or 'auto': the best viewpoint near the map's structures (run maps)",
+    )
+    p.add_argument(
+        "--camera-height",
+        type=float,
+        help="camera height above the floor (m) for a run's map: sets the metric scale "
+        "(default: from the run's input simulator log when it is there)",
+    )
+    p.add_argument(
+        "--gt",
+        type=Path,
+        help="a log with ground truth (e.g. the run's input): scale and frame from a Sim(3) alignment",
+    )
     p.add_argument(
         "--planner",
         default="flat",
@@ -38,7 +69,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plots", type=Path, help="folder for PNG plots (paper Fig. 2 and 3)")
     p.add_argument("--robot-radius", type=float, default=0.25)
     p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--focal", type=float, default=500.0)
+    p.add_argument(
+        "--focal", type=float, help="focal length, px (default: the map's camera, or 500)"
+    )
     p.add_argument("--overwrite", action="store_true")
 
 
@@ -52,6 +85,15 @@ def _pose(text: str, what: str) -> tuple[float, float, float]:
     return v  # type: ignore[return-value]
 
 
+def _is_run_log(spec: str) -> bool:
+    if not spec.endswith(".mcap") or not Path(spec).is_file():
+        return False
+    from vsplam.datasets.log.reader import LogReader
+
+    with LogReader(spec) as r:
+        return r.schema_of(topics.SLAM_MAP_SNAPSHOT) is not None
+
+
 def _world(spec: str) -> World:
     if spec.endswith(".mcap"):
         from vsplam.datasets.log.reader import LogReader
@@ -60,7 +102,7 @@ def _world(spec: str) -> World:
             if r.schema_of(topics.SIM_WORLD_DESCRIPTION) is None:
                 raise InputError(
                     spec,
-                    "planning on a run's map needs its ground plane and scale (not yet supported): give a simulator log or world",
+                    f"neither a simulator log ({topics.SIM_WORLD_DESCRIPTION}) nor the output of `vsplam run` ({topics.SLAM_MAP_SNAPSHOT})",
                 )
             return World.from_yaml(
                 next(r.messages([topics.SIM_WORLD_DESCRIPTION])).message.yaml, spec
@@ -146,11 +188,203 @@ def plan_rrt(world: World, start, goal, robot: RobotLimits, robot_radius: float,
     return prof, info
 
 
-def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
-    world = _world(args.map)
-    start, goal = _pose(args.start, "start"), _pose(args.goal, "goal")
+def load_map_inputs(
+    spec: str, robot_radius: float, camera_height: float | None, gt: Path | None
+) -> MapInputs:
+    """Planning inputs of a run's output log: scale from ``gt`` (Sim(3)), else from the camera
+    height (given, or the median ground-truth camera height of the run's input simulator
+    log)."""
+    run = load_run_map(spec, gt)
+    if gt is None and camera_height is None:
+        src = input_log_of(spec)
+        camera_height = camera_height_from_sim_log(src) if src is not None else None
+        if camera_height is None:
+            raise InputError(
+                spec,
+                "the camera height is unknown (the run's input is not a simulator log here): give --camera-height (m) or --gt LOG",
+            )
+        log.info("camera height %.3f m from %s", camera_height, src)
+    return map_inputs(run, robot_radius, camera_height if gt is None else None)
+
+
+def _map_depth(mi: MapInputs, x: float, y: float, theta: float) -> float:
+    """Median depth (m) the camera sees from a pose; inf when it sees no map point."""
+    return mi.depth((float(x), float(y), float(theta))).median
+
+
+def _check_pose(mi: MapInputs, name: str, p, spec: str) -> None:
+    xy = np.array([p[:2]])
+    if not mi.grid.on_map(xy)[0]:
+        x0, y0, x1, y1 = mi.grid.bounds()
+        raise InputError(
+            spec,
+            f"{name} ({p[0]:.2f}, {p[1]:.2f}) is off the map (the map covers x {x0:.1f}..{x1:.1f}, y {y0:.1f}..{y1:.1f} m)",
+        )
+    if not mi.grid.inside_free_space(xy)[0]:
+        raise InputError(
+            spec,
+            f"{name} ({p[0]:.2f}, {p[1]:.2f}) is inside an obstacle of the map (within {mi.grid.robot_radius} m, clearance {mi.grid.clearance_at(xy)[0]:.2f} m)",
+        )
+
+
+def plan_on_map(
+    mi: MapInputs, start, goal, budget: TrackerBudget, robot: RobotLimits, spec: str = ""
+):
+    """(path, profile, info) of the flatness planner on a run's map: phi from the median map
+    depth along the straight line, obstacles from the grid, the speed limit from the map depth
+    along the path. Raises InputError with the reason when there is no admissible path."""
+    for name, p in (("start", start), ("goal", goal)):
+        _check_pose(mi, name, p, spec)
+    line = np.linspace(start[:2], goal[:2], 20)
+    heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
+    z_med = float(np.median([_map_depth(mi, x, y, heading) for x, y in line]))
+    w_max = omega_max(budget, robot)
+    v_line = float(v_max_from_depth(np.array([z_med]), budget, robot)[0])
+    phi = min(w_max / v_line, MAX_PHI)
+    path, circles = plan_path_on_grid(start, goal, phi, mi.grid, PathConfig())
+    if not path.success:
+        raise InputError(
+            spec,
+            f"no path meets the heading-rate bound phi = {phi:.2f} rad/m around the map's obstacles ({path.message}, goal missed by {path.goal_error_m:.2f} m)",
+        )
+    s = path.sample()
+    xy = np.c_[s["x"], s["y"]]
+    idx = np.arange(0, len(s["x"]), 10)
+    depth = np.array([_map_depth(mi, s["x"][k], s["y"][k], s["theta"][k]) for k in idx])
+    depth = np.interp(np.arange(len(s["x"])), idx, np.minimum(depth, 1e6))
+    v_lim = v_max_from_depth(depth, budget, robot, mi.grid.clearance_at(xy))
+    prof = time_scale(s, v_lim, w_max)
+    g = mi.ground
+    info = {
+        "planner": "flat",
+        "map": "run",
+        "frame": "world (ground-truth alignment)"
+        if g.method == "ground_truth" and mi.run.gt_world_is_floor
+        else "ground (first keyframe's floor point, x along its view)",
+        "scale_from": g.method,
+        "metres_per_map_unit": g.scale,
+        "camera_height_m": g.camera_height_m,
+        "camera_pitch_rad": g.camera_pitch_rad,
+        "map_points": len(mi.points),
+        "grid_resolution_m": mi.grid.resolution,
+        "occupied_cells": int(mi.grid.occupied.sum()),
+        "obstacle_circles": len(circles),
+        "phi_rad_per_m": phi,
+        "omega_max": w_max,
+        "v_max_line": v_line,
+        "median_depth_m": z_med,
+        "solve_ms": path.solve_ms,
+        "max_violation_of_phi": path.max_violation,
+        "segments": len(path.segments),
+        "duration_s": prof.duration,
+        "length_m": float(np.sum(np.hypot(np.diff(s["x"]), np.diff(s["y"])))),
+        "goal": [float(v) for v in goal],
+    }
+    return path, prof, info, circles
+
+
+def _plan_map(args: argparse.Namespace, start, goal) -> tuple[Profile, dict]:
+    mi = load_map_inputs(args.map, args.robot_radius, args.camera_height, args.gt)
     robot = RobotLimits()
-    budget = TrackerBudget(TrackingConfig().fine_radius, args.fps, args.focal)
+    focal = args.focal or mi.run.camera.fx
+    budget = TrackerBudget(TrackingConfig().fine_radius, args.fps, focal)
+    views: tuple[Viewpoint, ...] = ()
+    goals = [goal]
+    if goal is None:
+        _check_pose(mi, "start", start, args.map)
+        views = find_viewpoints(mi, budget, robot)
+        goals = [v.pose for v in views if math.hypot(v.x - start[0], v.y - start[1]) >= 1.0]
+        if not goals:
+            raise InputError(
+                args.map, "no viewpoint near the map's structures (at least 1 m from the start)"
+            )
+        goals = goals[:5]  # the best few: the first one a path reaches is the goal
+    if args.planner == "rrt":
+        for name, p in (("start", start), ("goal", goals[0])):
+            _check_pose(mi, name, p, args.map)
+        prof, info = plan_rrt(mi.grid, start, goals[0], robot, args.robot_radius)
+        info = {**info, "map": "run", "goal": [float(v) for v in goals[0]]}
+        _write(args.output, prof, info, args.overwrite)
+        return prof, info
+    errors = []
+    for g in goals:
+        try:
+            path, prof, info, circles = plan_on_map(mi, start, g, budget, robot, args.map)
+            break
+        except InputError as exc:
+            if goal is not None:
+                raise
+            errors.append(exc.problem)
+    else:
+        raise InputError(args.map, f"no path to the {len(errors)} best viewpoints ({errors[0]})")
+    if views:
+        info["viewpoints"] = len(views)
+    _write(args.output, prof, info, args.overwrite)
+    if args.plots:
+        s = path.sample()
+
+        def grid_plot(folder: Path) -> None:
+            plot_grid(folder / "map_grid.png", mi, s, start, info["goal"], circles, views)
+
+        _plots(
+            args.plots,
+            path,
+            prof,
+            s,
+            start,
+            info["goal"],
+            info["phi_rad_per_m"],
+            args.overwrite,
+            grid_plot,
+        )
+    return prof, info
+
+
+def plot_grid(
+    png: Path, mi: MapInputs, s: dict, start, goal, circles=(), views: tuple = ()
+) -> None:
+    """The obstacle grid (occupied dark, inflated orange, known light grey), the keyframe
+    cameras, the obstacle circles the planner used, viewpoints and the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = mi.grid
+    x0, y0, x1, y1 = g.bounds()
+    img = np.ones((*g.shape, 3))
+    img[g.known] = 0.9
+    img[g.inflated & g.known] = (1.0, 0.8, 0.6)
+    img[g.occupied] = 0.2
+    fig, ax = plt.subplots(figsize=(8, 6.5))
+    ax.imshow(img, origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
+    ax.plot(*mi.camera_xy.T, "c.", ms=3, label="keyframe cameras")
+    for o in circles:
+        ax.add_patch(plt.Circle((o.x, o.y), o.r, fill=False, ec="m", lw=0.8))
+    for v in views[:20]:
+        ax.arrow(v.x, v.y, 0.3 * math.cos(v.theta), 0.3 * math.sin(v.theta), color="g", width=0.02)
+    ax.plot(s["x"], s["y"], "b-", lw=2, label="path")
+    ax.plot(*start[:2], "go", label="start")
+    ax.plot(*goal[:2], "r*", ms=12, label="goal")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(f"run map: {g.resolution} m cells, {int(g.occupied.sum())} occupied")
+    fig.savefig(png, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
+    start = _pose(args.start, "start")
+    goal = None if args.goal == "auto" else _pose(args.goal, "goal")
+    if _is_run_log(args.map):
+        return _plan_map(args, start, goal)
+    if goal is None:
+        raise InputError(None, "--goal auto needs a run's map (the output log of `vsplam run`)")
+    world = _world(args.map)
+    robot = RobotLimits()
+    budget = TrackerBudget(TrackingConfig().fine_radius, args.fps, args.focal or 500.0)
     if args.planner == "rrt":
         prof, info = plan_rrt(world, start, goal, robot, args.robot_radius)
         _write(args.output, prof, info, args.overwrite)
@@ -205,7 +439,7 @@ def _write(output: Path, prof: Profile, info: dict, overwrite: bool) -> None:
         )
 
 
-def _plots(folder: Path, path, prof: Profile, s, start, goal, phi, overwrite) -> None:
+def _plots(folder: Path, path, prof: Profile, s, start, goal, phi, overwrite, extra=None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -247,3 +481,5 @@ def _plots(folder: Path, path, prof: Profile, s, start, goal, phi, overwrite) ->
         ax[2].set_title(f"Fig. 3(c): {prof.duration:.2f} s")
         fig.savefig(tmp / "fig3_velocity.png", dpi=110, bbox_inches="tight")
         plt.close(fig)
+        if extra is not None:
+            extra(tmp)

@@ -1,0 +1,784 @@
+"""Planning inputs from the map a ``vsplam run`` has built: ground plane, metric scale, a 2D
+obstacle grid, free-space / clearance queries and the depth query.
+
+Frames:
+- the *map* frame is the run's (T_world_cam of its keyframes, arbitrary monocular scale);
+- the *ground* frame is metric and gravity-aligned: z up, the floor at z = 0, metres. Map
+  points go there by the similarity ``p_ground = s * R @ p_map + t`` (:class:`GroundFrame`).
+
+Ground plane and scale (:func:`ground_frame_from_height`): a ground robot's camera centres lie
+in a plane parallel to the floor at the camera height. The plane is fitted to the keyframe
+centres by SVD (its normal: the smallest singular vector, signed to agree with the cameras'
+"up" = -y axis); with collinear centres (a straight drive) the normal is the cameras' mean up
+direction made orthogonal to the line. The floor is the peak of a histogram of log distance
+below that plane of the map points under it (scale-free: the map's units do not matter), refined
+by the median of the points within 5% of the peak. The scale is ``known camera height / measured
+height``. With ground truth (:func:`ground_frame_from_gt`) the scale (and, for a simulator log,
+the whole frame) comes from a Sim(3) Umeyama alignment of the keyframe centres with the
+ground-truth camera positions.
+
+Obstacle grid (:func:`occupancy_grid`): cells of ``GridConfig.resolution`` metres; a cell is
+occupied when at least ``GridConfig.min_points`` map points with a height in
+``[min_height, max_height]`` fall in it. Clearance is the Euclidean distance transform of the
+occupied cells (cv2.distanceTransform), less half a cell; the inflated obstacles are the cells
+with clearance below the robot radius. Cells the robot itself drove over (within the robot
+radius of a keyframe camera) are never occupied. The *known* region is the convex hull of the map's
+floor-projected points and camera positions: outside it a position is "off the map".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.errors import InputError, LogError
+from vsplam.datasets.mapdata import MapSnapshot
+from vsplam.datasets.poses import Sim3
+from vsplam.datasets.trajectory import Trajectory
+from vsplam.planning.flatness import Obstacle2D, PathConfig, PlannedPath, plan_path
+
+
+# ----------------------------------------------------------------------------- loading
+@dataclass(frozen=True)
+class RunMap:
+    """The final map of a run, restricted to its largest segment (segments are separate
+    maps with their own frames and scales).
+
+    Attributes:
+        path: the run's output log.
+        snapshot: keyframes of that segment and the points they created (map frame).
+        segment: the segment kept.
+        gt: ground-truth camera trajectory T_world_cam (from the run log itself or the
+            ``--gt`` log), or None.
+        gt_path: where the ground truth came from.
+        gt_world_is_floor: the ground truth is a simulator world's (z up, floor at z = 0).
+    """
+
+    path: Path
+    snapshot: MapSnapshot
+    segment: int
+    gt: Trajectory | None = None
+    gt_path: Path | None = None
+    gt_world_is_floor: bool = False
+
+    @property
+    def camera(self) -> CameraModel:
+        return self.snapshot.camera
+
+    @property
+    def camera_centres(self) -> np.ndarray:
+        """(K, 3) keyframe camera centres, map frame."""
+        return self.snapshot.keyframes.T_world_cam[:, :3, 3]
+
+
+def _read_gt(path: Path) -> tuple[Trajectory | None, bool]:
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.access import read_trajectory
+    from vsplam.datasets.log.reader import LogReader
+
+    with LogReader(path) as r:
+        if r.schema_of(topics.GT_POSE) is None:
+            return None, False
+        traj = read_trajectory(r, topics.GT_POSE)
+        return traj, r.schema_of(topics.SIM_WORLD_DESCRIPTION) is not None
+
+
+def load_run_map(path: str | Path, gt_path: str | Path | None = None) -> RunMap:
+    """The last /slam/map_snapshot of a run's output log (largest segment), with ground truth
+    from ``gt_path`` or, failing that, from the run log itself.
+
+    Raises InputError naming the file: not a run's output, no keyframes, no map points."""
+    from vsplam.datasets.log import messages, topics
+    from vsplam.datasets.log.reader import LogReader
+
+    path = Path(path)
+    with LogReader(path) as r:
+        if r.schema_of(topics.SLAM_MAP_SNAPSHOT) is None:
+            raise InputError(
+                path, f"no {topics.SLAM_MAP_SNAPSHOT}: not an output log of `vsplam run`"
+            )
+        last = None
+        for m in r.messages([topics.SLAM_MAP_SNAPSHOT]):
+            last = m.message
+        has_gt = r.schema_of(topics.GT_POSE) is not None
+    if last is None:
+        raise InputError(path, f"{topics.SLAM_MAP_SNAPSHOT} has no messages")
+    snap = messages.map_snapshot_from_msg(last)
+    if len(snap.keyframes) == 0:
+        raise InputError(path, "the map has no keyframes")
+    segs, counts = np.unique(snap.keyframes.segment, return_counts=True)
+    seg = int(segs[np.argmax(counts)])
+    kf_ids = snap.keyframes.ids[snap.keyframes.segment == seg]
+    snap = snap.restricted(kf_ids)
+    p = snap.points
+    keep = np.isin(p.source_keyframe, kf_ids) & np.isfinite(p.xyz_world).all(axis=1)
+    if not keep.all():
+        from vsplam.datasets.mapdata import MapPoints
+
+        snap = MapSnapshot(
+            snap.t_ns,
+            snap.camera,
+            snap.keyframes,
+            MapPoints(
+                p.ids[keep],
+                p.xyz_world[keep],
+                p.source_keyframe[keep],
+                p.source_level[keep],
+                p.source_uv[keep],
+                p.rgb[keep],
+            ),
+        )
+    if len(snap.points) == 0:
+        raise InputError(path, "the map has no map points: nothing to plan on")
+    gt, gt_src, floor = None, None, False
+    if gt_path is not None:
+        gt, floor = _read_gt(Path(gt_path))
+        if gt is None:
+            raise InputError(gt_path, "no ground-truth poses (/groundtruth/pose)")
+        gt_src = Path(gt_path)
+    elif has_gt:
+        gt, floor = _read_gt(path)
+        gt_src = path
+    return RunMap(path, snap, seg, gt, gt_src, floor)
+
+
+def input_log_of(path: str | Path) -> Path | None:
+    """The input log a run's output names in its source metadata, if that file exists."""
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.reader import LogReader
+
+    with LogReader(path) as r:
+        src = r.metadata.get(topics.METADATA_SOURCE, {})
+    if src.get("kind") != "run" or not src.get("input"):
+        return None
+    p = Path(src["input"])
+    if not p.is_absolute() and not p.exists():
+        p = Path(path).parent / p
+    return p if p.is_file() else None
+
+
+def camera_height_from_sim_log(path: str | Path) -> float | None:
+    """The camera height (m) of a simulator log: the median ground-truth camera z (the
+    simulator's world has the floor at z = 0); None if the log is not a simulator's."""
+    try:
+        gt, floor = _read_gt(Path(path))
+    except LogError:
+        return None
+    if gt is None or not floor:
+        return None
+    return float(np.median(gt.positions[:, 2]))
+
+
+# ----------------------------------------------------------------------------- ground
+@dataclass(frozen=True)
+class PlaneFit:
+    """The plane of the keyframe camera centres (map frame).
+
+    Attributes:
+        centroid: (3,) a point of the plane.
+        normal: (3,) unit normal, pointing up (the cameras' -y side).
+        singular_values: (3,) of the centred centres, descending.
+        collinear: the centres span a line only; the normal then comes from the cameras' up.
+    """
+
+    centroid: np.ndarray
+    normal: np.ndarray
+    singular_values: np.ndarray
+    collinear: bool
+
+
+def fit_camera_plane(T_world_cam: np.ndarray, path: Path | None = None) -> PlaneFit:
+    """Least-squares plane (SVD) through the camera centres of (K, 4, 4) poses T_map_cam."""
+    if len(T_world_cam) < 3:
+        raise InputError(
+            path,
+            f"no ground plane found: {len(T_world_cam)} keyframe(s), at least 3 are needed",
+        )
+    C = T_world_cam[:, :3, 3]
+    c = C.mean(axis=0)
+    _, sv, Vt = np.linalg.svd(C - c, full_matrices=False)
+    up = -T_world_cam[:, :3, 1].mean(axis=0)  # camera y points down
+    if np.linalg.norm(up) < 1e-9 or sv[0] < 1e-12:
+        raise InputError(path, "no ground plane found: the keyframes do not move")
+    up /= np.linalg.norm(up)
+    collinear = bool(sv[1] < 0.05 * sv[0])
+    if collinear:
+        d = Vt[0]
+        n = up - (up @ d) * d
+        if np.linalg.norm(n) < 0.2:
+            raise InputError(
+                path, "no ground plane found: the cameras move along their up direction"
+            )
+    else:
+        n = Vt[2]
+    n = n / np.linalg.norm(n)
+    if n @ up < 0:
+        n = -n
+    return PlaneFit(c, n, sv, collinear)
+
+
+@dataclass(frozen=True)
+class GroundFrame:
+    """The similarity from the map frame to the metric, gravity-aligned ground frame
+    (``p_ground = sim3.apply(p_map)``; z up, floor at z = 0, metres).
+
+    Attributes:
+        sim3: map -> ground.
+        method: ``camera_height`` (plane + floor + known height) or ``ground_truth``
+            (Sim(3) alignment with ground truth).
+        plane: the fitted camera-centre plane (map frame).
+        floor_below_cameras: distance of the floor below that plane, map units.
+        floor_points: map points supporting the floor estimate.
+        camera_height_m: camera height above the floor (given, or measured in the ground
+            frame after a ground-truth alignment).
+        camera_pitch_rad: median downward pitch of the keyframes' optical axes (ground frame).
+    """
+
+    sim3: Sim3
+    method: str
+    plane: PlaneFit
+    floor_below_cameras: float
+    floor_points: int
+    camera_height_m: float
+    camera_pitch_rad: float
+
+    @property
+    def scale(self) -> float:
+        """Metres per map unit."""
+        return self.sim3.s
+
+    def to_ground(self, points_map: np.ndarray) -> np.ndarray:
+        """(N, 3) map-frame points to the ground frame."""
+        return self.sim3.apply(np.asarray(points_map, float).reshape(-1, 3))
+
+
+def floor_distance(
+    points_map: np.ndarray, plane: PlaneFit, path: Path | None = None, min_points: int = 20
+) -> tuple[float, int]:
+    """Distance (map units) of the floor below the camera plane and its support: the peak of
+    a 120-bin histogram of log distance of the points below the plane (between their 2nd and
+    98th percentile), refined by the median of the points within 5% of the peak."""
+    h = (np.asarray(points_map) - plane.centroid) @ plane.normal
+    below = -h[h < 0]
+    below = below[below > 0]
+    if len(below) < min_points:
+        raise InputError(
+            path,
+            f"no ground plane found: {len(below)} map points below the cameras (at least {min_points} are needed)",
+        )
+    lg = np.log(below)
+    lo, hi = np.percentile(lg, [2, 98])
+    if hi - lo < 1e-9:
+        return float(below.mean()), len(below)
+    counts, edges = np.histogram(lg, bins=120, range=(lo, hi))
+    smooth = np.convolve(counts, np.ones(3) / 3, mode="same")
+    k = int(np.argmax(smooth))
+    peak = 0.5 * (edges[k] + edges[k + 1])
+    near = np.abs(lg - peak) < math.log(1.05)
+    if near.sum() < min_points:
+        raise InputError(
+            path,
+            f"no ground plane found: the floor peak has only {int(near.sum())} map points",
+        )
+    return float(np.exp(np.median(lg[near]))), int(near.sum())
+
+
+def _pitch(T_world_cam: np.ndarray, R_ground_map: np.ndarray) -> float:
+    z = (R_ground_map @ T_world_cam[:, :3, 2].T).T  # optical axes, ground frame
+    return float(np.median(np.arcsin(np.clip(-z[:, 2], -1, 1))))
+
+
+def ground_frame_from_height(run: RunMap, camera_height_m: float) -> GroundFrame:
+    """Ground frame from the known camera height: x is the first keyframe's viewing direction
+    on the floor, the origin the floor point below its camera."""
+    if not camera_height_m > 0:
+        raise InputError(None, f"camera height must be positive, got {camera_height_m}")
+    T = run.snapshot.keyframes.T_world_cam
+    plane = fit_camera_plane(T, run.path)
+    d, support = floor_distance(run.snapshot.points.xyz_world, plane, run.path)
+    n = plane.normal
+    ax = T[0, :3, 2] - (T[0, :3, 2] @ n) * n
+    if np.linalg.norm(ax) < 1e-6:
+        ax = T[0, :3, 0] - (T[0, :3, 0] @ n) * n
+    ax /= np.linalg.norm(ax)
+    R = np.stack([ax, np.cross(n, ax), n])  # rows: ground axes in the map frame
+    c0 = T[0, :3, 3]
+    origin = c0 - ((c0 - plane.centroid) @ n + d) * n
+    s = camera_height_m / d
+    sim3 = Sim3(s, R, -s * R @ origin)
+    return GroundFrame(sim3, "camera_height", plane, d, support, camera_height_m, _pitch(T, R))
+
+
+def ground_frame_from_gt(run: RunMap) -> GroundFrame:
+    """Ground frame from a Sim(3) alignment of the keyframe centres with ground truth.
+
+    With a simulator's ground truth (z up, floor at z = 0) the ground frame is its world
+    frame; otherwise only the scale is taken from the alignment and the frame from the plane
+    and floor as in :func:`ground_frame_from_height`."""
+    from vsplam.datasets.metrics import MetricsError, associate, umeyama
+
+    if run.gt is None:
+        raise InputError(run.path, "no ground truth to align with")
+    kf = run.snapshot.keyframes
+    i, j = associate(kf.t_ns, run.gt.t_ns)
+    try:
+        S = umeyama(kf.T_world_cam[i, :3, 3], run.gt.positions[j])
+    except MetricsError as exc:
+        raise InputError(run.gt_path, f"cannot align the map with ground truth: {exc}") from None
+    plane = fit_camera_plane(kf.T_world_cam, run.path)
+    if run.gt_world_is_floor:
+        height = float(np.median(S.apply(kf.T_world_cam[:, :3, 3])[:, 2]))
+        d = height / S.s
+        return GroundFrame(S, "ground_truth", plane, d, 0, height, _pitch(kf.T_world_cam, S.R))
+    d, _ = floor_distance(run.snapshot.points.xyz_world, plane, run.path)
+    g = ground_frame_from_height(run, S.s * d)
+    return GroundFrame(
+        g.sim3,
+        "ground_truth",
+        g.plane,
+        g.floor_below_cameras,
+        g.floor_points,
+        g.camera_height_m,
+        g.camera_pitch_rad,
+    )
+
+
+# ----------------------------------------------------------------------------- grid
+@dataclass(frozen=True)
+class GridConfig:
+    """Obstacle grid settings (metres).
+
+    Attributes:
+        resolution: cell side.
+        min_points: map points a cell needs to be occupied (one stray point is noise).
+        min_observations: keyframes that must observe a map point for it to count (points
+            seen by two keyframes only are the worst triangulated).
+        min_height, max_height: heights above the floor that count as obstacles (below: the
+            floor itself; above: the ceiling, which a ground robot passes under).
+        carve_radius: occupied cells within this distance (metres) of a keyframe camera's
+            floor position are cleared: the robot drove there, so nothing stands there (map
+            points there are mis-triangulated). None: the robot radius.
+        margin: free border around the map's extent.
+        trim_percent: percentiles of the point extent dropped at each end (far outliers).
+        max_cells: largest grid side.
+    """
+
+    resolution: float = 0.1
+    min_points: int = 2
+    min_observations: int = 3
+    min_height: float = 0.15
+    max_height: float = 2.0
+    carve_radius: float | None = None
+    margin: float = 0.5
+    trim_percent: float = 0.5
+    max_cells: int = 2000
+
+
+@dataclass(frozen=True)
+class OccupancyGrid:
+    """A 2D obstacle map in the ground frame. Cell (i, j) (row i, column j) spans
+    x in origin[0] + [j, j + 1) * resolution, y in origin[1] + [i, i + 1) * resolution.
+
+    Attributes:
+        origin: (2,) ground-frame xy of the grid's lower-left corner, metres.
+        resolution: cell side, metres.
+        counts: (H, W) int32 obstacle-band map points per cell.
+        occupied: (H, W) bool, counts >= min_points.
+        known: (H, W) bool, inside the map's extent (convex hull of its floor-projected
+            points and cameras).
+        enclosed: (H, W) bool, known free cells the cameras cannot reach without crossing
+            occupied cells (inside a box, behind a wall): blocked like occupied ones.
+        clearance: (H, W) float32 metres from the cell centre to the nearest occupied or
+            enclosed cell's edge (distance transform less half a cell; 0 on those cells).
+        robot_radius: metres; ``inflated`` cells are closer than this to an obstacle.
+    """
+
+    origin: np.ndarray
+    resolution: float
+    counts: np.ndarray
+    occupied: np.ndarray
+    known: np.ndarray
+    enclosed: np.ndarray
+    clearance: np.ndarray
+    robot_radius: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.occupied.shape  # type: ignore[return-value]
+
+    @property
+    def inflated(self) -> np.ndarray:
+        """(H, W) bool: occupied, inflated by the robot radius."""
+        return self.clearance < self.robot_radius
+
+    @property
+    def free(self) -> np.ndarray:
+        """(H, W) bool: cells where the robot fits (known and not inflated)."""
+        return self.known & ~self.inflated
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1) ground-frame extent of the grid."""
+        h, w = self.shape
+        x0, y0 = self.origin
+        return (
+            float(x0),
+            float(y0),
+            float(x0 + w * self.resolution),
+            float(y0 + h * self.resolution),
+        )
+
+    def cell_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, cols, inside) of ground-frame points (N, 2); rows/cols clipped."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        c = np.floor((xy[:, 0] - self.origin[0]) / self.resolution).astype(np.int64)
+        r = np.floor((xy[:, 1] - self.origin[1]) / self.resolution).astype(np.int64)
+        h, w = self.shape
+        inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        return np.clip(r, 0, h - 1), np.clip(c, 0, w - 1), inside
+
+    def cell_centres(self) -> np.ndarray:
+        """(H, W, 2) ground-frame xy of every cell centre."""
+        h, w = self.shape
+        xs = self.origin[0] + (np.arange(w) + 0.5) * self.resolution
+        ys = self.origin[1] + (np.arange(h) + 0.5) * self.resolution
+        X, Y = np.meshgrid(xs, ys)
+        return np.stack([X, Y], axis=-1)
+
+    def on_map(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) bool: inside the grid and the known region."""
+        r, c, inside = self.cell_of(xy)
+        return inside & self.known[r, c]
+
+    def clearance_at(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) metres to the nearest obstacle (0 off the map)."""
+        r, c, _ = self.cell_of(xy)
+        return np.where(self.on_map(xy), self.clearance[r, c], 0.0)
+
+    def inside_free_space(self, xy: np.ndarray, margin: float | None = None) -> np.ndarray:
+        """(N,) bool: on the map and more than ``margin`` (default: the robot radius) from
+        every obstacle. Same contract as :meth:`World.inside_free_space`."""
+        m = self.robot_radius if margin is None else margin
+        return self.on_map(xy) & (self.clearance_at(xy) > m)
+
+    def occupied_xy(self) -> np.ndarray:
+        """(M, 2) ground-frame centres of the occupied cells."""
+        return self.cell_centres()[self.occupied]
+
+
+def occupancy_grid(
+    points_ground: np.ndarray,
+    camera_xy: np.ndarray,
+    robot_radius: float,
+    config: GridConfig | None = None,
+    path: Path | None = None,
+) -> OccupancyGrid:
+    """The obstacle grid of ground-frame points (N, 3) seen from cameras at (K, 2) xy."""
+    config = config or GridConfig()
+    P = np.asarray(points_ground, float).reshape(-1, 3)
+    if len(P) == 0:
+        raise InputError(path, "the map has no map points: nothing to plan on")
+    cams = np.asarray(camera_xy, float).reshape(-1, 2)
+    xy = np.concatenate([P[:, :2], cams])
+    lo = np.percentile(xy, config.trim_percent, axis=0) - config.margin
+    hi = np.percentile(xy, 100 - config.trim_percent, axis=0) + config.margin
+    res = config.resolution
+    w = int(min(math.ceil((hi[0] - lo[0]) / res), config.max_cells))
+    h = int(min(math.ceil((hi[1] - lo[1]) / res), config.max_cells))
+    if w < 2 or h < 2:
+        raise InputError(path, "the map's extent is smaller than two grid cells")
+    grid_kw = {"origin": lo, "resolution": res}
+    band = (P[:, 2] >= config.min_height) & (P[:, 2] <= config.max_height)
+    c = np.floor((P[band, 0] - lo[0]) / res).astype(np.int64)
+    r = np.floor((P[band, 1] - lo[1]) / res).astype(np.int64)
+    ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    counts = np.zeros((h, w), np.int32)
+    np.add.at(counts, (r[ok], c[ok]), 1)
+    occupied = counts >= config.min_points
+    carve = robot_radius if config.carve_radius is None else config.carve_radius
+    if carve > 0 and len(cams):
+        swept = np.zeros((h, w), np.uint8)
+        pc = np.round((cams - lo) / res - 0.5).astype(np.int32)
+        rad = max(1, round(carve / res))
+        for x, y in pc:
+            cv2.circle(swept, (int(x), int(y)), rad, 1, -1)
+        occupied &= ~swept.astype(bool)
+    # Known region: convex hull of what the map covers (trimmed points and the cameras).
+    inner = (xy >= lo + config.margin).all(axis=1) & (xy <= hi - config.margin).all(axis=1)
+    pix = np.floor((xy[inner] - lo) / res).astype(np.int32)
+    known = np.zeros((h, w), np.uint8)
+    if len(pix) >= 3:
+        hull = cv2.convexHull(pix.reshape(-1, 1, 2))
+        cv2.fillConvexPoly(known, hull, 1)
+    # Free cells the cameras cannot reach without crossing occupied cells (the inside of a
+    # box seen from outside, the far side of a wall) are blocked too.
+    enclosed = np.zeros((h, w), bool)
+    free_known = ~occupied & known.astype(bool)
+    if occupied.any() and len(cams):
+        _, lab = cv2.connectedComponents(free_known.astype(np.uint8), connectivity=4)
+        pc = np.clip(np.floor((cams - lo) / res).astype(np.int64), 0, [w - 1, h - 1])
+        reach = np.unique(lab[pc[:, 1], pc[:, 0]])
+        enclosed = free_known & ~np.isin(lab, reach[reach > 0])
+    blocked = occupied | enclosed
+    if blocked.any():
+        dist = cv2.distanceTransform(
+            (~blocked).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+        )
+        clearance = np.maximum(dist * res - 0.5 * res, 0.0).astype(np.float32)
+    else:
+        clearance = np.full((h, w), np.inf, np.float32)
+    return OccupancyGrid(
+        grid_kw["origin"],
+        res,
+        counts,
+        occupied,
+        known.astype(bool),
+        enclosed,
+        clearance,
+        robot_radius,
+    )
+
+
+# ----------------------------------------------------------------------------- depth
+@dataclass(frozen=True)
+class DepthStats:
+    """Depths (m, along the optical axis) of the map points a camera sees.
+
+    Attributes:
+        min, median: of the visible points (inf when none is visible).
+        count: visible points.
+    """
+
+    min: float
+    median: float
+    count: int
+
+
+def camera_pose_ground(x: float, y: float, theta: float, height: float, pitch: float) -> np.ndarray:
+    """(4, 4) T_ground_cam of a camera at floor position (x, y), heading theta (rad, from +x
+    towards +y), ``height`` m above the floor, its optical axis pitched down by ``pitch`` rad
+    (no roll: the camera's x axis stays horizontal)."""
+    c, s = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    z = np.array([cp * c, cp * s, -sp])  # optical axis
+    xa = np.array([s, -c, 0.0])  # image right
+    ya = np.cross(z, xa)  # image down
+    T = np.eye(4)
+    T[:3, :3] = np.c_[xa, ya, z]
+    T[:3, 3] = (x, y, height)
+    return T
+
+
+def depth_stats(
+    points_ground: np.ndarray,
+    camera: CameraModel,
+    pose: tuple[float, float, float],
+    height: float,
+    pitch: float,
+    min_depth: float = 0.05,
+    occlusion_cell_px: int = 32,
+    occlusion_ratio: float = 1.3,
+) -> DepthStats:
+    """Depth statistics of the ground-frame points (N, 3) a camera at robot pose
+    ``(x, y, theta)`` (ground frame; the camera's floor position and heading) would see.
+
+    A point is seen when it projects into the image in front of the camera and is not
+    hidden: the image is split into ``occlusion_cell_px`` cells and a point more than
+    ``occlusion_ratio`` times deeper than its cell's nearest point counts as occluded
+    (a coarse z-buffer for a sparse map)."""
+    T = camera_pose_ground(*pose, height, pitch)
+    R, t = T[:3, :3], T[:3, 3]
+    Pc = (np.asarray(points_ground, float).reshape(-1, 3) - t) @ R  # camera frame
+    front = Pc[:, 2] > min_depth
+    Pc = Pc[front]
+    if len(Pc) == 0:
+        return DepthStats(math.inf, math.inf, 0)
+    uv, valid = camera.project(Pc)
+    ok = valid & camera.in_image(np.nan_to_num(uv, nan=-1e9))
+    z, uv = Pc[ok, 2], uv[ok]
+    if len(z) == 0:
+        return DepthStats(math.inf, math.inf, 0)
+    cell = (uv[:, 1] // occlusion_cell_px).astype(np.int64) * 100_000 + (
+        uv[:, 0] // occlusion_cell_px
+    ).astype(np.int64)
+    _, inv = np.unique(cell, return_inverse=True)
+    nearest = np.full(inv.max() + 1, np.inf)
+    np.minimum.at(nearest, inv, z)
+    seen = z <= occlusion_ratio * nearest[inv]
+    z = z[seen]
+    return DepthStats(float(z.min()), float(np.median(z)), len(z))
+
+
+# ----------------------------------------------------------------------------- everything
+@dataclass(frozen=True)
+class MapInputs:
+    """All planning inputs of a run's map.
+
+    Attributes:
+        run: the loaded map.
+        ground: map -> ground similarity and how it was found.
+        points: (N, 3) map points observed by at least ``GridConfig.min_observations``
+            keyframes, ground frame, metres.
+        camera_xy: (K, 2) keyframe camera positions on the floor, ground frame.
+        grid: the obstacle grid.
+    """
+
+    run: RunMap
+    ground: GroundFrame
+    points: np.ndarray
+    camera_xy: np.ndarray
+    grid: OccupancyGrid
+
+    @property
+    def structure(self) -> np.ndarray:
+        """(M, 3) the points above the floor (obstacle band and higher), ground frame."""
+        return self.points[self.points[:, 2] >= GridConfig().min_height]
+
+    def depth(self, pose: tuple[float, float, float], structure_only: bool = False) -> DepthStats:
+        """Depth statistics seen from a robot pose (see :func:`depth_stats`)."""
+        return depth_stats(
+            self.structure if structure_only else self.points,
+            self.run.camera,
+            pose,
+            self.ground.camera_height_m,
+            self.ground.camera_pitch_rad,
+        )
+
+
+def map_inputs(
+    run: RunMap,
+    robot_radius: float,
+    camera_height_m: float | None = None,
+    config: GridConfig | None = None,
+) -> MapInputs:
+    """Ground frame (ground truth when the run has it and no camera height is given, else the
+    camera height), ground-frame points and the obstacle grid."""
+    if camera_height_m is not None:
+        g = ground_frame_from_height(run, camera_height_m)
+    elif run.gt is not None:
+        g = ground_frame_from_gt(run)
+    else:
+        raise InputError(
+            run.path,
+            "the camera height is unknown: give --camera-height (m) or a ground-truth log with --gt",
+        )
+    config = config or GridConfig()
+    snap = run.snapshot
+    ids, n_obs = np.unique(snap.observations.point_ids, return_counts=True)
+    seen = np.zeros(len(snap.points), np.int64)
+    if len(ids):
+        seen[snap.point_index(ids)] = n_obs
+    well = seen >= config.min_observations
+    if not well.any():
+        raise InputError(
+            run.path,
+            f"no map point is observed by {config.min_observations} or more keyframes: nothing to plan on",
+        )
+    P = g.to_ground(snap.points.xyz_world[well])
+    cams = g.to_ground(run.camera_centres)[:, :2]
+    grid = occupancy_grid(P, cams, robot_radius, config, run.path)
+    return MapInputs(run, g, P, cams, grid)
+
+
+# ----------------------------------------------------------------------------- planning
+def _component_circles(
+    grid: OccupancyGrid, cells: np.ndarray, labels: np.ndarray, max_r: float
+) -> list[Obstacle2D]:
+    """Circles (inflated by the robot radius) covering occupied cells (M, 2) (row, col):
+    a small connected obstacle by its enclosing circle, a large one (a wall) by one circle
+    per touched cell."""
+    out: list[Obstacle2D] = []
+    half = 0.5 * grid.resolution * math.sqrt(2)
+    centres = grid.cell_centres()
+    for lab in np.unique(labels[cells[:, 0], cells[:, 1]]):
+        comp = np.argwhere(labels == lab)
+        pts = centres[comp[:, 0], comp[:, 1]].astype(np.float32)
+        (cx, cy), r = cv2.minEnclosingCircle(pts)
+        if r + half <= max_r:
+            out.append(Obstacle2D(float(cx), float(cy), float(r + half + grid.robot_radius)))
+        else:
+            mine = cells[labels[cells[:, 0], cells[:, 1]] == lab]
+            for rr, cc in mine:
+                x, y = centres[rr, cc]
+                out.append(Obstacle2D(float(x), float(y), half + grid.robot_radius))
+    return out
+
+
+def plan_path_on_grid(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    phi: float,
+    grid: OccupancyGrid,
+    config: PathConfig | None = None,
+    max_rounds: int = 6,
+    max_circles: int = 24,
+    max_obstacle_radius: float = 1.0,
+) -> tuple[PlannedPath, tuple[Obstacle2D, ...]]:
+    """The flatness planner on an obstacle grid: solve, find where the path comes closer to
+    an occupied cell than the robot radius, add circles for those obstacles (a small
+    connected obstacle as its enclosing circle, cells of a large one - a wall - one circle
+    each, spaced at least a robot radius apart), re-solve; at most ``max_rounds`` solves and
+    ``max_circles`` circles. Returns the last path (its ``success`` is False and its message
+    says why when it still collides) and the circles used."""
+    config = config or PathConfig()
+    _, labels = cv2.connectedComponents(grid.occupied.astype(np.uint8), connectivity=8)
+    _, nearest = cv2.distanceTransformWithLabels(
+        (~grid.occupied).astype(np.uint8),
+        cv2.DIST_L2,
+        cv2.DIST_MASK_PRECISE,
+        labelType=cv2.DIST_LABEL_PIXEL,
+    )
+    # DIST_LABEL_PIXEL numbers the zero pixels (the occupied cells) 1, 2, ... in row-major
+    # order, the order of np.argwhere: label k is the cell occ_rc[k - 1].
+    occ_rc = np.argwhere(grid.occupied)
+    circles: list[Obstacle2D] = []
+    path = plan_path(start, goal, phi, config, ())
+    for _ in range(max_rounds - 1):
+        if not path.success:
+            break
+        s = path.sample()
+        xy = np.c_[s["x"], s["y"]]
+        bad = grid.clearance_at(xy) < grid.robot_radius
+        if not bad.any():
+            return path, tuple(circles)
+        r, c, _ = grid.cell_of(xy[bad])
+        lab = nearest[r, c]
+        hit = occ_rc[np.unique(lab[lab > 0]) - 1] if len(occ_rc) else np.zeros((0, 2), int)
+        # thin the touched wall cells to about one per robot radius
+        keep: list[np.ndarray] = []
+        step = max(1, int(grid.robot_radius / grid.resolution))
+        for rc in hit:
+            if all(np.abs(rc - k).max() >= step for k in keep):
+                keep.append(rc)
+        new = _component_circles(grid, np.array(keep), labels, max_obstacle_radius)
+        new = [
+            o
+            for o in new
+            if all(math.hypot(o.x - p.x, o.y - p.y) > 0.5 * grid.resolution for p in circles)
+        ]
+        if not new or len(circles) + len(new) > max_circles:
+            break
+        circles += new
+        path = plan_path(start, goal, phi, config, tuple(circles))
+    s = path.sample()
+    xy = np.c_[s["x"], s["y"]]
+    bad = grid.clearance_at(xy) < grid.robot_radius
+    if path.success and bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        path = PlannedPath(
+            path.segments,
+            path.phi,
+            False,
+            f"{path.message}; path within {grid.robot_radius} m of an obstacle at "
+            f"({xy[k, 0]:.2f}, {xy[k, 1]:.2f}) after {len(circles)} obstacle circles",
+            path.solve_ms,
+            path.goal_error_m,
+            path.max_violation,
+            path.iterations,
+            path.stats,
+        )
+    return path, tuple(circles)
