@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from conftest import shared, write_demo_log
@@ -195,3 +196,86 @@ def test_run_and_eval_on_the_demo(tmp_path: Path, capsys) -> None:
     assert code == 0, err
     assert text.count(str(out)) == 2 and "ATE cm" in text
     assert (tmp_path / "report" / "map.png").stat().st_size > 1000
+
+
+# ----------------------------------------------------------------- vsplam plan on a run's map
+@pytest.fixture(scope="module")
+def run_map_logs(tmp_path_factory) -> tuple[Path, Path]:
+    from test_map_inputs import _snapshot, _write_run_log, _write_sim_log
+
+    d = tmp_path_factory.mktemp("planmap")
+    sim = _write_sim_log(d / "sim.mcap")
+    return _write_run_log(d / "run.mcap", _snapshot(), sim), sim
+
+
+def test_plan_on_a_run_map(tmp_path: Path, capsys, run_map_logs) -> None:
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.reader import LogReader
+
+    run_log, sim = run_map_logs
+    out = tmp_path / "plan.mcap"
+    code, text, err = run(
+        capsys, "plan", str(run_log), "--gt", str(sim), "--start", "1.8,3.1,0",
+        "--goal", "6.2,2.9,0", "-o", str(out), "--plots", str(tmp_path / "plots"),
+    )  # fmt: skip
+    assert code == 0, err
+    assert "flat path" in text
+    assert (tmp_path / "plots" / "map_grid.png").stat().st_size > 10_000
+    with LogReader(out) as r:
+        prof = next(r.messages([topics.PLAN_PROFILE])).message
+    x, y = np.array(prof.x), np.array(prof.y)
+    assert np.hypot(x - 4.0, y - 3.0).min() > 0.42 + 0.25 - 0.05  # around the pillar
+    assert abs(x[-1] - 6.2) < 0.05 and abs(y[-1] - 2.9) < 0.05
+
+
+def test_plan_auto_goal_with_camera_height(tmp_path: Path, capsys, run_map_logs) -> None:
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.reader import LogReader
+
+    out = tmp_path / "plan.mcap"
+    code, _, err = run(
+        capsys, "plan", str(run_map_logs[0]), "--camera-height", "0.6", "--start", "0,0,3.14",
+        "--goal", "auto", "-o", str(out),
+    )  # fmt: skip
+    assert code == 0, err
+    with LogReader(out) as r:
+        prof = next(r.messages([topics.PLAN_PROFILE])).message
+    assert np.hypot(prof.x[-1] - prof.x[0], prof.y[-1] - prof.y[0]) >= 1.0
+
+
+@pytest.mark.parametrize(
+    ("start", "goal", "message"),
+    [
+        ("4,3,0", "6.2,2.9,0", "start (4.00, 3.00) is inside an obstacle"),
+        ("1.8,3.1,0", "40,3,0", "goal (40.00, 3.00) is off the map"),
+    ],
+)
+def test_plan_on_a_run_map_bad_poses(
+    tmp_path: Path, capsys, run_map_logs, start: str, goal: str, message: str
+) -> None:
+    run_log, sim = run_map_logs
+    code, _, err = run(
+        capsys, "plan", str(run_log), "--gt", str(sim), "--start", start, "--goal", goal,
+        "-o", str(tmp_path / "p.mcap"),
+    )  # fmt: skip
+    assert code == 2
+    assert message in err and str(run_log) in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "p.mcap").exists()
+
+
+def test_plan_on_a_run_map_without_points_or_scale(tmp_path: Path, capsys, run_map_logs) -> None:
+    from test_map_inputs import _scene, _snapshot, _write_run_log
+
+    empty = _write_run_log(tmp_path / "empty.mcap", _snapshot(np.zeros(len(_scene()[2]), bool)))
+    code, _, err = run(
+        capsys, "plan", str(empty), "--camera-height", "0.6", "--start", "0,0,0",
+        "--goal", "1,0,0", "-o", str(tmp_path / "p.mcap"),
+    )  # fmt: skip
+    assert code == 2 and "no map points" in err and str(empty) in err
+    lone = _write_run_log(tmp_path / "lone.mcap", _snapshot())  # its input log does not exist
+    code, _, err = run(
+        capsys, "plan", str(lone), "--start", "0,0,0", "--goal", "1,0,0",
+        "-o", str(tmp_path / "p.mcap"),
+    )  # fmt: skip
+    assert code == 2 and "camera height is unknown" in err
