@@ -88,10 +88,11 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("runs", type=Path, nargs="+")
     p.add_argument("--gt", type=Path, help="ground-truth log (default: each run's input)")
     p.add_argument("--align", default="sim3", choices=("sim3", "se3", "scale", "none"))
-    from vsplam.tools import plan_cli, sim_cli
+    from vsplam.tools import experiment_cli, plan_cli, sim_cli
 
     plan_cli.add_parser(sub)
     sim_cli.add_parser(sub)
+    experiment_cli.add_parsers(sub)
     p = sub.add_parser("sheet", help="a PNG contact sheet of a log's images")
     p.add_argument("log", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True)
@@ -303,6 +304,18 @@ def _sheet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiment(args: argparse.Namespace) -> int:
+    from vsplam.tools.experiment_cli import run_experiment_cmd
+
+    return run_experiment_cmd(args)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from vsplam.tools.experiment_cli import run_demo
+
+    return run_demo(args)
+
+
 COMMANDS = {
     "convert": _convert,
     "info": _info,
@@ -315,6 +328,8 @@ COMMANDS = {
     "compare": _compare,
     "plan": _plan,
     "sheet": _sheet,
+    "experiment": _experiment,
+    "demo": _demo,
 }
 
 

@@ -1,0 +1,171 @@
+"""The Table I experiment: statistics, table, warm-up path, output handling, and one world end
+to end (plan both, render, run, evaluate)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import wilcoxon
+
+from vsplam.datasets.errors import InputError, OutputExistsError
+from vsplam.datasets.log import messages, schemas, topics
+from vsplam.datasets.log.writer import LogWriter
+from vsplam.datasets.poses import make_transform
+from vsplam.tools import experiment as ex
+
+
+def test_paired_stats_means_differences_and_test() -> None:
+    c = np.array([0.70, 0.74, 0.65, 0.80, 0.72, 0.69, 0.77])
+    u = np.array([0.47, 0.42, 0.66, 0.50, 0.40, 0.55, 0.52])
+    s = ex.paired_stats(c, u)
+    assert s["n"] == 7
+    assert s["C_mean"] == pytest.approx(c.mean())
+    assert s["U_std"] == pytest.approx(u.std(ddof=1))
+    assert s["diff_mean"] == pytest.approx((c - u).mean())
+    assert (s["C_greater"], s["C_less"]) == (6, 1)
+    # one negative difference among seven: the exact two-sided p is 2 * 2 / 2^7
+    assert s["p_wilcoxon"] == pytest.approx(wilcoxon(c - u).pvalue)
+    assert s["p_wilcoxon"] == pytest.approx(4 / 128)
+
+
+def test_paired_stats_skips_missing_and_equal_values() -> None:
+    s = ex.paired_stats(np.array([1.0, np.nan, 2.0]), np.array([1.0, 3.0, 2.0]))
+    assert s["n"] == 2 and s["diff_mean"] == 0.0
+    assert math.isnan(s["p_wilcoxon"])  # no difference at all: no test
+    assert s["C_mean"] == pytest.approx(1.5) and s["U_mean"] == pytest.approx(2.0)
+
+
+def _row(world: int, planner: str, q1: float, breaks: int) -> dict:
+    return {
+        "world": world,
+        "planner": planner,
+        "q1": q1,
+        "q2": 40.0,
+        "q3": 150.0,
+        "ate_cm": 1.0 + breaks,
+        "ate_whole_cm": 1.5 + breaks,
+        "breaks": breaks,
+        "tracked_after_init": 1.0 - 0.1 * breaks,
+        "duration_s": 10.0,
+    }
+
+
+def test_table_pairs_worlds_and_lists_the_skipped(tmp_path: Path) -> None:
+    res = ex.ExperimentResult(
+        tmp_path,
+        ex.ExperimentConfig(worlds=3),
+        [{"world": 0}, {"world": 1}, {"world": 2, "error": "no start/goal pair"}],
+        [
+            _row(0, "C", 0.71, 0),
+            _row(0, "U", 0.47, 2),
+            _row(1, "C", 0.74, 0),
+            {"world": 1, "planner": "U", "error": "boom"},
+        ],
+    )
+    assert [(c["world"], u["world"]) for c, u in res.paired()] == [(0, 0)]
+    table = ex.format_table(res)
+    assert "| 0 | 0.710 | 0.470 |" in table
+    assert "Aggregate over 1 worlds" in table
+    assert "world 2 skipped: no start/goal pair" in table
+    assert "world 1 U failed: boom" in table
+
+
+def _plan_log(path: Path, t, x, y, theta) -> None:
+    with LogWriter(path) as w:
+        T = make_transform(np.tile(np.eye(3), (len(t), 1, 1)), np.c_[x, y, np.zeros(len(t))])
+        w.write(topics.PLAN_PATH, messages.poses_in_frame(0, T, topics.WORLD_FRAME), 0)
+        w.write(
+            topics.PLAN_PROFILE,
+            schemas.PlanProfile(
+                timestamp_ns=0,
+                planner="flat",
+                t=list(t),
+                q=list(np.linspace(0, 1, len(t))),
+                x=list(x),
+                y=list(y),
+                theta=list(theta),
+                v=[0.3] * len(t),
+                omega=[0.0] * len(t),
+                info_yaml="{}",
+            ),
+            0,
+        )
+
+
+def test_warmup_drive_ends_at_the_start_pose(tmp_path: Path) -> None:
+    t = np.linspace(0, 5, 51)
+    th = 0.3 + 0.1 * t
+    _plan_log(tmp_path / "p.mcap", t, 2 + 0.3 * t * np.cos(0.3), 1 + 0.3 * t * np.sin(0.3), th)
+    cfg = ex.ExperimentConfig(worlds=1, warmup_m=1.0, warmup_speed=0.25)
+    path = ex.robot_path_with_warmup(tmp_path / "p.mcap", cfg)
+    assert np.all(np.diff(path.t_ns) > 0)
+    warm = path.t_ns < 4e9  # 1 m at 0.25 m/s
+    np.testing.assert_allclose(path.xy[0], [2 - math.cos(0.3), 1 - math.sin(0.3)], atol=1e-9)
+    np.testing.assert_allclose(path.theta[warm], 0.3)
+    speed = np.linalg.norm(np.diff(path.xy[warm], axis=0), axis=1) / np.diff(path.t_ns[warm] * 1e-9)
+    np.testing.assert_allclose(speed, 0.25, rtol=1e-6)
+    k = int(np.argmax(~warm))
+    np.testing.assert_allclose(path.xy[k], [2, 1], atol=1e-12)
+    assert path.t_ns[k] == 4_000_000_000
+    assert path.t_ns[-1] - path.t_ns[0] == pytest.approx(9e9, abs=1e3)
+
+
+def test_config_and_output_folder_errors(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="--worlds"):
+        ex.ExperimentConfig(worlds=0)
+    out = tmp_path / "exp"
+    out.mkdir()
+    (out / "keep.txt").write_text("user data")
+    with pytest.raises(OutputExistsError):
+        ex.run_experiment(ex.ExperimentConfig(worlds=1), out)
+    assert (out / "keep.txt").read_text() == "user data"
+    with pytest.raises(InputError, match="same configuration"):
+        ex.run_experiment(ex.ExperimentConfig(worlds=1), out, resume=True)
+
+
+def test_stage_one_is_deterministic(tmp_path: Path) -> None:
+    """World, pair and both plans depend only on (seed, index): two folders, same plans."""
+    pytest.importorskip("ompl", reason="the RRT baseline needs OMPL (extra 'plan')")
+    cfg = ex.ExperimentConfig(worlds=1, seed=3)
+    a = ex.plan_world(cfg, 0, tmp_path / "a")
+    b = ex.plan_world(cfg, 0, tmp_path / "b")
+    assert "error" not in a, a.get("error")
+    assert a == b
+    for p in ("C", "U"):
+        for k in ("a", "b"):
+            assert (tmp_path / k / "world_000" / f"plan_{p}.mcap").is_file()
+    assert a["plan"]["C"]["planner"] == "flat" and a["plan"]["U"]["planner"] == "rrt"
+    assert math.dist(a["start"][:2], a["goal"][:2]) >= cfg.min_distance_m
+
+
+def test_one_world_end_to_end(tmp_path: Path) -> None:
+    """The demo's work: both planners, rendered, run and evaluated; the table and every log
+    written; a resumed run reuses the finished world."""
+    pytest.importorskip("ompl", reason="the RRT baseline needs OMPL (extra 'plan')")
+    cfg = ex.ExperimentConfig(worlds=1, seed=0)
+    res = ex.run_experiment(cfg, tmp_path / "exp", jobs=2)
+    assert len(res.paired()) == 1, ex.format_table(res)
+    c, u = res.paired()[0]
+    for r in (c, u):
+        assert r["frames"] > 100
+        assert 0 < r["q1"] <= 1 and r["q2"] > 1 and r["q3"] > 0
+        assert r["init_frame"] is not None
+    # The constrained path is smooth and slow enough: never lost, accurate.
+    assert c["breaks"] == 0 and c["tracked_after_init"] > 0.98
+    assert c["ate_percent_of_path"] < 1.0
+    w = tmp_path / "exp" / "world_000"
+    for name in ("plan", "sim", "run"):
+        for p in ("C", "U"):
+            assert (w / f"{name}_{p}.mcap").stat().st_size > 0
+    for f in ("table1.md", "results.json", "index.md", "fig_table1.png", "world_000/paths.png"):
+        assert (tmp_path / "exp" / f).is_file(), f
+    saved = json.loads((tmp_path / "exp" / "results.json").read_text())
+    assert saved["aggregate"]["q1"]["n"] == 1
+    stamps = {f: f.stat().st_mtime_ns for f in w.glob("*.mcap")}
+    again = ex.run_experiment(cfg, tmp_path / "exp", resume=True)
+    assert ex.format_table(again) == ex.format_table(res)
+    assert {f: f.stat().st_mtime_ns for f in w.glob("*.mcap")} == stamps  # nothing recomputed

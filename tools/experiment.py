@@ -1,0 +1,704 @@
+"""``vsplam experiment table1``: the paper's Table I over many random worlds.
+
+For every world (a random simulator room, reproducible from ``--seed`` and its index):
+
+1. **Plan.** A start/goal pair (x, y, theta) in the free space, at least ``min_distance_m``
+   apart, headings uniform; C is the flatness planner with depth-driven limits and its
+   velocity profile (:func:`vsplam.tools.plan_cli.plan_on_world`), U the RRT baseline driven
+   at the robot's maximum speed with turns on the spot (:func:`plan_rrt`). A pair is kept
+   when both planners find a path; up to ``pair_attempts`` pairs are tried per world.
+2. **Render** both robot paths with the simulator at ``fps``, each behind the same straight
+   warm-up drive of ``warmup_m`` metres that ends at the start pose (so both runs get the
+   same chance to initialise the monocular map before the planned motion begins).
+3. **Run** vsplam (frontend + GTSAM bundle adjustment) on both logs and **evaluate** them
+   against the simulator's ground truth: Q1, Q2, Q3 (the paper's statistics), ATE (Sim(3),
+   main segment and every segment aligned on its own), breaks and the fraction of frames
+   tracked.
+
+Every log is kept as MCAP in ``OUT/world_NNN/``: ``plan_C.mcap``, ``plan_U.mcap``,
+``sim_C.mcap``, ``sim_U.mcap``, ``run_C.mcap``, ``run_U.mcap``, plus ``eval_C/`` and
+``eval_U/`` (metrics.json and plots) and ``result.json``. ``OUT/`` gets ``table1.md`` (per
+world and aggregated: mean, standard deviation, paired differences C - U with Wilcoxon's
+signed-rank test), ``results.json``, ``fig_table1.png`` and ``index.md``.
+
+Worlds run in parallel processes (``jobs``); with ``scheduler="tcp://HOST:PORT"`` the same
+tasks go to a Dask cluster (extra ``cluster``), whose workers must see ``OUT`` at the same path.
+OMPL's random generator can be seeded only once per process, so the RRT baseline is planned by
+``vsplam plan --planner rrt`` in a fresh subprocess: the same world gives the same U path
+whatever else the worker process did before.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import json
+import logging
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from vsplam.datasets.errors import InputError, OutputExistsError, VsplamError
+from vsplam.datasets.fileio import write_text_atomic
+
+log = logging.getLogger(__name__)
+
+PLANNERS = ("C", "U")
+# (key in a result row, column title, format, True when larger is better)
+METRICS = (
+    ("q1", "Q1", "{:.3f}", True),
+    ("q2", "Q2 (frames)", "{:.1f}", True),
+    ("q3", "Q3 (px)", "{:.1f}", True),
+    ("ate_cm", "ATE main (cm)", "{:.2f}", False),
+    ("ate_whole_cm", "ATE all segs (cm)", "{:.2f}", False),
+    ("breaks", "breaks", "{:.0f}", False),
+    ("tracked_after_init", "tracked after init", "{:.1%}", True),
+    ("duration_s", "duration (s)", "{:.1f}", False),
+)
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """What an experiment computes; the same config gives the same results.
+
+    Attributes:
+        worlds: number of random worlds (one start/goal pair each).
+        seed: seeds the worlds and pairs (world i uses SeedSequence([seed, i])).
+        kind: simulator world kind (room, corridor, open).
+        min_distance_m: smallest start-goal distance.
+        pair_attempts: start/goal pairs tried per world before it is skipped.
+        robot_radius: m, free-space margin of both planners.
+        fps: frame rate of the rendered logs.
+        warmup_m, warmup_speed: the straight drive before the start pose (m, m/s).
+        noise_sigma: sensor noise of the rendered images (grey levels).
+        bundle_adjustment: run the GTSAM backend in the loop.
+    """
+
+    worlds: int = 20
+    seed: int = 0
+    kind: str = "room"
+    min_distance_m: float = 2.5
+    pair_attempts: int = 25
+    robot_radius: float = 0.25
+    fps: float = 30.0
+    warmup_m: float = 1.0
+    warmup_speed: float = 0.3
+    noise_sigma: float = 2.0
+    bundle_adjustment: bool = True
+
+    def __post_init__(self) -> None:
+        if self.worlds < 1:
+            raise InputError(None, f"--worlds must be at least 1, got {self.worlds}")
+        if self.min_distance_m <= 0 or self.pair_attempts < 1:
+            raise InputError(None, "min_distance_m must be positive and pair_attempts >= 1")
+
+
+def world_rng(config: ExperimentConfig, index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([config.seed, index]))
+
+
+def world_dir(out: Path, index: int) -> Path:
+    return out / f"world_{index:03d}"
+
+
+# ---------------------------------------------------------------------------------------
+# Stage 1: a world and its two plans
+
+
+def _free_point(world, rng: np.random.Generator, margin: float) -> tuple[float, float]:
+    x0, y0, x1, y1 = world.bounds()
+    for _ in range(2000):
+        p = (float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)))
+        if world.inside_free_space(np.array([p]), margin)[0]:
+            return p
+    raise InputError(None, "the world has no free space for a start or goal")
+
+
+def _warmup_start(pose: tuple[float, float, float], config: ExperimentConfig) -> np.ndarray:
+    """(2,) where the warm-up drive begins: ``warmup_m`` behind the start pose."""
+    return np.array(pose[:2]) - config.warmup_m * np.array([math.cos(pose[2]), math.sin(pose[2])])
+
+
+def _rrt_subprocess(world_yaml: Path, start, goal, output: Path, radius: float) -> dict:
+    """The RRT plan in a fresh process (OMPL seeds once per process); returns its info."""
+    fmt = lambda p: ",".join(f"{v:.6f}" for v in p)  # noqa: E731
+    cmd = [
+        sys.executable,
+        "-m",
+        "vsplam.tools.cli",
+        "plan",
+        str(world_yaml),
+        "--planner",
+        "rrt",
+        f"--start={fmt(start)}",
+        f"--goal={fmt(goal)}",
+        "--robot-radius",
+        str(radius),
+        "-o",
+        str(output),
+        "--overwrite",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        msg = (proc.stderr.strip().splitlines() or ["no message"])[-1]
+        raise InputError(None, f"RRT: {msg}")
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.reader import LogReader
+
+    with LogReader(output) as r:
+        prof = next(r.messages([topics.PLAN_PROFILE])).message
+    return yaml.safe_load(prof.info_yaml)
+
+
+def plan_world(config: ExperimentConfig, index: int, out: Path) -> dict:
+    """Stage 1: world ``index``, a start/goal pair both planners solve, and both plan logs."""
+    from vsplam.datasets.sim.world import World
+    from vsplam.frontend.config import TrackingConfig
+    from vsplam.planning.limits import RobotLimits, TrackerBudget
+    from vsplam.tools.plan_cli import _write as write_plan
+    from vsplam.tools.plan_cli import plan_on_world
+
+    folder = world_dir(out, index)
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = world_rng(config, index)
+    world = World.random(rng, config.kind)
+    world_yaml = write_text_atomic(folder / "world.yaml", world.to_yaml(), overwrite=True)
+    robot = RobotLimits()
+    budget = TrackerBudget(TrackingConfig().fine_radius, config.fps, 500.0)
+    margin = config.robot_radius + 0.35
+    reasons: list[str] = []
+    for attempt in range(1, config.pair_attempts + 1):
+        a, b = _free_point(world, rng, margin), _free_point(world, rng, margin)
+        start = (*a, float(rng.uniform(-math.pi, math.pi)))
+        goal = (*b, float(rng.uniform(-math.pi, math.pi)))
+        if math.dist(a, b) < config.min_distance_m:
+            continue
+        w0 = _warmup_start(start, config)
+        line = np.linspace(w0, a, 20)
+        if not world.inside_free_space(line, config.robot_radius).all():
+            continue
+        try:
+            _path, prof_c, info_c = plan_on_world(
+                world, start, goal, budget, robot, config.robot_radius
+            )
+            info_u = _rrt_subprocess(world_yaml, start, goal, folder / "plan_U.mcap", 0.25)
+        except InputError as exc:
+            reasons.append(str(exc))
+            continue
+        write_plan(folder / "plan_C.mcap", prof_c, info_c, overwrite=True)
+        return {
+            "world": index,
+            "attempts": attempt,
+            "start": list(start),
+            "goal": list(goal),
+            "plan": {"C": _plain(info_c), "U": _plain(info_u)},
+        }
+    return {
+        "world": index,
+        "attempts": config.pair_attempts,
+        "error": f"no start/goal pair both planners solve in {config.pair_attempts} attempts"
+        + (f" (last: {reasons[-1]})" if reasons else ""),
+    }
+
+
+def _plain(d: dict) -> dict:
+    return {k: (float(v) if isinstance(v, np.floating | float) else v) for k, v in d.items()}
+
+
+# ---------------------------------------------------------------------------------------
+# Stage 2: render, run, evaluate one planner's path
+
+
+def robot_path_with_warmup(plan_log: Path, config: ExperimentConfig):
+    """The plan's robot path behind the straight warm-up drive (a RobotPath)."""
+    from vsplam.datasets.sim.robot import RobotPath, path_from_plan_log
+
+    plan = path_from_plan_log(plan_log)
+    start = (plan.xy[0, 0], plan.xy[0, 1], float(plan.theta[0]))
+    w0 = _warmup_start(start, config)
+    n = max(2, round(config.warmup_m / config.warmup_speed * 100))
+    s = np.linspace(0.0, 1.0, n, endpoint=False)
+    xy = w0 + s[:, None] * (plan.xy[0] - w0)
+    t_w = np.round(s * config.warmup_m / config.warmup_speed * 1e9).astype(np.int64)
+    shift = round(config.warmup_m / config.warmup_speed * 1e9)
+    return RobotPath(
+        np.concatenate([t_w, plan.t_ns - plan.t_ns[0] + shift]),
+        np.concatenate([xy, plan.xy]),
+        np.concatenate([np.full(n, plan.theta[0]), plan.theta]),
+    )
+
+
+def run_planner(config: ExperimentConfig, index: int, planner: str, out: Path) -> dict:
+    """Stage 2: render the planner's path, run vsplam on it and evaluate the run."""
+    from vsplam.datasets.sim.render import RenderConfig
+    from vsplam.datasets.sim.robot import Mount
+    from vsplam.datasets.sim.simulate import SimConfig, simulate
+    from vsplam.datasets.sim.world import World
+    from vsplam.frontend.interface import NoBackend
+    from vsplam.tools.evaluate import evaluate, write_report
+    from vsplam.tools.run import run_log
+
+    folder = world_dir(out, index)
+    world = World.load(folder / "world.yaml")
+    path = robot_path_with_warmup(folder / f"plan_{planner}.mcap", config)
+    traj = path.camera_trajectory(Mount())
+    sim_log, run_out = folder / f"sim_{planner}.mcap", folder / f"run_{planner}.mcap"
+    t0 = time.perf_counter()
+    simulate(
+        world,
+        traj,
+        sim_log,
+        config=SimConfig(
+            fps=config.fps, seed=index, render=RenderConfig(noise_sigma=config.noise_sigma)
+        ),
+        overwrite=True,
+        source={"world": str(folder / "world.yaml"), "trajectory": f"plan_{planner}.mcap"},
+    )
+    t1 = time.perf_counter()
+    rep = run_log(
+        sim_log,
+        run_out,
+        backend=None if config.bundle_adjustment else NoBackend(),
+        overwrite=True,
+    )
+    t2 = time.perf_counter()
+    ev = evaluate(run_out, sim_log)
+    init_frame = _first_tracked_frame(run_out)
+    write_report(ev, folder / f"eval_{planner}", overwrite=True)
+    main = ev.main
+    gt_len = float(main.get("gt_path_m", math.nan)) if main else math.nan
+    row = {
+        "world": index,
+        "planner": planner,
+        "frames": ev.frames,
+        "q1": ev.q1,
+        "q2": ev.q2,
+        "q3": ev.q3,
+        "ate_cm": 100 * main["ate_rmse"] if main and "ate_rmse" in main else math.nan,
+        "ate_whole_cm": 100 * ev.whole["ate_rmse"] if ev.whole else math.nan,
+        "ate_percent_of_path": 100 * main["ate_rmse"] / gt_len
+        if main and "ate_rmse" in main and gt_len > 0
+        else math.nan,
+        "breaks": ev.breaks,
+        "tracked": ev.tracked / ev.frames if ev.frames else 0.0,
+        "init_frame": init_frame,
+        "init_s": init_frame / config.fps if init_frame is not None else math.nan,
+        "tracked_after_init": ev.tracked / (ev.frames - init_frame)
+        if init_frame is not None
+        else 0.0,
+        "duration_s": float((path.t_ns[-1] - path.t_ns[0]) * 1e-9),
+        "keyframes": rep.keyframes,
+        "seconds_sim": t1 - t0,
+        "seconds_run": t2 - t1,
+    }
+    return row
+
+
+def _first_tracked_frame(run_out: Path) -> int | None:
+    """Index of the first frame with a pose (the map's initialisation), or None."""
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.reader import LogReader
+
+    with LogReader(run_out) as r:
+        for k, m in enumerate(r.messages([topics.SLAM_TRACKING])):
+            if m.message.quality in ("good", "poor"):
+                return k
+    return None
+
+
+# ---------------------------------------------------------------------------------------
+# Orchestration
+
+
+class _Pool:
+    """Local processes, or a Dask cluster through its concurrent.futures executor."""
+
+    def __init__(self, jobs: int, scheduler: str | None):
+        self.client = None
+        if scheduler:
+            try:
+                from distributed import Client
+            except ImportError:
+                raise VsplamError("--scheduler needs Dask: pip install -e '.[cluster]'") from None
+            try:
+                self.client = Client(scheduler, timeout="10s")
+            except OSError as exc:
+                raise VsplamError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+            self.executor = self.client.get_executor()
+        elif jobs <= 1:
+            self.executor = _InlineExecutor()
+        else:
+            import multiprocessing
+
+            self.executor = cf.ProcessPoolExecutor(
+                jobs, mp_context=multiprocessing.get_context("spawn")
+            )
+
+    def submit(self, fn, *args) -> cf.Future:
+        return self.executor.submit(fn, *args)
+
+    def close(self) -> None:
+        self.executor.shutdown(wait=True)
+        if self.client is not None:
+            self.client.close()
+
+
+class _InlineExecutor(cf.Executor):
+    """Runs each task at submission (jobs = 1: easy to debug, same results)."""
+
+    def submit(self, fn, /, *args, **kwargs) -> cf.Future:
+        f: cf.Future = cf.Future()
+        try:
+            f.set_result(fn(*args, **kwargs))
+        except BaseException as exc:
+            f.set_exception(exc)
+        return f
+
+
+@dataclass
+class ExperimentResult:
+    out: Path
+    config: ExperimentConfig
+    worlds: list[dict]  # stage-1 records (start, goal, plan info, or error)
+    rows: list[dict]  # stage-2 rows, one per (world, planner) that ran
+    seconds: float = 0.0
+
+    def paired(self) -> list[tuple[dict, dict]]:
+        by = {(r["world"], r["planner"]): r for r in self.rows if "error" not in r}
+        return [
+            (by[(w["world"], "C")], by[(w["world"], "U")])
+            for w in self.worlds
+            if (w["world"], "C") in by and (w["world"], "U") in by
+        ]
+
+
+def _check_out(out: Path, config: ExperimentConfig, overwrite: bool, resume: bool) -> None:
+    cfg_file = out / "config.yaml"
+    text = yaml.safe_dump(dataclasses.asdict(config), sort_keys=True)
+    if out.exists() and any(out.iterdir()):
+        if resume:
+            if not cfg_file.is_file() or cfg_file.read_text() != text:
+                raise InputError(out, "--resume needs a folder written with the same configuration")
+        elif not overwrite:
+            raise OutputExistsError(out)
+        else:
+            import shutil
+
+            shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(cfg_file, text, overwrite=True)
+
+
+def run_experiment(
+    config: ExperimentConfig,
+    out: str | Path,
+    *,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    overwrite: bool = False,
+    resume: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> ExperimentResult:
+    """Plan, render, run and evaluate every world; write the table and plots to ``out``.
+
+    A world whose stage fails is recorded with its error and the experiment goes on; each
+    finished world's ``result.json`` is written as soon as it is known (``--resume`` reuses
+    them), so an interrupted experiment keeps what it did.
+    """
+    out = Path(out)
+    _check_out(out, config, overwrite, resume)
+    say = progress or (lambda _m: None)
+    jobs = jobs or os.cpu_count() or 1
+    t0 = time.perf_counter()
+    worlds: dict[int, dict] = {}
+    rows: dict[tuple[int, str], dict] = {}
+    for i in range(config.worlds):
+        f = world_dir(out, i) / "result.json"
+        if resume and f.is_file():
+            done = json.loads(f.read_text())
+            worlds[i] = done["world"]
+            for r in done["rows"]:
+                rows[(i, r["planner"])] = r
+    pool = _Pool(jobs, scheduler)
+    try:
+        stage1 = {
+            pool.submit(plan_world, config, i, out): i
+            for i in range(config.worlds)
+            if i not in worlds
+        }
+        stage2: dict[cf.Future, tuple[int, str]] = {}
+        pending = set(stage1)
+        while pending:
+            done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for f in sorted(done, key=lambda f: stage1.get(f, stage2.get(f, (0,)))):
+                if f in stage1:
+                    i = stage1[f]
+                    try:
+                        worlds[i] = f.result()
+                    except Exception as exc:
+                        worlds[i] = {"world": i, "error": f"planning failed: {exc}"}
+                    if "error" in worlds[i]:
+                        say(f"world {i}: skipped ({worlds[i]['error']})")
+                        _write_world(out, i, worlds[i], [])
+                        continue
+                    say(f"world {i}: planned (pair {worlds[i]['attempts']})")
+                    for p in PLANNERS:
+                        g = pool.submit(run_planner, config, i, p, out)
+                        stage2[g] = (i, p)
+                        pending.add(g)
+                else:
+                    i, p = stage2[f]
+                    try:
+                        rows[(i, p)] = f.result()
+                    except Exception as exc:
+                        rows[(i, p)] = {"world": i, "planner": p, "error": str(exc)}
+                    r = rows[(i, p)]
+                    say(
+                        f"world {i} {p}: "
+                        + (
+                            r["error"]
+                            if "error" in r
+                            else f"Q1 {r['q1']:.3f}, breaks {r['breaks']}, ATE {r['ate_cm']:.2f} cm"
+                        )
+                    )
+                    if all((i, q) in rows for q in PLANNERS):
+                        _write_world(out, i, worlds[i], [rows[(i, q)] for q in PLANNERS])
+    finally:
+        pool.close()
+    res = ExperimentResult(
+        out,
+        config,
+        [worlds[i] for i in sorted(worlds)],
+        [rows[k] for k in sorted(rows)],
+        time.perf_counter() - t0,
+    )
+    write_outputs(res)
+    return res
+
+
+def _write_world(out: Path, i: int, world: dict, rows: list[dict]) -> None:
+    text = json.dumps({"world": world, "rows": rows}, indent=1, default=_json_default)
+    write_text_atomic(world_dir(out, i) / "result.json", text, overwrite=True)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+# ---------------------------------------------------------------------------------------
+# Table and statistics
+
+
+def paired_stats(c: np.ndarray, u: np.ndarray) -> dict:
+    """Mean/std per planner, the paired difference C - U and Wilcoxon's signed-rank test
+    (two-sided) over the worlds where both values are finite."""
+    from scipy.stats import wilcoxon
+
+    c, u = np.asarray(c, float), np.asarray(u, float)
+    ok = np.isfinite(c) & np.isfinite(u)
+    d = c[ok] - u[ok]
+    out = {
+        "n": int(ok.sum()),
+        "C_mean": float(np.nanmean(c)) if np.isfinite(c).any() else math.nan,
+        "C_std": float(np.nanstd(c, ddof=1)) if np.isfinite(c).sum() > 1 else math.nan,
+        "U_mean": float(np.nanmean(u)) if np.isfinite(u).any() else math.nan,
+        "U_std": float(np.nanstd(u, ddof=1)) if np.isfinite(u).sum() > 1 else math.nan,
+        "diff_mean": float(d.mean()) if len(d) else math.nan,
+        "diff_median": float(np.median(d)) if len(d) else math.nan,
+        "C_greater": int((d > 0).sum()),
+        "C_less": int((d < 0).sum()),
+        "p_wilcoxon": math.nan,
+    }
+    if len(d) and np.any(d != 0):
+        out["p_wilcoxon"] = float(wilcoxon(d, zero_method="wilcox").pvalue)
+    return out
+
+
+def aggregate(res: ExperimentResult) -> dict[str, dict]:
+    pairs = res.paired()
+    agg = {}
+    for key, *_ in METRICS:
+        c = np.array([p[0][key] for p in pairs], float)
+        u = np.array([p[1][key] for p in pairs], float)
+        agg[key] = paired_stats(c, u)
+    return agg
+
+
+def _fmt(fmt: str, v: float) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else fmt.format(v)
+
+
+def format_table(res: ExperimentResult) -> str:
+    """Markdown: the per-world table in the paper's form and the aggregate."""
+    pairs = res.paired()
+    head = "| world | " + " | ".join(f"{t} C | {t} U" for _, t, _, _ in METRICS) + " |"
+    lines = [head, "|" + "---|" * (1 + 2 * len(METRICS))]
+    for c, u in pairs:
+        cells = []
+        for key, _t, fmt, _ in METRICS:
+            cells += [_fmt(fmt, c[key]), _fmt(fmt, u[key])]
+        lines.append(f"| {c['world']} | " + " | ".join(cells) + " |")
+    agg = aggregate(res)
+    lines += [
+        "",
+        f"Aggregate over {len(pairs)} worlds (mean ± standard deviation; paired difference C − U; "
+        "Wilcoxon signed-rank test, two-sided):",
+        "",
+        "| statistic | C | U | C − U (mean) | C > U / C < U | p |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, title, fmt, _ in METRICS:
+        a = agg[key]
+        lines.append(
+            f"| {title} | {_fmt(fmt, a['C_mean'])} ± {_fmt(fmt, a['C_std'])} "
+            f"| {_fmt(fmt, a['U_mean'])} ± {_fmt(fmt, a['U_std'])} "
+            f"| {_fmt(fmt, a['diff_mean'])} | {a['C_greater']} / {a['C_less']} "
+            f"| {_fmt('{:.3g}', a['p_wilcoxon'])} |"
+        )
+    skipped = [w for w in res.worlds if "error" in w]
+    failed = [r for r in res.rows if "error" in r]
+    if skipped or failed:
+        lines.append("")
+        for w in skipped:
+            lines.append(f"- world {w['world']} skipped: {w['error']}")
+        for r in failed:
+            lines.append(f"- world {r['world']} {r['planner']} failed: {r['error']}")
+    return "\n".join(lines)
+
+
+def write_outputs(res: ExperimentResult) -> None:
+    out = res.out
+    table = format_table(res)
+    write_text_atomic(out / "table1.md", table + "\n", overwrite=True)
+    payload = {
+        "config": dataclasses.asdict(res.config),
+        "seconds": res.seconds,
+        "worlds": res.worlds,
+        "rows": res.rows,
+        "aggregate": aggregate(res),
+    }
+    write_text_atomic(
+        out / "results.json",
+        json.dumps(payload, indent=1, default=_json_default) + "\n",
+        overwrite=True,
+    )
+    figs = []
+    if res.paired():
+        figs.append(_plot_paired(res))
+    for w in res.worlds:
+        if "error" not in w:
+            figs.append(_plot_world(res, w))
+    write_text_atomic(out / "index.md", _index(res, table, figs), overwrite=True)
+
+
+def _plot_paired(res: ExperimentResult) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pairs = res.paired()
+    keys = [m for m in METRICS if m[0] != "duration_s"]
+    fig, axes = plt.subplots(1, len(keys), figsize=(2.3 * len(keys), 3.4))
+    for ax, (key, title, *_) in zip(axes, keys, strict=True):
+        c = np.array([p[0][key] for p in pairs], float)
+        u = np.array([p[1][key] for p in pairs], float)
+        for a, b in zip(c, u, strict=True):
+            ax.plot([0, 1], [a, b], "-", color="0.7", lw=0.8)
+        ax.plot(np.zeros(len(c)), c, "o", color="tab:blue", ms=4)
+        ax.plot(np.ones(len(u)), u, "o", color="tab:red", ms=4)
+        ax.set_xticks([0, 1], ["C", "U"])
+        ax.set_xlim(-0.4, 1.4)
+        ax.set_title(title, fontsize=9)
+    fig.suptitle(f"Table I over {len(pairs)} worlds: C (constrained) vs U (RRT)", fontsize=10)
+    fig.tight_layout()
+    name = "fig_table1.png"
+    _savefig(fig, res.out / name)
+    plt.close(fig)
+    return name
+
+
+def _plot_world(res: ExperimentResult, w: dict) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.reader import LogReader
+    from vsplam.datasets.sim.world import World
+
+    folder = world_dir(res.out, w["world"])
+    world = World.load(folder / "world.yaml")
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    b = world.boundary()
+    ax.fill(b[:, 0], b[:, 1], color="0.95", ec="k", lw=1)
+    for fp in world.obstacle_polygons():
+        ax.fill(fp[:, 0], fp[:, 1], color="0.6")
+    for p, color in (("C", "tab:blue"), ("U", "tab:red")):
+        f = folder / f"plan_{p}.mcap"
+        if not f.is_file():
+            continue
+        with LogReader(f) as r:
+            prof = next(r.messages([topics.PLAN_PROFILE])).message
+        ax.plot(prof.x, prof.y, "-", color=color, label=f"{p} ({prof.t[-1]:.1f} s)")
+    s, g = w["start"], w["goal"]
+    for (x, y, th), m in ((s, "go"), (g, "r^")):
+        ax.plot(x, y, m)
+        ax.arrow(x, y, 0.4 * math.cos(th), 0.4 * math.sin(th), head_width=0.08, color="k")
+    rows = {r["planner"]: r for r in res.rows if r["world"] == w["world"] and "error" not in r}
+    title = f"world {w['world']}"
+    for p in PLANNERS:
+        if p in rows:
+            title += f"   {p}: breaks {rows[p]['breaks']}, Q1 {rows[p]['q1']:.2f}"
+    ax.set_title(title, fontsize=9)
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8, loc="best")
+    name = f"{folder.name}/paths.png"
+    _savefig(fig, res.out / name)
+    plt.close(fig)
+    return name
+
+
+def _savefig(fig, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
+    fig.savefig(tmp, dpi=100, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def _index(res: ExperimentResult, table: str, figs: list[str]) -> str:
+    c = res.config
+    lines = [
+        "# vsplam experiment: the paper's Table I",
+        "",
+        f"{len(res.paired())} of {c.worlds} worlds ({c.kind}, seed {c.seed}) with both runs; "
+        f"{res.seconds:.0f} s. C: flatness planner with depth-driven limits and its velocity "
+        "profile; U: RRT at the robot's maximum speed, turning on the spot.",
+        "",
+        "Reproduce: `vsplam experiment table1 "
+        f"--worlds {c.worlds} --seed {c.seed} -o {res.out.name}`",
+        "",
+        table,
+        "",
+    ]
+    for f in figs:
+        lines += [f"![{f}]({f})", ""]
+    lines += [
+        "Logs (MCAP, open in Foxglove) per world: `world_NNN/plan_{C,U}.mcap`, "
+        "`sim_{C,U}.mcap` (rendered camera + ground truth), `run_{C,U}.mcap` (vsplam output); "
+        "evaluation reports in `world_NNN/eval_{C,U}/`.",
+        "",
+    ]
+    return "\n".join(lines)
