@@ -769,12 +769,17 @@ def plan_path_on_grid(
     bad = grid.clearance_at(xy) < grid.robot_radius
     if path.success and bad.any():
         k = int(np.flatnonzero(bad)[0])
+        where = (
+            f"within {grid.robot_radius} m of an obstacle"
+            if grid.on_map(xy[k : k + 1])[0]
+            else "off the map"
+        )
         path = PlannedPath(
             path.segments,
             path.phi,
             False,
-            f"{path.message}; path within {grid.robot_radius} m of an obstacle at "
-            f"({xy[k, 0]:.2f}, {xy[k, 1]:.2f}) after {len(circles)} obstacle circles",
+            f"{path.message}; the path is {where} at ({xy[k, 0]:.2f}, {xy[k, 1]:.2f}) "
+            f"after {len(circles)} obstacle circles",
             path.solve_ms,
             path.goal_error_m,
             path.max_violation,

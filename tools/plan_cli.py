@@ -21,6 +21,7 @@ from vsplam.planning.flatness import PathConfig, plan_path
 from vsplam.planning.limits import RobotLimits, TrackerBudget, omega_max, v_max_from_depth
 from vsplam.planning.map_inputs import (
     MapInputs,
+    OccupancyGrid,
     camera_height_from_sim_log,
     input_log_of,
     load_run_map,
@@ -168,7 +169,14 @@ def plan_on_world(
     return path, prof, info
 
 
-def plan_rrt(world: World, start, goal, robot: RobotLimits, robot_radius: float, seed: int = 0):
+def plan_rrt(
+    world: World | OccupancyGrid,
+    start,
+    goal,
+    robot: RobotLimits,
+    robot_radius: float,
+    seed: int = 0,
+):
     import time as _time
 
     from vsplam.planning.rrt import drive, rrt_waypoints
@@ -369,7 +377,7 @@ def plot_grid(
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.set_title(f"run map: {g.resolution} m cells, {int(g.occupied.sum())} occupied")
     fig.savefig(png, dpi=110, bbox_inches="tight")
     plt.close(fig)
