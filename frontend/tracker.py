@@ -68,6 +68,19 @@ class _Tracked:
     found_per_level: np.ndarray
 
 
+@dataclass(frozen=True)
+class _Anchor:
+    """A tracked frame for the trajectory after BA: its pose relative to the keyframe it
+    was tracked against, and the map points (ids, level-0 pixels) it was tracked with."""
+
+    t_ns: int
+    segment: int
+    keyframe: int
+    T_kf_cam: np.ndarray
+    point_ids: np.ndarray
+    uv: np.ndarray
+
+
 class Frontend:
     """Monocular PTAM-style tracking and mapping for one camera.
 
@@ -102,7 +115,7 @@ class Frontend:
         self._init_t = 0
         self.last_keyframe: int | None = None
         # Per tracked frame: (t_ns, segment, reference keyframe, T_kf_cam at tracking time).
-        self.anchors: list[tuple[int, int, int, np.ndarray]] = []
+        self.anchors: list[_Anchor] = []
 
     # ------------------------------------------------------------------ frames
     def process(self, t_ns: int, gray: np.ndarray) -> FrameResult:
@@ -162,24 +175,54 @@ class Frontend:
                 stages["mapping"] = (time.perf_counter() - t2) * 1e3
         pose = None if tracked is None or quality == "lost" else invert_transform(tracked.T_cw)
         if pose is not None:
-            self._anchor(t_ns, pose)
+            self._anchor(t_ns, pose, tracked.ids, tracked.uv)
         return self._result(t_ns, pose, quality, events, tracked, new_kf, stages)
 
-    def _anchor(self, t_ns: int, T_world_cam: np.ndarray) -> None:
+    def _anchor(
+        self,
+        t_ns: int,
+        T_world_cam: np.ndarray,
+        ids: np.ndarray | None = None,
+        uv: np.ndarray | None = None,
+    ) -> None:
         if self.last_keyframe is not None and self.last_keyframe in self.map.keyframes:
             kf = self.map.keyframes[self.last_keyframe]
             self.anchors.append(
-                (t_ns, self.segment, kf.id, invert_transform(kf.T_world_cam) @ T_world_cam)
+                _Anchor(
+                    t_ns,
+                    self.segment,
+                    kf.id,
+                    invert_transform(kf.T_world_cam) @ T_world_cam,
+                    np.zeros(0, np.int64) if ids is None else ids,
+                    np.zeros((0, 2)) if uv is None else uv,
+                )
             )
 
     def refined_trajectory(self) -> list[tuple[int, int, np.ndarray]]:
-        """(t_ns, segment, T_world_cam) of every tracked frame, re-expressed through the
-        final pose of the keyframe it was tracked against: the trajectory after BA."""
+        """(t_ns, segment, T_world_cam) of every tracked frame after BA.
+
+        Each frame is first re-expressed through the final pose of the keyframe it was
+        tracked against; with ``tracking.refine_trajectory`` its pose is then re-solved
+        (robustly, from there) from the matches it was tracked with against the final map
+        points, so that frames tracked on points that BA later moved follow them.
+        """
+        refine = self.config.tracking.refine_trajectory
+        m = self.map
         out = []
-        for t, seg, kid, T_kf_cam in self.anchors:
-            kf = self.map.keyframes.get(kid)
-            if kf is not None:
-                out.append((t, seg, kf.T_world_cam @ T_kf_cam))
+        for a in self.anchors:
+            kf = m.keyframes.get(a.keyframe)
+            if kf is None:
+                continue
+            T = kf.T_world_cam @ a.T_kf_cam
+            if refine and len(a.point_ids):
+                live = m.alive[a.point_ids]
+                if live.sum() >= self.config.tracking.min_found_for_pose:
+                    T_cw = self.pose.refine(
+                        invert_transform(T), a.uv[live], m.xyz[a.point_ids[live]]
+                    )
+                    if T_cw is not None:
+                        T = invert_transform(T_cw)
+            out.append((a.t_ns, a.segment, T))
         return out
 
     def finish(self) -> None:
@@ -230,7 +273,7 @@ class Frontend:
             new_kf = k1
             self.last_keyframe = k1
             pose = invert_transform(self.T_cw)
-            self._anchor(t_ns, pose)
+            self._anchor(t_ns, pose, ids, res.uv_cur)
             log.info("segment %d initialised at frame %d with %d points", seg, self.index, len(ids))
         stages["initialization"] = (time.perf_counter() - t1) * 1e3
         lv = self.config.features.levels

@@ -63,6 +63,18 @@ def test_simulated_log_is_never_lost_and_accurate(demo_run) -> None:
     )
 
 
+def test_trajectory_after_ba_is_re_solved_against_the_final_map(demo_run) -> None:
+    """/slam/pose_refined covers every tracked frame and, re-solved from each frame's
+    matches against the bundle-adjusted map, is no worse than the online trajectory."""
+    with LogReader(demo_run["out"]) as r:
+        online = read_trajectory(r, topics.SLAM_POSE)
+        refined = read_trajectory(r, topics.SLAM_POSE_REFINED)
+    with LogReader(demo_run["src"]) as r:
+        gt = read_trajectory(r, topics.GT_POSE)
+    assert np.array_equal(online.t_ns, refined.t_ns)
+    assert ate(refined, gt).rmse <= 1.05 * ate(online, gt).rmse
+
+
 def test_output_log_holds_what_evaluation_needs(demo_run) -> None:
     with LogReader(demo_run["out"]) as r:
         topics_ = r.topics()
