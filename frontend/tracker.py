@@ -198,15 +198,24 @@ class Frontend:
                 )
             )
 
-    def refined_trajectory(self) -> list[tuple[int, int, np.ndarray]]:
+    def refined_trajectory(
+        self, camera: CameraModel | None = None
+    ) -> list[tuple[int, int, np.ndarray]]:
         """(t_ns, segment, T_world_cam) of every tracked frame after BA.
 
         Each frame is first re-expressed through the final pose of the keyframe it was
         tracked against; with ``tracking.refine_trajectory`` its pose is then re-solved
         (robustly, from there) from the matches it was tracked with against the final map
         points, so that frames tracked on points that BA later moved follow them.
+        ``camera``: the calibration to re-solve with (the backend's refined one, if any).
         """
-        refine = self.config.tracking.refine_trajectory
+        t = self.config.tracking
+        refine = t.refine_trajectory
+        solver = (
+            self.pose
+            if camera is None
+            else PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations, self.config.seed)
+        )
         m = self.map
         out = []
         for a in self.anchors:
@@ -217,9 +226,7 @@ class Frontend:
             if refine and len(a.point_ids):
                 live = m.alive[a.point_ids]
                 if live.sum() >= self.config.tracking.min_found_for_pose:
-                    T_cw = self.pose.refine(
-                        invert_transform(T), a.uv[live], m.xyz[a.point_ids[live]]
-                    )
+                    T_cw = solver.refine(invert_transform(T), a.uv[live], m.xyz[a.point_ids[live]])
                     if T_cw is not None:
                         T = invert_transform(T_cw)
             out.append((a.t_ns, a.segment, T))

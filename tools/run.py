@@ -219,7 +219,7 @@ def run_log(
                     frame_id=f"{topics.MAP_FRAME}0",
                 )
                 writer.write(topics.SLAM_KEYFRAME_COVARIANCE, msg, t_end)
-            for t, seg, T in frontend.refined_trajectory():
+            for t, seg, T in frontend.refined_trajectory(refined):
                 writer.write(
                     topics.SLAM_POSE_REFINED,
                     messages.pose_in_frame(t, T, f"{topics.MAP_FRAME}{seg}"),
