@@ -127,6 +127,12 @@ def test_config_and_output_folder_errors(tmp_path: Path) -> None:
         ex.run_experiment(ex.ExperimentConfig(worlds=1), out, resume=True)
 
 
+def _no_timing(rec: dict) -> dict:
+    """A stage-one record without its wall-clock figures (solve times)."""
+    plans = {p: {k: v for k, v in i.items() if k != "solve_ms"} for p, i in rec["plan"].items()}
+    return {**rec, "plan": plans}
+
+
 def test_stage_one_is_deterministic(tmp_path: Path) -> None:
     """World, pair and both plans depend only on (seed, index): two folders, same plans."""
     pytest.importorskip("ompl", reason="the RRT baseline needs OMPL (extra 'plan')")
@@ -134,7 +140,7 @@ def test_stage_one_is_deterministic(tmp_path: Path) -> None:
     a = ex.plan_world(cfg, 0, tmp_path / "a")
     b = ex.plan_world(cfg, 0, tmp_path / "b")
     assert "error" not in a, a.get("error")
-    assert a == b
+    assert _no_timing(a) == _no_timing(b)
     for p in ("C", "U"):
         for k in ("a", "b"):
             assert (tmp_path / k / "world_000" / f"plan_{p}.mcap").is_file()
@@ -142,12 +148,20 @@ def test_stage_one_is_deterministic(tmp_path: Path) -> None:
     assert math.dist(a["start"][:2], a["goal"][:2]) >= cfg.min_distance_m
 
 
-def test_one_world_end_to_end(tmp_path: Path) -> None:
-    """The demo's work: both planners, rendered, run and evaluated; the table and every log
-    written; a resumed run reuses the finished world."""
+def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """``vsplam demo``: both planners, rendered, run and evaluated; the table printed, the
+    report and every log written; a resumed run reuses the finished world."""
     pytest.importorskip("ompl", reason="the RRT baseline needs OMPL (extra 'plan')")
-    cfg = ex.ExperimentConfig(worlds=1, seed=0)
-    res = ex.run_experiment(cfg, tmp_path / "exp", jobs=2)
+    from vsplam.tools.cli import main
+
+    assert main(["demo", "-o", str(tmp_path / "exp")]) == 0
+    printed = capsys.readouterr().out
+    assert "| world | Q1 C | Q1 U |" in printed and "Aggregate over 1 worlds" in printed
+    w = tmp_path / "exp" / "world_000"
+    stamps = {f: f.stat().st_mtime_ns for f in w.glob("*.mcap")}
+    res = ex.run_experiment(ex.ExperimentConfig(worlds=1, seed=0), tmp_path / "exp", resume=True)
+    assert {f: f.stat().st_mtime_ns for f in w.glob("*.mcap")} == stamps  # nothing recomputed
+    assert ex.format_table(res) in printed
     assert len(res.paired()) == 1, ex.format_table(res)
     c, u = res.paired()[0]
     for r in (c, u):
@@ -157,7 +171,6 @@ def test_one_world_end_to_end(tmp_path: Path) -> None:
     # The constrained path is smooth and slow enough: never lost, accurate.
     assert c["breaks"] == 0 and c["tracked_after_init"] > 0.98
     assert c["ate_percent_of_path"] < 1.0
-    w = tmp_path / "exp" / "world_000"
     for name in ("plan", "sim", "run"):
         for p in ("C", "U"):
             assert (w / f"{name}_{p}.mcap").stat().st_size > 0
@@ -165,7 +178,29 @@ def test_one_world_end_to_end(tmp_path: Path) -> None:
         assert (tmp_path / "exp" / f).is_file(), f
     saved = json.loads((tmp_path / "exp" / "results.json").read_text())
     assert saved["aggregate"]["q1"]["n"] == 1
-    stamps = {f: f.stat().st_mtime_ns for f in w.glob("*.mcap")}
-    again = ex.run_experiment(cfg, tmp_path / "exp", resume=True)
-    assert ex.format_table(again) == ex.format_table(res)
-    assert {f: f.stat().st_mtime_ns for f in w.glob("*.mcap")} == stamps  # nothing recomputed
+
+
+def test_dask_scheduler_runs_the_same_tasks(tmp_path: Path) -> None:
+    """``--scheduler``: stage one through a Dask cluster gives what the local run gives."""
+    pytest.importorskip("ompl", reason="the RRT baseline needs OMPL (extra 'plan')")
+    distributed = pytest.importorskip("distributed", reason="needs Dask (extra 'cluster')")
+    cfg = ex.ExperimentConfig(worlds=1, seed=3)
+    local = ex.plan_world(cfg, 0, tmp_path / "local")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
+        pool = ex._Pool(1, cluster.scheduler_address)
+        try:
+            remote = pool.submit(ex.plan_world, cfg, 0, tmp_path / "remote").result(timeout=120)
+        finally:
+            pool.close()
+    assert "error" not in local, local.get("error")
+    assert _no_timing(remote) == _no_timing(local)
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
+    pytest.importorskip("distributed", reason="needs Dask (extra 'cluster')")
+    from vsplam.datasets.errors import VsplamError
+
+    with pytest.raises(VsplamError, match="cannot reach the Dask scheduler"):
+        ex._Pool(1, "tcp://127.0.0.1:9")

@@ -118,3 +118,4 @@ def test_readme_commands_are_what_ci_runs() -> None:
     assert setup.startswith("pip install")
     assert setup in ci, f"CI does not run the README's set-up command {setup!r}"
     assert test in ci, f"CI does not run the README's test command {test!r}"
+    assert blocks[2].strip() == "vsplam demo", "the README's third command is the demo"

@@ -73,7 +73,7 @@ class ExperimentConfig:
         worlds: number of random worlds (one start/goal pair each).
         seed: seeds the worlds and pairs (world i uses SeedSequence([seed, i])).
         kind: simulator world kind (room, corridor, open).
-        min_distance_m: smallest start-goal distance.
+        min_distance_m, max_distance_m: range of the start-goal distance.
         pair_attempts: start/goal pairs tried per world before it is skipped.
         robot_radius: m, free-space margin of both planners.
         fps: frame rate of the rendered logs.
@@ -86,6 +86,7 @@ class ExperimentConfig:
     seed: int = 0
     kind: str = "room"
     min_distance_m: float = 2.5
+    max_distance_m: float = 5.0
     pair_attempts: int = 25
     robot_radius: float = 0.25
     fps: float = 30.0
@@ -97,8 +98,10 @@ class ExperimentConfig:
     def __post_init__(self) -> None:
         if self.worlds < 1:
             raise InputError(None, f"--worlds must be at least 1, got {self.worlds}")
-        if self.min_distance_m <= 0 or self.pair_attempts < 1:
-            raise InputError(None, "min_distance_m must be positive and pair_attempts >= 1")
+        if not 0 < self.min_distance_m <= self.max_distance_m or self.pair_attempts < 1:
+            raise InputError(
+                None, "need 0 < min_distance_m <= max_distance_m and pair_attempts >= 1"
+            )
 
 
 def world_rng(config: ExperimentConfig, index: int) -> np.random.Generator:
@@ -125,6 +128,21 @@ def _free_point(world, rng: np.random.Generator, margin: float) -> tuple[float, 
 def _warmup_start(pose: tuple[float, float, float], config: ExperimentConfig) -> np.ndarray:
     """(2,) where the warm-up drive begins: ``warmup_m`` behind the start pose."""
     return np.array(pose[:2]) - config.warmup_m * np.array([math.cos(pose[2]), math.sin(pose[2])])
+
+
+def _sample_pair(world, rng: np.random.Generator, config: ExperimentConfig, margin: float):
+    """A start and goal (x, y, theta) in the free space, ``min_distance_m`` to
+    ``max_distance_m`` apart, headings uniform, with room for the warm-up drive."""
+    for _ in range(1000):
+        a, b = _free_point(world, rng, margin), _free_point(world, rng, margin)
+        start = (*a, float(rng.uniform(-math.pi, math.pi)))
+        goal = (*b, float(rng.uniform(-math.pi, math.pi)))
+        if not config.min_distance_m <= math.dist(a, b) <= config.max_distance_m:
+            continue
+        line = np.linspace(_warmup_start(start, config), a, 20)
+        if world.inside_free_space(line, config.robot_radius).all():
+            return start, goal
+    raise InputError(None, "no start/goal pair at the asked distance fits in this world")
 
 
 def _rrt_subprocess(world_yaml: Path, start, goal, output: Path, radius: float) -> dict:
@@ -160,6 +178,7 @@ def _rrt_subprocess(world_yaml: Path, start, goal, output: Path, radius: float) 
 
 def plan_world(config: ExperimentConfig, index: int, out: Path) -> dict:
     """Stage 1: world ``index``, a start/goal pair both planners solve, and both plan logs."""
+    from vsplam.datasets.sim.simulate import DEFAULT_CAMERA
     from vsplam.datasets.sim.world import World
     from vsplam.frontend.config import TrackingConfig
     from vsplam.planning.limits import RobotLimits, TrackerBudget
@@ -172,19 +191,11 @@ def plan_world(config: ExperimentConfig, index: int, out: Path) -> dict:
     world = World.random(rng, config.kind)
     world_yaml = write_text_atomic(folder / "world.yaml", world.to_yaml(), overwrite=True)
     robot = RobotLimits()
-    budget = TrackerBudget(TrackingConfig().fine_radius, config.fps, 500.0)
+    budget = TrackerBudget(TrackingConfig().fine_radius, config.fps, DEFAULT_CAMERA.fx)
     margin = config.robot_radius + 0.35
     reasons: list[str] = []
     for attempt in range(1, config.pair_attempts + 1):
-        a, b = _free_point(world, rng, margin), _free_point(world, rng, margin)
-        start = (*a, float(rng.uniform(-math.pi, math.pi)))
-        goal = (*b, float(rng.uniform(-math.pi, math.pi)))
-        if math.dist(a, b) < config.min_distance_m:
-            continue
-        w0 = _warmup_start(start, config)
-        line = np.linspace(w0, a, 20)
-        if not world.inside_free_space(line, config.robot_radius).all():
-            continue
+        start, goal = _sample_pair(world, rng, config, margin)
         try:
             _path, prof_c, info_c = plan_on_world(
                 world, start, goal, budget, robot, config.robot_radius
