@@ -41,6 +41,7 @@ class TrackingConfig:
     quality_good: float = 0.3  # fraction found above which tracking is good
     quality_lost: float = 0.13  # below which it is lost
     min_found_for_pose: int = 10
+    poor_fine_passes: int = 1  # extra fine searches from the refined pose when tracking is poor
     # The trajectory after BA: re-solve every tracked frame's pose from its matches against
     # the final map (motion-only BA) instead of only re-anchoring it to its keyframe.
     refine_trajectory: bool = True

@@ -458,15 +458,24 @@ class Frontend:
                 attempted_per_level,
                 np.zeros(len(levels), np.int64),
             )
-        rows = good[ok]
-        T_new = self.pose.refine(T_cw, fu[ok], X[rows])
-        if T_new is not None:
-            T_cw = T_new
-        # Outliers after the pose: reprojection beyond 3 sigma of their level.
-        proj, _ = project_points(self.camera, T_cw, X[rows])
-        err = np.linalg.norm(proj - fu[ok], axis=1)
-        inl = err < 3.0 * 2.0 ** L[rows] * t.pose_loss_scale_px
-        rows, meas = rows[inl], fu[ok][inl]
+        T_cw, rows, meas = self._fine_pose(T_cw, X, L, good[ok], fu[ok])
+        for _ in range(t.poor_fine_passes):
+            if len(rows) >= t.quality_good * len(good):
+                break
+            # Poor: search again where the points project under the pose just found (the
+            # prediction may have been too far off for the first search) and keep the
+            # pass that finds more points.
+            uv2, _ = project_points(self.camera, T_cw, X[good])
+            uv_all = uv.copy()
+            uv_all[good] = uv2
+            fu2 = self._search(levels, good, uv_all, L, templates, t.fine_radius)
+            ok2 = np.all(np.isfinite(fu2), axis=1)
+            if ok2.sum() < t.min_found_for_pose:
+                break
+            T2, rows2, meas2 = self._fine_pose(T_cw, X, L, good[ok2], fu2[ok2])
+            if len(rows2) <= len(rows):
+                break
+            T_cw, rows, meas = T2, rows2, meas2
         found_per_level = np.bincount(L[rows], minlength=len(levels))
         m = self.map
         m.attempts[ids[good]] += 1
@@ -474,6 +483,20 @@ class Frontend:
         return _Tracked(
             T_cw, ids[rows], meas, L[rows], len(good), attempted_per_level, found_per_level
         )
+
+    def _fine_pose(
+        self, T_cw: np.ndarray, X: np.ndarray, L: np.ndarray, rows: np.ndarray, fu: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Robust pose from matches ``fu`` of points ``rows``; then (pose, inlier rows, their
+        measurements), outliers being beyond 3 sigma of their level."""
+        t = self.config.tracking
+        T_new = self.pose.refine(T_cw, fu, X[rows])
+        if T_new is not None:
+            T_cw = T_new
+        proj, _ = project_points(self.camera, T_cw, X[rows])
+        err = np.linalg.norm(proj - fu, axis=1)
+        inl = err < 3.0 * 2.0 ** L[rows] * t.pose_loss_scale_px
+        return T_cw, rows[inl], fu[inl]
 
     def _quality(self, tracked: _Tracked | None) -> str:
         t = self.config.tracking
