@@ -491,7 +491,6 @@ def occupancy_grid(
     h = int(min(math.ceil((hi[1] - lo[1]) / res), config.max_cells))
     if w < 2 or h < 2:
         raise InputError(path, "the map's extent is smaller than two grid cells")
-    grid_kw = {"origin": lo, "resolution": res}
     band = (P[:, 2] >= config.min_height) & (P[:, 2] <= config.max_height)
     c = np.floor((P[band, 0] - lo[0]) / res).astype(np.int64)
     r = np.floor((P[band, 1] - lo[1]) / res).astype(np.int64)
@@ -532,7 +531,7 @@ def occupancy_grid(
     else:
         clearance = np.full((h, w), np.inf, np.float32)
     return OccupancyGrid(
-        grid_kw["origin"],
+        lo,
         res,
         counts,
         occupied,
