@@ -1,19 +1,27 @@
 """The paper's heading-constrained path (Sec. III): flat outputs x(q) and tan(theta) = zeta(q).
 
-In a frame with the start at the origin and the goal on the +x axis (so the heading stays
-far from +-90 degrees, where tan(theta) is singular; a start or goal heading beyond
-``max_frame_heading`` is handled by an intermediate waypoint, see :func:`plan_path`):
+Each polynomial piece is solved in its own frame: origin at the piece start, +x axis along
+the chord to the piece end (world angle ``alpha``), lengths in units of the chord length D:
 
     x(q)    = sum_{i=0}^{12} a_i q^i,   zeta(q) = tan(theta(q)) = sum_{j=0}^{5} b_j q^j,
     y(q)    = int_0^q x'(s) zeta(s) ds  = sum_{i,j} i a_i b_j q^{i+j} / (i + j)   (eq. 4),
 
-q in [0, 1]. The NLP (5)-(7): minimise the squared distance of the end point to the goal,
-subject to the boundary conditions (6), the heading-rate constraint (7)
-``theta'(q)^2 <= phi^2 (x'(q)^2 + y'(q)^2)`` at n + 2 points, x'(q) > 0 (forward motion in
-this frame) and, beyond the paper, clearance from circular obstacles. The initial guess is
-the paper's: a QP (8)-(10) on zeta's coefficients (CasADi ``conic`` with qpOASES), then x's
-coefficients by the pseudo-inverse of the position boundary conditions (11). The NLP is
-solved by IPOPT through CasADi. Constraint (7) is checked on a dense grid afterwards.
+q in [0, 1], theta relative to the chord. The NLP (5)-(7): the end point on the goal (a hard
+constraint; the paper's soft objective (5) is the fallback), the boundary conditions (6),
+the heading-rate constraint (7) ``theta'(q)^2 <= phi^2 (x'(q)^2 + y'(q)^2)`` at n + 2
+points, x'(q) > 0 (forward motion along the chord) and, beyond the paper, clearance from
+circular obstacles. The initial guess is the paper's: a QP (8)-(10) on zeta's coefficients
+(CasADi ``conic`` with qrqp), then x's coefficients by the pseudo-inverse of the position
+boundary conditions (11). The NLP is solved by IPOPT through CasADi. Constraint (7) is
+checked on a dense grid afterwards.
+
+The tan(theta) singularity (theta = +-90 deg off the chord) is avoided by splitting the path
+(:func:`plan_path`): a Dubins path (shortest path with curvature <= a fraction of phi, in
+free space when a test is given) is the skeleton; it is cut wherever its heading would leave
+a cone of +-``split_cone_deg`` around the chord of the current piece, and the Dubins pose at
+each cut is the boundary condition (heading) of the pieces that meet there. The heading rate
+is continuous at a cut: the end curvature of one piece is the start curvature (zeta'(0)) of
+the next. These cuts are the paper's "additional waypoints ... to facilitate reversal".
 
 The QP's step bound |zeta(q_{k+1}) - zeta(q_k)| <= tan(phi) is read as a bound on the heading
 change over the step: tan(phi * D * (q_{k+1} - q_k)) for a straight-line length D.
@@ -22,31 +30,45 @@ change over the step: tan(phi * D * (q_{k+1} - q_k)) for a straight-line length 
 from __future__ import annotations
 
 import functools
-import itertools
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
 
+from vsplam.planning.dubins import DubinsPath, FreeSpace, skeletons
+
 log = logging.getLogger(__name__)
 
 DEG_X, DEG_ZETA = 12, 5
+NP = 6  # NLP parameters before the obstacles
 
 
 @dataclass(frozen=True)
 class PathConfig:
-    constraint_points: int = 40  # n + 2 collocation points of constraint (7)
-    dense_points: int = 2000  # grid on which (7) is checked after solving
+    """Settings of the path NLP and of the Dubins skeleton (lengths in metres)."""
+
+    constraint_points: int = 24  # n + 2 collocation points of constraint (7) per piece
+    dense_points: int = 2000  # grid per piece on which (7) is checked after solving
     goal_tolerance_m: float = 0.02
-    min_dx: float = 1e-3  # x'(q) >= min_dx * D: forward in the goal frame
-    max_frame_heading_deg: float = 75.0  # beyond: split with a waypoint
+    min_dx: float = 1e-3  # x'(q) >= min_dx * D: forward along the piece's chord
+    split_cone_deg: float = 60.0  # a piece's Dubins heading stays within this of its chord
+    # Dubins radius 1 / (fraction * phi): slack for the polynomials; larger fractions are
+    # tried when no skeleton with that much slack fits in the free space
+    dubins_curvature_fractions: tuple[float, ...] = (0.8, 0.9, 0.95)
+    phi_margin: float = 0.02  # (7) is imposed at the points with phi * (1 - phi_margin)
+    violation_retries: int = 2  # re-solves of a piece with the margin its dense excess asks
+    max_words: int = 3  # Dubins words tried, shortest free ones first
+    max_bisections: int = 2  # a failing piece is halved (along the Dubins path) this deep
+    skeleton_tube_m: float = 0.1  # clearance of the Dubins skeleton inside the free space
+    max_total_iterations: int = 1500  # IPOPT iterations per plan before giving up
     clearance_m: float = 0.1  # beyond the obstacle radius
-    ipopt_max_iter: int = 300
+    ipopt_max_iter: int = 50
+    ipopt_tol: float = 1e-8
     length_weight: float = 1e-2
-    max_violation: float = 0.05  # of phi on the dense grid, beyond which a solve is a failure
+    max_violation: float = 0.01  # of phi on the dense grid, beyond which a solve is a failure
 
 
 @dataclass(frozen=True)
@@ -135,7 +157,9 @@ def evaluate(seg: PathSegment, q: np.ndarray) -> dict[str, np.ndarray]:
 def _qp_initial_guess(
     t0: float, tf: float, dz0: float, phi: float, D: float, qk: np.ndarray
 ) -> np.ndarray:
-    """Eq. (8)-(10): zeta's coefficients from a QP (CasADi conic, qpOASES)."""
+    """Eq. (8)-(10): zeta's coefficients from a QP (CasADi conic, qrqp). t0, tf: tan of the
+    start and end headings off the chord; dz0: zeta'(0); phi: curvature bound in units of the
+    chord; D: chord length in those units (1); qk: the points of (10)."""
     nb = DEG_ZETA + 1
     V = np.vander(qk, nb, increasing=True)  # zeta(q_k) = V b
     dV0 = np.array([j * 0.0 ** max(j - 1, 0) if j else 0.0 for j in range(nb)])
@@ -163,14 +187,21 @@ def _qp_initial_guess(
         lo.append(-bound)
         hi.append(bound)
     A = np.array(rows)
-    solver = ca.conic(
+    sol = _qp_solver(A.shape[0])(h=H, g=np.zeros(nb + 1), a=A, lba=np.array(lo), uba=np.array(hi))
+    return np.asarray(sol["x"]).ravel()[:nb]
+
+
+@functools.lru_cache(maxsize=8)
+def _qp_solver(n_rows: int) -> ca.Function:
+    """The QP (8)-(10) solver (CasADi conic, qrqp) for a number of constraint rows, built
+    once and reused (its matrices are inputs)."""
+    nb = DEG_ZETA + 1
+    return ca.conic(
         "qp",
         "qrqp",
-        {"h": ca.Sparsity.dense(nb + 1, nb + 1), "a": ca.Sparsity.dense(*A.shape)},
-        {"print_iter": False, "print_header": False, "print_info": False},
+        {"h": ca.Sparsity.dense(nb + 1, nb + 1), "a": ca.Sparsity.dense(n_rows, nb + 1)},
+        {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
     )
-    sol = solver(h=H, g=np.zeros(nb + 1), a=A, lba=np.array(lo), uba=np.array(hi))
-    return np.asarray(sol["x"]).ravel()[:nb]
 
 
 def _x_from_pinv(b: np.ndarray, D: float, dx0: float) -> np.ndarray:
@@ -205,9 +236,19 @@ def solve_segment(
     phi: float,
     config: PathConfig,
     obstacles: tuple[Obstacle2D, ...] = (),
-    initial_heading_rate: float = 0.0,
+    initial_curvature: float = 0.0,
+    final_curvature: float | None = None,
 ) -> tuple[PathSegment, dict]:
-    """One polynomial piece from start (x, y, theta) to goal (x, y, theta), world frame."""
+    """One polynomial piece from start (x, y, theta) to goal (x, y, theta), world frame
+    (metres, radians), with |dtheta/ds| <= phi (rad/m) and the start curvature
+    ``initial_curvature`` (rad/m; the paper's dtheta/dq(q0) of (6), here as a curvature so
+    that pieces join with a continuous heading rate) and, if given, the end curvature
+    ``final_curvature`` (rad/m; beyond the paper, for the cuts of a split path).
+
+    The hard-goal NLP is tried first (from the QP + pseudo-inverse guess, then, with
+    obstacles, from the guess bent to either side); the paper's soft objective (5) is the
+    fallback. The info dict has the IPOPT status, the iterations of all attempts, the
+    guesses and the solve attempts made."""
     sx, sy, s_th = start
     gx, gy, g_th = goal
     length = math.hypot(gx - sx, gy - sy)
@@ -216,33 +257,33 @@ def solve_segment(
     alpha = math.atan2(gy - sy, gx - sx)
     # Solve in units of the start-goal distance (coefficients of order one), scale back after.
     D = 1.0
-    phi = phi * length
-    obstacles = tuple(
-        Obstacle2D(sx + (o.x - sx) / length, sy + (o.y - sy) / length, o.r / length)
-        for o in obstacles
-    )
+    phi_u = phi * length
     clearance = config.clearance_m / length
     th0 = _wrap(s_th - alpha)
     thf = _wrap(g_th - alpha)
     t0, tf = math.tan(th0), math.tan(thf)
-    dz0 = initial_heading_rate * (1 + t0 * t0)
     dx0 = D
+    # zeta'(0) = (1 + tan^2) dtheta/dq and dtheta/dq = kappa ds/dq, ds/dq = x'(0) sqrt(1 + tan^2)
+    dz0 = initial_curvature * length * dx0 * (1 + t0 * t0) ** 1.5
+    # at the end x'(1) is free: zeta'(1) = c_f x'(1), linear in the coefficients
+    c_f = 0.0 if final_curvature is None else final_curvature * length * (1 + tf * tf) ** 1.5
     qk = np.linspace(0.0, 1.0, config.constraint_points)
-    b0 = _qp_initial_guess(t0, tf, dz0, phi, D, qk)
+    b0 = _qp_initial_guess(t0, tf, dz0, phi_u, D, qk)
     a0 = _x_from_pinv(b0, D, dx0)
     ok_status = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     c, s = math.cos(alpha), math.sin(alpha)
     obs = []
-    for ob in obstacles:  # obstacle centres in the goal frame (unit-distance units)
+    for ob in obstacles:  # obstacle centres in the piece frame (units of the chord)
         obs += [
-            c * (ob.x - sx) + s * (ob.y - sy),
-            -s * (ob.x - sx) + c * (ob.y - sy),
-            (ob.r + clearance) ** 2,
+            (c * (ob.x - sx) + s * (ob.y - sy)) / length,
+            (-s * (ob.x - sx) + c * (ob.y - sy)) / length,
+            (ob.r / length + clearance) ** 2,
         ]
-    params = np.array([t0, tf, dz0, dx0, phi, *obs])
+    params = np.array([t0, tf, dz0, dx0, phi_u * (1.0 - config.phi_margin), c_f, *obs])
     # With obstacles on the straight line the symmetric guess can stall: retry with the
     # guess bent to either side.
     bends = (0.0, 0.8, -0.8) if obstacles else (0.0,)
+    iterations, attempts = 0, 0
     for hard in (True, False):
         solver, lbg, ubg = _nlp(
             config.constraint_points,
@@ -250,22 +291,27 @@ def solve_segment(
             config.min_dx,
             config.length_weight,
             config.ipopt_max_iter,
+            config.ipopt_tol,
             hard,
+            final_curvature is not None,
         )
-        for bend in bends:
+        for bend in bends if hard else (0.0,):  # the soft fallback: one attempt
             guess_b = b0 + bend * np.array([0.0, 0.0, 1.0, -1.0, 0.0, 0.0])
             res = solver(x0=np.r_[a0, guess_b], p=params, lbg=lbg, ubg=ubg)
             st = solver.stats()
+            iterations += int(st.get("iter_count", 0))
+            attempts += 1
             if st.get("return_status") in ok_status:
                 break
         if st.get("return_status") in ok_status:
             break
     w = np.asarray(res["x"]).ravel()
-    st = solver.stats()
     seg = PathSegment(w[: DEG_X + 1] * length, w[DEG_X + 1 :], np.array([sx, sy]), alpha, length)
     return seg, {
         "status": st.get("return_status", ""),
-        "iterations": int(st.get("iter_count", 0)),
+        "hard_goal": hard,
+        "iterations": iterations,
+        "attempts": attempts,
         "qp_b": b0,
         "pinv_a": a0,
     }
@@ -278,14 +324,17 @@ def _nlp(
     min_dx: float,
     length_weight: float,
     max_iter: int,
+    tol: float,
     hard_goal: bool,
-):
+    end_curvature: bool,
+) -> tuple[ca.Function, np.ndarray, np.ndarray]:
     """The NLP (5)-(7) for unit start-goal distance, built once per shape and reused: its
-    parameters are [tan theta0, tan thetaf, zeta'(0), x'(0), phi, (ox, oy, (r + c)^2) ...]."""
+    parameters are [tan theta0, tan thetaf, zeta'(0), x'(0), phi, c_f, (ox, oy, (r + c)^2)
+    ...]; with ``end_curvature``, zeta'(1) = c_f x'(1) (a given end curvature)."""
     a = ca.SX.sym("a", DEG_X + 1)
     b = ca.SX.sym("b", DEG_ZETA + 1)
-    p = ca.SX.sym("p", 5 + 3 * n_obstacles)
-    t0, tf, dz0, dx0, phi = (p[i] for i in range(5))
+    p = ca.SX.sym("p", NP + 3 * n_obstacles)
+    t0, tf, dz0, dx0, phi, c_f = (p[i] for i in range(NP))
     q = ca.SX.sym("q")
     xq = sum(a[i] * q**i for i in range(DEG_X + 1))
     zq = sum(b[j] * q**j for j in range(DEG_ZETA + 1))
@@ -298,8 +347,10 @@ def _nlp(
     dzq = ca.jacobian(zq, q)
     f = ca.Function("f", [a, b, q], [xq, yq, dxq, zq, dzq, dzq / (1 + zq * zq)])
     X0, Y0, DX0, Z0, DZ0, _ = f(a, b, 0.0)
-    XF, YF, _, ZF, _, _ = f(a, b, 1.0)
+    XF, YF, DXF, ZF, DZF, _ = f(a, b, 1.0)
     cons = [X0, Y0, DX0 - dx0, Z0 - t0, DZ0 - dz0, ZF - tf]  # eq. (6)
+    if end_curvature:
+        cons.append(DZF - c_f * DXF)
     if hard_goal:
         cons += [XF - 1.0, YF]
     lbg, ubg = [0.0] * len(cons), [0.0] * len(cons)
@@ -314,7 +365,7 @@ def _nlp(
         ubg.append(ca.inf)
         speed2 = speed2 + DXk**2 * (1 + Zk**2)
         for k in range(n_obstacles):  # beyond the paper: clearance from obstacles
-            ox, oy, r2 = p[5 + 3 * k], p[6 + 3 * k], p[7 + 3 * k]
+            ox, oy, r2 = p[NP + 3 * k], p[NP + 1 + 3 * k], p[NP + 2 + 3 * k]
             cons.append((Xk - ox) ** 2 + (Yk - oy) ** 2 - r2)
             lbg.append(0.0)
             ubg.append(ca.inf)
@@ -332,9 +383,11 @@ def _nlp(
         "print_time": False,
         "ipopt.max_iter": max_iter,
         "ipopt.sb": "yes",
-        "ipopt.tol": 1e-9,
-        "ipopt.acceptable_tol": 1e-6,
+        "ipopt.tol": tol,
+        "ipopt.acceptable_tol": max(1e-6, 100 * tol),
         "ipopt.acceptable_iter": 5,
+        # the monotone barrier update takes two to three times as many iterations here
+        "ipopt.mu_strategy": "adaptive",
     }
     solver = ca.nlpsol(
         "path", "ipopt", {"x": ca.vertcat(a, b), "p": p, "f": obj, "g": ca.vertcat(*cons)}, opts
@@ -347,9 +400,13 @@ def _wrap(a: float) -> float:
 
 
 def check_heading_rate(path: PlannedPath, n: int) -> float:
-    """Largest violation of (7) on a dense grid: max(|dtheta/ds| - phi, 0) / phi."""
+    """Largest violation of (7) on a dense grid of about ``n`` points over the path:
+    max(|dtheta/ds| - phi, 0) / phi."""
     s = path.sample(max(2, n // len(path.segments)))
     return float(max(0.0, (np.abs(s["kappa"]).max() - path.phi) / path.phi))
+
+
+OK_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 def plan_path(
@@ -358,61 +415,265 @@ def plan_path(
     phi: float,
     config: PathConfig | None = None,
     obstacles: tuple[Obstacle2D, ...] = (),
+    free_space: FreeSpace | None = None,
 ) -> PlannedPath:
-    """A heading-constrained path from start to goal (x, y, theta; world frame, metres).
+    """A heading-constrained path from start to goal (x, y, theta; world frame, metres and
+    radians) with |dtheta/ds| <= phi (rad/m), clear of the obstacle circles and, when
+    ``free_space`` is given ((N, 2) world points -> (N,) bool), inside it.
 
-    A start (or goal) heading more than ``max_frame_heading_deg`` off the start-goal line
-    cannot be expressed with tan(theta) in the goal frame: the path is split at a waypoint
-    ahead of the start (or behind the goal) along its heading, the paper's extra waypoints
-    for manoeuvres a direct path cannot make.
-    """
+    The skeleton is the shortest Dubins path with curvature ``dubins_curvature_fraction *
+    phi`` that is free (of the circles grown by the clearance, and of ``free_space``); it is
+    split where its heading leaves a +-``split_cone_deg`` cone around the piece chord (see
+    :func:`split_dubins`), and each piece is one NLP (:func:`solve_segment`) between the
+    Dubins poses at its ends, starting with the curvature the previous piece ended with. A
+    piece that fails (NLP, goal, dense check of (7), obstacles, free space) is halved along
+    the Dubins path, up to ``max_bisections`` deep; if a word still fails, the next free
+    word is tried (up to ``max_words``)."""
     config = config or PathConfig()
-    t0 = time.perf_counter()
-    waypoints = _waypoints(start, goal, phi, config)
-    segments, its, statuses = [], 0, []
-    for a, b in itertools.pairwise(waypoints):
-        seg, info = solve_segment(a, b, phi, config, obstacles)
+    if not phi > 0:
+        raise ValueError(f"the curvature bound phi must be positive, got {phi}")
+    t_start, cpu_start = time.perf_counter(), time.process_time()
+    grown = tuple((o.x, o.y, o.r + config.clearance_m) for o in obstacles)
+    chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown)
+    best = None
+    budget = config.max_total_iterations
+    for k, chain in enumerate(chains[: config.max_words]):
+        attempt = _solve_along(chain, start, goal, phi, config, obstacles, free_space, budget)
+        budget -= attempt["iterations"]
+        attempt["stats"]["words_tried"] = k + 1
+        attempt["stats"]["skeleton_test"] = test
+        attempt["stats"]["skeleton_curvature_fraction"] = fraction
+        if best is None or attempt["score"] < best["score"]:
+            best = attempt
+        if attempt["ok"] or budget <= 0:
+            break
+    assert best is not None
+    ms = (time.perf_counter() - t_start) * 1e3
+    best["stats"]["cpu_ms"] = (time.process_time() - cpu_start) * 1e3  # this process's CPU time
+    segments = tuple(best["segments"])
+    path = PlannedPath(segments, phi, False, "", ms, best["goal_error"])
+    viol = check_heading_rate(path, config.dense_points * len(segments))
+    ok = best["ok"] and viol <= config.max_violation
+    message = best["message"]
+    if viol > config.max_violation:
+        message += f"; (7) exceeded by {100 * viol:.1f}% of phi between collocation points"
+    return PlannedPath(
+        segments, phi, ok, message, ms, best["goal_error"], viol, best["iterations"], best["stats"]
+    )
+
+
+def _skeleton(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    phi: float,
+    config: PathConfig,
+    free_space: FreeSpace | None,
+    grown: tuple[tuple[float, float, float], ...],
+) -> tuple[list[list[DubinsPath]], str, float]:
+    """Dubins chains for the pieces, the test they pass (see :func:`skeletons`) and their
+    curvature as a fraction of phi: the most slack (the first fraction) that gives a chain
+    with clearance; then, at the last fraction, one without; else the direct words."""
+    fractions = config.dubins_curvature_fractions
+    for k, f in enumerate(fractions):
+        chains, test = skeletons(
+            start, goal, 1.0 / (f * phi), free_space, grown, config.skeleton_tube_m
+        )
+        if test in ("circles+tube", "tube") or (test == "free" and k == len(fractions) - 1):
+            return chains, test, f
+    chains, test = skeletons(start, goal, 1.0 / (fractions[0] * phi), None, grown)
+    return chains, test if test == "none" else "circles only", fractions[0]
+
+
+def split_dubins(dub: DubinsPath, cone_deg: float, step: float = 0.02) -> list[float]:
+    """Arc lengths (m) of the cuts of a Dubins path, first 0 and last its length: each piece
+    is as long as possible with the path heading within +-cone_deg of the piece chord
+    (sampled every ``step`` metres, at most 600 samples)."""
+    n = min(max(20, math.ceil(dub.length / step) + 1), 600)
+    p = dub.sample(np.linspace(0.0, dub.length, n))
+    x, y, th = p["x"], p["y"], p["theta"]
+    cone = math.radians(cone_deg)
+    cuts, i0 = [0], 0
+    while i0 < n - 1:
+        j = np.arange(i0 + 1, n)
+        chord = np.arctan2(y[j] - y[i0], x[j] - x[i0])
+        dev = np.abs(_wrap_arr(th[None, i0:] - chord[:, None]))  # (candidate end, sample)
+        dev = np.where(np.arange(i0, n)[None, :] <= j[:, None], dev, 0.0)
+        good = dev.max(axis=1) <= cone
+        bad = np.flatnonzero(~good)
+        end = (
+            int(j[bad[0] - 1])
+            if len(bad) and bad[0] > 0
+            else (int(j[-1]) if not len(bad) else i0 + 1)
+        )
+        cuts.append(end)
+        i0 = end
+    s = p["s"][cuts]
+    # balance: as many pieces, of equal length, when that also keeps to the cone
+    m = len(s) - 1
+    if m > 1:
+        even = np.linspace(0.0, dub.length, m + 1)
+        if all(_within_cone(dub, even[k], even[k + 1], cone, step) for k in range(m)):
+            return even.tolist()
+    return s.tolist()
+
+
+def _within_cone(dub: DubinsPath, s0: float, s1: float, cone: float, step: float) -> bool:
+    p = dub.sample(np.linspace(s0, s1, max(5, math.ceil((s1 - s0) / step) + 1)))
+    chord = math.atan2(p["y"][-1] - p["y"][0], p["x"][-1] - p["x"][0])
+    return bool(np.all(np.abs(_wrap_arr(p["theta"] - chord)) <= cone))
+
+
+def _wrap_arr(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _pose_at(dub: DubinsPath, s: float) -> tuple[float, float, float]:
+    p = dub.sample(np.array([s]))
+    return (float(p["x"][0]), float(p["y"][0]), float(p["theta"][0]))
+
+
+def _nearby(
+    obstacles: tuple[Obstacle2D, ...], dub: DubinsPath, s0: float, s1: float, margin: float
+) -> tuple[Obstacle2D, ...]:
+    """The obstacles within ``margin`` (m, beyond their radius) of the Dubins path on
+    [s0, s1]."""
+    if not obstacles:
+        return ()
+    p = dub.sample(np.linspace(s0, s1, 25))
+    return tuple(
+        o for o in obstacles if np.min(np.hypot(p["x"] - o.x, p["y"] - o.y)) < o.r + margin
+    )
+
+
+def dub_clears(dub: DubinsPath, s0: float, s1: float, o: Obstacle2D) -> bool:
+    """Whether the Dubins path on [s0, s1] keeps out of the circle."""
+    p = dub.sample(np.linspace(s0, s1, 50))
+    return bool(np.min(np.hypot(p["x"] - o.x, p["y"] - o.y)) >= o.r)
+
+
+def _solve_along(
+    chain: list[DubinsPath],
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    phi: float,
+    config: PathConfig,
+    obstacles: tuple[Obstacle2D, ...],
+    free_space: FreeSpace | None,
+    budget: int,
+) -> dict:
+    """Pieces along a chain of Dubins paths; a failing piece is halved (see
+    :func:`plan_path`) while the IPOPT iterations stay within ``budget``.
+
+    Without ``free_space`` the circles are the obstacles: every circle near a piece is a
+    constraint of its NLP and every circle is checked. With ``free_space`` (which then must
+    include the obstacles) the circles are constraints only where the Dubins skeleton
+    clears them (an enclosing circle can close a gap the free space has) and the free-space
+    test is the check."""
+    todo = []
+    for i, dub in enumerate(chain):
+        cuts = split_dubins(dub, config.split_cone_deg)
+        todo += [(i, cuts[k], cuts[k + 1], 0) for k in range(len(cuts) - 1)]
+    segments, statuses = [], []
+    iterations, bisections, failures, retries = 0, 0, 0, 0
+    kappa0 = 0.0  # the paper's start condition: dtheta/dq(q0) = 0
+    end_pose = start
+    ok = True
+    while todo:
+        i, s0, s1, depth = todo.pop(0)
+        dub = chain[i]
+        last = i == len(chain) - 1 and s1 >= dub.length
+        # a piece starts where the previous one ended (its end meets the Dubins pose only
+        # to IPOPT's tolerance), so the path is exactly continuous
+        a = start if not segments else end_pose
+        b = goal if last else _pose_at(dub, s1)
+        margin = config.clearance_m + max(0.5, 0.5 * (s1 - s0))
+        near = _nearby(obstacles, dub, s0, s1, margin)
+        if free_space is not None:
+            near = tuple(o for o in near if dub_clears(dub, s0, s1, o))
+        checked = obstacles if free_space is None else near
+        # the Dubins curvature where the piece ends (just before s1: arcs meet lines there)
+        kappa1 = None if last else float(dub.sample(np.array([s1 - 1e-9]))["kappa"][0])
+        cfg = config
+        for _retry in range(config.violation_retries + 1):
+            seg, info = solve_segment(a, b, phi, cfg, near, kappa0, kappa1)
+            iterations += info["iterations"]
+            reason, excess = _piece_failure(seg, info, b, phi, config, checked, free_space)
+            if reason != VIOLATION:
+                break
+            # (7) exceeded between the points: impose it with that much margin, and again
+            cfg = replace(cfg, phi_margin=min(0.5, cfg.phi_margin + excess + 0.002))
+            retries += 1
+        if reason and depth < config.max_bisections and iterations < budget:
+            mid = 0.5 * (s0 + s1)
+            todo[:0] = [(i, s0, mid, depth + 1), (i, mid, s1, depth + 1)]
+            bisections += 1
+            continue
+        if reason:
+            ok = False
+            failures += 1
+            statuses.append(f"{info['status']} ({reason})")
+        else:
+            statuses.append(info["status"] if info["hard_goal"] else f"{info['status']} (soft)")
         segments.append(seg)
-        its += info["iterations"]
-        statuses.append(info["status"])
-    ms = (time.perf_counter() - t0) * 1e3
+        e = evaluate(seg, np.array([1.0]))
+        end_pose = (float(e["x"][0]), float(e["y"][0]), float(e["theta"][0]))
+        kappa0 = float(e["kappa"][0])  # continuous heading rate
     end = evaluate(segments[-1], np.array([1.0]))
     goal_err = float(math.hypot(end["x"][0] - goal[0], end["y"][0] - goal[1]))
-    ok = (
-        all(s in ("Solve_Succeeded", "Solved_To_Acceptable_Level") for s in statuses)
-        and goal_err <= config.goal_tolerance_m
+    ok = ok and goal_err <= config.goal_tolerance_m
+    counts: dict[str, int] = {}
+    for st in statuses:
+        counts[st] = counts.get(st, 0) + 1
+    words = "+".join(d.word for d in chain)
+    length = sum(d.length for d in chain)
+    message = f"Dubins {words} ({length:.2f} m), {len(segments)} pieces: " + ", ".join(
+        f"{n} x {st}" if n > 1 else st for st, n in counts.items()
     )
-    path = PlannedPath(tuple(segments), phi, ok, ", ".join(statuses), ms, goal_err, 0.0, its)
-    viol = check_heading_rate(path, config.dense_points)
-    message = path.message
-    if viol > config.max_violation:  # the bound is broken badly between collocation points
-        ok = False
-        message += f"; (7) exceeded by {100 * viol:.0f}% of phi between collocation points"
-    return PlannedPath(path.segments, phi, ok, message, ms, goal_err, viol, its)
+    return {
+        "ok": ok,
+        "score": (failures, goal_err),
+        "segments": segments,
+        "goal_error": goal_err,
+        "iterations": iterations,
+        "message": message,
+        "stats": {
+            "dubins_word": words,
+            "dubins_length_m": length,
+            "pieces": len(segments),
+            "bisections": bisections,
+            "failed_pieces": failures,
+            "violation_retries": retries,
+        },
+    }
 
 
-def _waypoints(start, goal, phi, config) -> list[tuple[float, float, float]]:
-    lim = math.radians(config.max_frame_heading_deg)
-    pts = [start, goal]
-    alpha = math.atan2(goal[1] - start[1], goal[0] - start[0])
-    radius = 1.0 / max(phi, 1e-6)
-    if abs(_wrap(start[2] - alpha)) > lim:
-        # far enough for the remaining turn (up to lim) to fit within phi
-        d = min(
-            max(1.5 * lim * radius, 0.5), 0.45 * math.hypot(goal[0] - start[0], goal[1] - start[1])
-        )
-        w = (start[0] + d * math.cos(start[2]), start[1] + d * math.sin(start[2]))
-        th = math.atan2(goal[1] - w[1], goal[0] - w[0])
-        th = start[2] + max(-lim, min(lim, _wrap(th - start[2])))
-        pts.insert(1, (w[0], w[1], th))
-    alpha = math.atan2(pts[-1][1] - pts[-2][1], pts[-1][0] - pts[-2][0])
-    if abs(_wrap(goal[2] - alpha)) > lim:
-        d = min(
-            max(1.5 * lim * radius, 0.5),
-            0.45 * math.hypot(goal[0] - pts[-2][0], goal[1] - pts[-2][1]),
-        )
-        w = (goal[0] - d * math.cos(goal[2]), goal[1] - d * math.sin(goal[2]))
-        th = math.atan2(w[1] - pts[-2][1], w[0] - pts[-2][0])
-        th = goal[2] + max(-lim, min(lim, _wrap(th - goal[2])))
-        pts.insert(len(pts) - 1, (w[0], w[1], th))
-    return pts
+VIOLATION = "(7) exceeded between points"
+
+
+def _piece_failure(
+    seg: PathSegment,
+    info: dict,
+    goal: tuple[float, float, float],
+    phi: float,
+    config: PathConfig,
+    obstacles: tuple[Obstacle2D, ...],
+    free_space: FreeSpace | None,
+) -> tuple[str, float]:
+    """Why a solved piece is not acceptable ('' if it is), and the excess of the largest
+    |dtheta/ds| over phi on the dense grid (a fraction of phi)."""
+    if info["status"] not in OK_STATUS:
+        return "NLP failed", 0.0
+    ev = evaluate(seg, np.linspace(0.0, 1.0, config.dense_points))
+    err = math.hypot(ev["x"][-1] - goal[0], ev["y"][-1] - goal[1])
+    if err > config.goal_tolerance_m:
+        return f"end missed by {err:.2f} m", 0.0
+    xy = np.c_[ev["x"], ev["y"]][:: max(1, config.dense_points // 200)]
+    for o in obstacles:
+        if np.min(np.hypot(xy[:, 0] - o.x, xy[:, 1] - o.y)) < o.r:
+            return "hits an obstacle", 0.0
+    if free_space is not None and not np.all(free_space(xy)):
+        return "leaves the free space", 0.0
+    excess = float(np.abs(ev["kappa"]).max() / phi - 1.0)
+    if excess > config.max_violation:
+        return VIOLATION, excess
+    return "", max(excess, 0.0)

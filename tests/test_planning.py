@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -80,12 +81,64 @@ def test_path_meets_boundary_conditions_and_the_heading_rate_bound(start, goal, 
     assert s["theta"][0] == pytest.approx(start[2], abs=1e-6)
     assert math.hypot(s["x"][-1] - goal[0], s["y"][-1] - goal[1]) < 0.02
     assert math.remainder(s["theta"][-1] - goal[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-5)
-    # Between the 40 collocation points (7) can be exceeded slightly (the paper saw it too);
-    # the issue's target is 1% of phi, met for the first two cases (0.0%), not yet the third
-    # (4.2%): more points fix it but make IPOPT slower and less reliable here.
-    assert path.max_violation <= 0.05, (
+    # Between the collocation points (7) can be exceeded slightly (the paper saw it too): a
+    # piece that exceeds it on the dense grid is re-solved with a margin; the target is 1%.
+    assert path.max_violation <= 0.01, (
         f"(7) violated by {100 * path.max_violation:.2f}% of phi on the dense grid"
     )
+    dense = np.abs(s["kappa"]).max()
+    assert dense <= phi * 1.01
+
+
+# Headings far off the start-goal line (the old waypoint heuristic failed on these): facing
+# away from the goal, arriving from behind, a turn-around in place.
+HARD = [
+    ((0, 0, math.pi), (3, 0, 0.0), 1.5),
+    ((0, 0, 2.0), (3, 1, -2.5), 1.5),
+    ((1, 1, -1.6), (4, 1.5, 1.6), 1.2),
+    ((0, 0, 0.0), (2.5, 0, math.pi), 1.5),
+]
+
+
+@pytest.mark.parametrize(("start", "goal", "phi"), HARD)
+def test_far_off_headings_split_along_a_dubins_path(start, goal, phi) -> None:
+    path = plan_path(start, goal, phi)
+    assert path.success, path.message
+    assert len(path.segments) >= 2  # a tan(theta) piece cannot turn more than the cone
+    assert path.max_violation <= 0.01
+    s = path.sample(2000)
+    assert (s["x"][0], s["y"][0]) == pytest.approx(start[:2], abs=1e-9)
+    assert math.remainder(s["theta"][0] - start[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-6)
+    assert math.hypot(s["x"][-1] - goal[0], s["y"][-1] - goal[1]) < 0.02
+    assert math.remainder(s["theta"][-1] - goal[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-5)
+    for a, b in itertools.pairwise(path.segments):
+        ea, eb = evaluate(a, np.array([1.0])), evaluate(b, np.array([0.0]))
+        # continuous position, heading and heading rate (curvature) at the junctions
+        assert (ea["x"][0], ea["y"][0]) == pytest.approx((eb["x"][0], eb["y"][0]), abs=1e-6)
+        assert math.remainder(ea["theta"][0] - eb["theta"][0], 2 * math.pi) == pytest.approx(
+            0.0, abs=1e-6
+        )
+        assert ea["kappa"][0] == pytest.approx(eb["kappa"][0], abs=1e-4 * phi)
+        # each piece stays far from the tan(theta) singularity of its own frame
+        q = np.linspace(0, 1, 200)
+        assert np.all(np.abs(np.polynomial.polynomial.polyval(q, a.b)) < math.tan(math.radians(85)))
+
+
+def test_path_stays_in_the_free_space_it_is_given() -> None:
+    """A free-space test forbidding y < -0.2: the skeleton and the pieces keep to y >= -0.2
+    (the unconstrained shortest path to a goal behind the start dips below)."""
+
+    def free(xy: np.ndarray) -> np.ndarray:
+        return xy[:, 1] >= -0.2
+
+    start, goal, phi = (0.0, 0.0, 0.0), (1.0, 0.5, math.pi), 1.2
+    unconstrained = plan_path(start, goal, phi)
+    assert unconstrained.success
+    assert unconstrained.sample()["y"].min() < -0.2  # the test is not vacuous
+    path = plan_path(start, goal, phi, PathConfig(), (), free)
+    assert path.success, path.message
+    assert path.sample()["y"].min() >= -0.2
+    assert path.max_violation <= 0.01
 
 
 def test_qp_warm_start_satisfies_its_constraints() -> None:
@@ -186,3 +239,102 @@ def test_rrt_baseline(tmp_path: Path, capsys) -> None:
         )
         == 0
     )
+
+
+def _poses(rng: np.random.Generator, n: int) -> list[tuple[tuple, tuple]]:
+    out = []
+    for k in range(n):
+        a = (*rng.uniform(-3, 3, 2), rng.uniform(-math.pi, math.pi))
+        b = (*rng.uniform(-3, 3, 2), rng.uniform(-math.pi, math.pi))
+        if k % 4 == 0:  # close pairs: the looping words (RLR, LRL) win there
+            b = (a[0] + rng.uniform(-0.6, 0.6), a[1] + rng.uniform(-0.6, 0.6), b[2])
+        out.append((tuple(map(float, a)), tuple(map(float, b))))
+    return out
+
+
+def test_dubins_words_arrive_with_bounded_curvature() -> None:
+    from vsplam.planning.dubins import dubins_paths
+
+    rng = np.random.default_rng(3)
+    words = set()
+    for a, b in _poses(rng, 200):
+        paths = dubins_paths(a, b, 0.7)
+        assert paths, "LSL and RSR always exist"
+        assert [p.length for p in paths] == sorted(p.length for p in paths)
+        assert paths[0].length >= math.dist(a[:2], b[:2]) - 1e-9
+        words.add(paths[0].word)
+        for p in paths:
+            s = p.sample(np.linspace(0, p.length, 400))
+            assert np.all(np.abs(s["kappa"]) <= 1 / 0.7 + 1e-12)
+            # the sampled poses are consistent: position increments follow the heading
+            step = np.hypot(np.diff(s["x"]), np.diff(s["y"]))
+            assert np.all(step <= p.length / 399 + 1e-9)
+            e = p.end()
+            assert math.dist(e[:2], b[:2]) < 1e-6
+            assert math.remainder(e[2] - b[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-6)
+    assert words == {"LSL", "RSR", "LSR", "RSL", "RLR", "LRL"}
+
+
+def test_dubins_length_matches_ompl() -> None:
+    ob = pytest.importorskip(
+        "ompl.base", reason="comparing with OMPL's DubinsStateSpace needs ompl (extra 'plan')"
+    )
+    from vsplam.planning.dubins import dubins_paths
+
+    space = ob.DubinsStateSpace(0.7)
+    sa, sb = space.allocState(), space.allocState()
+    rng = np.random.default_rng(5)
+    for a, b in _poses(rng, 300):
+        sa.setX(a[0])
+        sa.setY(a[1])
+        sa.setYaw(a[2])
+        sb.setX(b[0])
+        sb.setY(b[1])
+        sb.setYaw(b[2])
+        assert dubins_paths(a, b, 0.7)[0].length == pytest.approx(space.distance(sa, sb), abs=1e-6)
+
+
+def test_dubins_split_keeps_each_piece_within_the_cone() -> None:
+    from vsplam.planning.dubins import dubins_paths
+    from vsplam.planning.flatness import split_dubins
+
+    rng = np.random.default_rng(8)
+    for a, b in _poses(rng, 40):
+        dub = dubins_paths(a, b, 0.7)[0]
+        cuts = split_dubins(dub, 60.0)
+        assert cuts[0] == 0.0 and cuts[-1] == pytest.approx(dub.length)
+        assert np.all(np.diff(cuts) > 0)
+        for s0, s1 in itertools.pairwise(cuts):
+            p = dub.sample(np.linspace(s0, s1, 200))
+            chord = math.atan2(p["y"][-1] - p["y"][0], p["x"][-1] - p["x"][0])
+            dev = np.abs(np.remainder(p["theta"] - chord + math.pi, 2 * math.pi) - math.pi)
+            assert dev.max() <= math.radians(60.0) + 0.02  # the cut search samples every 2 cm
+        # a heading change of more than 120 degrees cannot fit in one piece
+        turn = sum(abs(k) * l for k, l in zip(dub.curvatures(), dub.lengths, strict=True))
+        if turn > math.radians(121):
+            assert len(cuts) >= 3
+
+
+def test_time_scaling_against_toppra() -> None:
+    pytest.importorskip(
+        "toppra", reason="the TOPP-RA comparison needs toppra (pip install -e '.[plan]')"
+    )
+    from vsplam.planning.topp import arc_length, toppra_profile
+
+    path = plan_path((0, 0, 0.3), (5, 2, 0.0), 0.6)
+    s = path.sample()
+    v_lim = np.where(s["x"] > 2.5, 0.4, 0.2)
+    w_max = 0.15  # low enough for the turn-rate limit to bind on the curves
+    ours = time_scale(s, v_lim, w_max)
+    ref = toppra_profile(s, v_lim, w_max)
+    # both respect the limits (TOPP-RA at its grid points, on the path it was given)
+    assert np.all(ours.v <= v_lim * (1 + 1e-9)) and np.all(np.abs(ours.omega) <= w_max + 1e-9)
+    assert np.all(ref.v <= ref.v_max * (1 + 1e-6))
+    assert np.all(np.abs(ref.omega) <= w_max * (1 + 1e-6))
+    # the turn-rate limit binds somewhere, the speed limit elsewhere
+    assert np.any(np.abs(ref.omega) > 0.99 * w_max) and np.any(ref.v > 0.99 * ref.v_max)
+    # TOPP-RA is time-optimal: never slower than the exponential scaling
+    assert ref.duration <= ours.duration
+    # and it is the optimum: the integral of ds / (largest admissible speed)
+    bound = np.minimum(v_lim, w_max / np.maximum(np.abs(s["kappa"]), 1e-12))
+    assert ref.duration == pytest.approx(np.trapezoid(1.0 / bound, arc_length(s)), rel=0.01)

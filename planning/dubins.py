@@ -1,0 +1,276 @@
+"""Dubins paths: the shortest forward path between two poses with curvature at most 1 / R.
+
+Closed-form geometry (Dubins 1957; the word formulas of Shkel and Lumelsky 2001): the shortest
+path is one of six words of at most three pieces, L (left arc, curvature +1/R), S (straight)
+and R (right arc, curvature -1/R): LSL, RSR, LSR, RSL, RLR, LRL. Poses are (x, y, theta) in
+the world frame (metres, radians, theta counter-clockwise from +x); lengths are metres along
+the path and curvatures rad/m (positive = turning left).
+
+The flatness planner (:mod:`vsplam.planning.flatness`) uses a Dubins path as its skeleton:
+waypoints, headings and curvatures at the split points come from it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+WORDS = ("LSL", "RSR", "LSR", "RSL", "RLR", "LRL")
+_SIGN = {"L": 1.0, "S": 0.0, "R": -1.0}
+TWO_PI = 2.0 * math.pi
+
+FreeSpace = Callable[[np.ndarray], np.ndarray]
+"""A free-space test: (N, 2) world points (m) -> (N,) bool, True where the robot fits."""
+
+
+def _mod2pi(a: float) -> float:
+    return a - TWO_PI * math.floor(a / TWO_PI)
+
+
+@dataclass(frozen=True)
+class DubinsPath:
+    """A Dubins word from ``start`` with piece lengths (metres) and turning radius (m)."""
+
+    start: tuple[float, float, float]
+    word: str
+    lengths: tuple[float, float, float]  # metres per piece
+    radius: float
+
+    @property
+    def length(self) -> float:
+        """Total length (m)."""
+        return float(sum(self.lengths))
+
+    def curvatures(self) -> tuple[float, float, float]:
+        """Signed curvature (rad/m) of each piece."""
+        return tuple(_SIGN[c] / self.radius for c in self.word)  # type: ignore[return-value]
+
+    def sample(self, s: np.ndarray) -> dict[str, np.ndarray]:
+        """Exact poses at arc lengths ``s`` (m, clipped to [0, length]): x, y (m), theta
+        (rad, unwrapped: continuous along the path), kappa (rad/m, of the piece s falls in;
+        the later piece at a junction)."""
+        s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length)
+        x = np.full(s.shape, float(self.start[0]))
+        y = np.full(s.shape, float(self.start[1]))
+        th = np.full(s.shape, float(self.start[2]))
+        kappa = np.zeros(s.shape)
+        px, py, pth = (float(v) for v in self.start)
+        s0 = 0.0
+        for k, (seg_len, curv) in enumerate(zip(self.lengths, self.curvatures(), strict=True)):
+            last = k == 2
+            in_seg = (s >= s0) & ((s < s0 + seg_len) | last)
+            u = np.where(in_seg, s - s0, 0.0)
+            ex, ey, eth = _advance(px, py, pth, u, curv)
+            x = np.where(in_seg, ex, x)
+            y = np.where(in_seg, ey, y)
+            th = np.where(in_seg, eth, th)
+            kappa = np.where(in_seg, curv, kappa)
+            px, py, pth = (float(v) for v in _advance(px, py, pth, np.array(seg_len), curv))
+            s0 += seg_len
+        return {"s": s, "x": x, "y": y, "theta": th, "kappa": kappa}
+
+    def end(self) -> tuple[float, float, float]:
+        """The final pose (x, y, theta wrapped to [-pi, pi))."""
+        e = self.sample(np.array([self.length]))
+        return (float(e["x"][0]), float(e["y"][0]), _wrap(float(e["theta"][0])))
+
+    def is_free(
+        self,
+        free_space: FreeSpace | None = None,
+        circles: tuple[tuple[float, float, float], ...] = (),
+        step: float = 0.05,
+        tube: float = 0.0,
+    ) -> bool:
+        """Whether samples every ``step`` metres pass ``free_space`` and keep out of the
+        circles (x, y, r; world frame, metres). With ``tube`` > 0 the samples offset by
+        +-tube (m) across the path must pass ``free_space`` too: clearance for a path that
+        follows this one closely but not exactly."""
+        n = max(2, math.ceil(self.length / step) + 1)
+        p = self.sample(np.linspace(0.0, self.length, n))
+        xy = np.c_[p["x"], p["y"]]
+        if free_space is not None:
+            if tube > 0:
+                nrm = np.c_[-np.sin(p["theta"]), np.cos(p["theta"])]
+                xy_all = np.r_[xy, xy + tube * nrm, xy - tube * nrm]
+            else:
+                xy_all = xy
+            if not np.all(free_space(xy_all)):
+                return False
+        return all(np.all(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) >= r) for cx, cy, r in circles)
+
+
+def _advance(
+    x: float, y: float, th: float, u: np.ndarray, curv: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pose after arc length u (m) at constant curvature ``curv`` (rad/m) from (x, y, th)."""
+    u = np.asarray(u, dtype=np.float64)
+    if curv == 0.0:
+        return x + u * math.cos(th), y + u * math.sin(th), th + 0.0 * u
+    r = 1.0 / curv
+    th1 = th + curv * u
+    return x + r * (np.sin(th1) - math.sin(th)), y - r * (np.cos(th1) - math.cos(th)), th1
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % TWO_PI - math.pi
+
+
+def _word_lengths(word: str, d: float, a: float, b: float) -> tuple[float, float, float] | None:
+    """Normalised piece lengths (t, p, q) of a word for the canonical problem: start at the
+    origin with heading a, goal at (d, 0) with heading b, unit radius; None if infeasible."""
+    sa, sb, ca, cb = math.sin(a), math.sin(b), math.cos(a), math.cos(b)
+    c_ab = math.cos(a - b)
+    if word == "LSL":
+        p2 = 2 + d * d - 2 * c_ab + 2 * d * (sa - sb)
+        if p2 < 0:
+            return None
+        t1 = math.atan2(cb - ca, d + sa - sb)
+        return _mod2pi(t1 - a), math.sqrt(p2), _mod2pi(b - t1)
+    if word == "RSR":
+        p2 = 2 + d * d - 2 * c_ab + 2 * d * (sb - sa)
+        if p2 < 0:
+            return None
+        t1 = math.atan2(ca - cb, d - sa + sb)
+        return _mod2pi(a - t1), math.sqrt(p2), _mod2pi(t1 - b)
+    if word == "LSR":
+        p2 = -2 + d * d + 2 * c_ab + 2 * d * (sa + sb)
+        if p2 < 0:
+            return None
+        p = math.sqrt(p2)
+        t1 = math.atan2(-ca - cb, d + sa + sb) - math.atan2(-2.0, p)
+        return _mod2pi(t1 - a), p, _mod2pi(t1 - b)
+    if word == "RSL":
+        p2 = -2 + d * d + 2 * c_ab - 2 * d * (sa + sb)
+        if p2 < 0:
+            return None
+        p = math.sqrt(p2)
+        t1 = math.atan2(ca + cb, d - sa - sb) - math.atan2(2.0, p)
+        return _mod2pi(a - t1), p, _mod2pi(b - t1)
+    if word == "RLR":
+        c = (6 - d * d + 2 * c_ab + 2 * d * (sa - sb)) / 8
+        if abs(c) > 1:
+            return None
+        p = _mod2pi(TWO_PI - math.acos(c))
+        t = _mod2pi(a - math.atan2(ca - cb, d - sa + sb) + p / 2)
+        return t, p, _mod2pi(a - b - t + p)
+    if word == "LRL":
+        c = (6 - d * d + 2 * c_ab + 2 * d * (sb - sa)) / 8
+        if abs(c) > 1:
+            return None
+        p = _mod2pi(TWO_PI - math.acos(c))
+        t = _mod2pi(-a - math.atan2(ca - cb, d + sa - sb) + p / 2)
+        return t, p, _mod2pi(b - a - t + p)
+    raise ValueError(f"unknown Dubins word {word!r}")
+
+
+def dubins_paths(
+    start: tuple[float, float, float], goal: tuple[float, float, float], radius: float
+) -> list[DubinsPath]:
+    """Every feasible Dubins word from start to goal (world poses) with turning radius
+    ``radius`` (m), shortest first."""
+    if radius <= 0:
+        raise ValueError("the turning radius must be positive")
+    dx, dy = goal[0] - start[0], goal[1] - start[1]
+    d = math.hypot(dx, dy) / radius
+    th = math.atan2(dy, dx) if d > 0 else 0.0
+    a, b = _mod2pi(start[2] - th), _mod2pi(goal[2] - th)
+    out = []
+    for word in WORDS:
+        tpq = _word_lengths(word, d, a, b)
+        if tpq is None:
+            continue
+        path = DubinsPath(
+            (float(start[0]), float(start[1]), float(start[2])),
+            word,
+            tuple(radius * v for v in tpq),  # type: ignore[arg-type]
+            radius,
+        )
+        # guard against round-off in a degenerate word: keep only words that arrive
+        e = path.end()
+        if (
+            math.hypot(e[0] - goal[0], e[1] - goal[1]) > 1e-6 * max(radius, 1.0)
+            or abs(_wrap(e[2] - goal[2])) > 1e-6
+        ):
+            continue
+        out.append(path)
+    out.sort(key=lambda p: p.length)
+    return out
+
+
+def shortest_path(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    radius: float,
+    free_space: FreeSpace | None = None,
+    circles: tuple[tuple[float, float, float], ...] = (),
+    tube: float = 0.0,
+) -> DubinsPath | None:
+    """The shortest Dubins word that stays in free space (see :meth:`DubinsPath.is_free`;
+    with no test given, simply the shortest); None if none does."""
+    for p in dubins_paths(start, goal, radius):
+        if p.is_free(free_space, circles, tube=tube):
+            return p
+    return None
+
+
+def skeletons(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    radius: float,
+    free_space: FreeSpace | None = None,
+    circles: tuple[tuple[float, float, float], ...] = (),
+    tube: float = 0.0,
+    detour_m: tuple[float, ...] = (0.3, 0.8),
+) -> tuple[list[list[DubinsPath]], str]:
+    """Chains of Dubins paths from start to goal that stay in free space, shortest first,
+    and which test they pass.
+
+    The free words of the direct Dubins path come first; when the shortest word (free or
+    not) is blocked by a circle, chains through one intermediate pose beside each blocking
+    circle are added (on either side of the start-goal line, ``detour_m`` metres beyond the
+    circle, heading along the line): a Dubins path alone cannot go round an obstacle.
+
+    The test is relaxed step by step until some chain passes: "circles+tube" (out of the
+    circles, and ``free_space`` with the tube clearance), "tube" (``free_space`` with the
+    tube only: the circles, enclosing circles of obstacles, can block a gap the free space
+    has), "free" (``free_space`` alone); "none" returns the direct words as they are, for
+    the NLP to try."""
+    words = dubins_paths(start, goal, radius)
+    tiers: list[tuple[str, tuple, float]] = [("circles+tube", circles, tube)]
+    if free_space is not None:
+        tiers += [("tube", (), tube), ("free", (), 0.0)]
+    for name, circ, tb in tiers:
+        out = _chains(start, goal, radius, words, free_space, circ, tb, circles, detour_m)
+        if out:
+            return out, name
+    return [[w] for w in words], "none"
+
+
+def _chains(start, goal, radius, words, free_space, circ, tube, blockers_of, detour_m):
+    out: list[tuple[float, list[DubinsPath]]] = [
+        (w.length, [w]) for w in words if w.is_free(free_space, circ, tube=tube)
+    ]
+    if words and (not out or out[0][1][0] is not words[0]):
+        blockers = [c for c in blockers_of if not words[0].is_free(None, (c,))]
+        ux, uy = goal[0] - start[0], goal[1] - start[1]
+        norm = math.hypot(ux, uy)
+        if norm > 1e-9:
+            ux, uy = ux / norm, uy / norm
+            heading = math.atan2(uy, ux)
+            for cx, cy, r in blockers:
+                for side in (1.0, -1.0):
+                    for m in detour_m:
+                        via = (cx - side * uy * (r + m), cy + side * ux * (r + m), heading)
+                        if free_space is not None and not free_space(np.array([via[:2]]))[0]:
+                            continue
+                        first = shortest_path(start, via, radius, free_space, circ, tube)
+                        if first is None:
+                            continue
+                        second = shortest_path(via, goal, radius, free_space, circ, tube)
+                        if second is not None:
+                            out.append((first.length + second.length, [first, second]))
+    out.sort(key=lambda t: t[0])
+    return [chain for _, chain in out]
