@@ -287,6 +287,11 @@ def test_patterns_and_mount() -> None:
     T = Mount(height=1.0, pitch=0.0, forward=0.0).T_base_cam()
     np.testing.assert_allclose(T[:3, 2], [1, 0, 0], atol=1e-12)  # optical axis = forward
     np.testing.assert_allclose(T[:3, 1], [0, 0, -1], atol=1e-12)  # image down = world down
+    # pitch is down positive, yaw left positive
+    T = Mount(pitch=0.1, forward=0.0).T_base_cam()
+    np.testing.assert_allclose(T[:3, 2], [np.cos(0.1), 0, -np.sin(0.1)], atol=1e-12)
+    T = Mount(pitch=0.0, yaw=0.2, forward=0.0).T_base_cam()
+    np.testing.assert_allclose(T[:3, 2], [np.cos(0.2), np.sin(0.2), 0], atol=1e-12)
     with pytest.raises(InputError, match="unknown trajectory pattern"):
         pattern("spiral", (0, 0), 1.0)
 

@@ -37,7 +37,8 @@ class Mount:
         cy, sy = np.cos(self.yaw), np.sin(self.yaw)
         Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
         cp, sp = np.cos(self.pitch), np.sin(self.pitch)
-        Rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])  # about cam x: tilts z down
+        # About cam x by -pitch: cam z (forward) turns toward cam +y (down) for pitch > 0.
+        Rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, sp], [0.0, -sp, cp]])
         return make_transform(Rz @ R_BASE_CAM0 @ Rx, [self.forward, 0.0, self.height])
 
 
