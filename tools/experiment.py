@@ -182,8 +182,7 @@ def plan_world(config: ExperimentConfig, index: int, out: Path) -> dict:
     from vsplam.datasets.sim.world import World
     from vsplam.frontend.config import TrackingConfig
     from vsplam.planning.limits import RobotLimits, TrackerBudget
-    from vsplam.tools.plan_cli import _write as write_plan
-    from vsplam.tools.plan_cli import plan_on_world
+    from vsplam.tools.plan_cli import plan_on_world, write_plan
 
     folder = world_dir(out, index)
     folder.mkdir(parents=True, exist_ok=True)

@@ -312,7 +312,7 @@ def _plan_map(args: argparse.Namespace, start, goal) -> tuple[Profile, dict]:
             _check_pose(mi, name, p, args.map)
         prof, info = plan_rrt(mi.grid, start, goals[0], robot, args.robot_radius)
         info = {**info, "map": "run", "goal": [float(v) for v in goals[0]]}
-        _write(args.output, prof, info, args.overwrite)
+        write_plan(args.output, prof, info, args.overwrite)
         return prof, info
     errors = []
     for g in goals:
@@ -327,7 +327,7 @@ def _plan_map(args: argparse.Namespace, start, goal) -> tuple[Profile, dict]:
         raise InputError(args.map, f"no path to the {len(errors)} best viewpoints ({errors[0]})")
     if views:
         info["viewpoints"] = len(views)
-    _write(args.output, prof, info, args.overwrite)
+    write_plan(args.output, prof, info, args.overwrite)
     if args.plots:
         s = path.sample()
 
@@ -395,10 +395,10 @@ def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
     budget = TrackerBudget(TrackingConfig().fine_radius, args.fps, args.focal or 500.0)
     if args.planner == "rrt":
         prof, info = plan_rrt(world, start, goal, robot, args.robot_radius)
-        _write(args.output, prof, info, args.overwrite)
+        write_plan(args.output, prof, info, args.overwrite)
         return prof, info
     path, prof, info = plan_on_world(world, start, goal, budget, robot, args.robot_radius)
-    _write(args.output, prof, info, args.overwrite)
+    write_plan(args.output, prof, info, args.overwrite)
     if args.plots:
         _plots(
             args.plots,
@@ -413,7 +413,9 @@ def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
     return prof, info
 
 
-def _write(output: Path, prof: Profile, info: dict, overwrite: bool) -> None:
+def write_plan(output: Path, prof: Profile, info: dict, overwrite: bool = False) -> None:
+    """A plan log: /plan/path (poses every 5th sample) and /plan/profile (t, q, x, y, theta, v,
+    omega and the planner's info as YAML), which `vsplam sim --trajectory` accepts."""
     with LogWriter(
         output, overwrite=overwrite, metadata={"vsplam.plan": {k: str(v) for k, v in info.items()}}
     ) as w:
