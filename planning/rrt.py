@@ -17,6 +17,8 @@ from vsplam.datasets.errors import VsplamError
 from vsplam.planning.limits import RobotLimits
 from vsplam.planning.timescale import Profile
 
+_SEEDED = False  # OMPL allows setting its seed only before the first random number
+
 
 class FreeSpace(Protocol):
     """A 2D free space: its extent and a state-validity check."""
@@ -38,8 +40,16 @@ def rrt_waypoints(
     seed: int = 0,
     time_s: float = 1.0,
     step_m: float = 0.5,
+    simplify: bool = True,
 ) -> np.ndarray | None:
-    """(N, 2) RRT waypoints from start to goal, or None if none was found in ``time_s``."""
+    """(N, 2) RRT waypoints from start to goal, or None if none was found in ``time_s``.
+
+    ``simplify``: shortcut the tree's path with OMPL's PathSimplifier (``simplifyMax``, which
+    runs to convergence rather than to a time limit), as a robot would drive it; the raw
+    tree path zig-zags at every 0.5 m step. OMPL seeds its generator once per process: the
+    first call's ``seed`` fixes the stream, so a process that plans the same queries in the
+    same order gets the same paths (``vsplam experiment`` plans each RRT in a fresh process).
+    """
     try:
         from ompl import base as ob
         from ompl import geometric as og
@@ -47,7 +57,10 @@ def rrt_waypoints(
     except ImportError:
         raise VsplamError("the RRT baseline needs OMPL: pip install -e '.[plan]'") from None
     ou.setLogLevel(ou.LOG_WARN)
-    ou.RNG.setSeed(int(seed) + 1)  # OMPL treats seed 0 as "random"
+    global _SEEDED
+    if not _SEEDED:
+        ou.RNG.setSeed(int(seed) + 1)  # OMPL treats seed 0 as "random"
+        _SEEDED = True
     x0, y0, x1, y1 = world.bounds()
     space = ob.RealVectorStateSpace(2)
     bounds = ob.RealVectorBounds(2)
@@ -72,6 +85,8 @@ def rrt_waypoints(
     if not ss.haveExactSolutionPath():
         return None
     path = ss.getSolutionPath()
+    if simplify:
+        og.PathSimplifier(ss.getSpaceInformation()).simplifyMax(path)
     return np.array(
         [(path.getState(i)[0], path.getState(i)[1]) for i in range(path.getStateCount())]
     )
