@@ -210,8 +210,9 @@ def shortest_path(
 ) -> DubinsPath | None:
     """The shortest Dubins word that stays in free space (see :meth:`DubinsPath.is_free`;
     with no test given, simply the shortest); None if none does."""
-    for p in dubins_paths(start, goal, radius):
-        if p.is_free(free_space, circles, tube=tube):
+    words = dubins_paths(start, goal, radius)
+    for p, f in zip(words, _free_words(words, free_space, circles, tube), strict=True):
+        if f:
             return p
     return None
 
@@ -249,9 +250,47 @@ def skeletons(
     return [[w] for w in words], "none"
 
 
-def _chains(start, goal, radius, words, free_space, circ, tube, blockers_of, detour_m):
+def _free_words(
+    words: list[DubinsPath],
+    free_space: FreeSpace | None,
+    circles: tuple[tuple[float, float, float], ...],
+    tube: float,
+    step: float = 0.05,
+) -> list[bool]:
+    """:meth:`DubinsPath.is_free` for several words with one call of ``free_space``."""
+    pts, owner, ok = [], [], []
+    for k, w in enumerate(words):
+        n = max(2, math.ceil(w.length / step) + 1)
+        p = w.sample(np.linspace(0.0, w.length, n))
+        xy = np.c_[p["x"], p["y"]]
+        ok.append(all(np.all(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) >= r) for cx, cy, r in circles))
+        if tube > 0:
+            nrm = np.c_[-np.sin(p["theta"]), np.cos(p["theta"])]
+            xy = np.r_[xy, xy + tube * nrm, xy - tube * nrm]
+        pts.append(xy)
+        owner.append(np.full(len(xy), k))
+    if free_space is not None and words:
+        inside = free_space(np.concatenate(pts))
+        own = np.concatenate(owner)
+        ok = [o and bool(np.all(inside[own == k])) for k, o in enumerate(ok)]
+    return ok
+
+
+def _chains(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    radius: float,
+    words: list[DubinsPath],
+    free_space: FreeSpace | None,
+    circ: tuple[tuple[float, float, float], ...],
+    tube: float,
+    blockers_of: tuple[tuple[float, float, float], ...],
+    detour_m: tuple[float, ...],
+) -> list[list[DubinsPath]]:
+    """The free chains of one test of :func:`skeletons`, shortest first."""
+    free = _free_words(words, free_space, circ, tube)
     out: list[tuple[float, list[DubinsPath]]] = [
-        (w.length, [w]) for w in words if w.is_free(free_space, circ, tube=tube)
+        (w.length, [w]) for w, f in zip(words, free, strict=True) if f
     ]
     if words and (not out or out[0][1][0] is not words[0]):
         blockers = [c for c in blockers_of if not words[0].is_free(None, (c,))]

@@ -62,11 +62,11 @@ class PathConfig:
     violation_retries: int = 2  # re-solves of a piece with the margin its dense excess asks
     max_words: int = 3  # Dubins words tried, shortest free ones first
     max_bisections: int = 2  # a failing piece is halved (along the Dubins path) this deep
-    skeleton_tube_m: float = 0.1  # clearance of the Dubins skeleton inside the free space
+    skeleton_tube_m: float = 0.15  # clearance of the Dubins skeleton inside the free space
     max_total_iterations: int = 1500  # IPOPT iterations per plan before giving up
     clearance_m: float = 0.1  # beyond the obstacle radius
     ipopt_max_iter: int = 50
-    ipopt_tol: float = 1e-8
+    ipopt_tol: float = 1e-6
     length_weight: float = 1e-2
     max_violation: float = 0.01  # of phi on the dense grid, beyond which a solve is a failure
 
@@ -317,7 +317,7 @@ def solve_segment(
     }
 
 
-@functools.lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=256)
 def _nlp(
     n_points: int,
     n_obstacles: int,
@@ -346,9 +346,11 @@ def _nlp(
     dxq = ca.jacobian(xq, q)
     dzq = ca.jacobian(zq, q)
     f = ca.Function("f", [a, b, q], [xq, yq, dxq, zq, dzq, dzq / (1 + zq * zq)])
-    X0, Y0, DX0, Z0, DZ0, _ = f(a, b, 0.0)
+    X0, _Y0, DX0, Z0, DZ0, _ = f(a, b, 0.0)
     XF, YF, DXF, ZF, DZF, _ = f(a, b, 1.0)
-    cons = [X0, Y0, DX0 - dx0, Z0 - t0, DZ0 - dz0, ZF - tf]  # eq. (6)
+    # eq. (6); y(0) = 0 holds identically (y is an integral from 0): a zero row would make
+    # the constraint Jacobian rank-deficient
+    cons = [X0, DX0 - dx0, Z0 - t0, DZ0 - dz0, ZF - tf]
     if end_curvature:
         cons.append(DZF - c_f * DXF)
     if hard_goal:
@@ -421,14 +423,20 @@ def plan_path(
     radians) with |dtheta/ds| <= phi (rad/m), clear of the obstacle circles and, when
     ``free_space`` is given ((N, 2) world points -> (N,) bool), inside it.
 
-    The skeleton is the shortest Dubins path with curvature ``dubins_curvature_fraction *
-    phi`` that is free (of the circles grown by the clearance, and of ``free_space``); it is
-    split where its heading leaves a +-``split_cone_deg`` cone around the piece chord (see
-    :func:`split_dubins`), and each piece is one NLP (:func:`solve_segment`) between the
-    Dubins poses at its ends, starting with the curvature the previous piece ended with. A
-    piece that fails (NLP, goal, dense check of (7), obstacles, free space) is halved along
-    the Dubins path, up to ``max_bisections`` deep; if a word still fails, the next free
-    word is tried (up to ``max_words``)."""
+    The skeleton is the shortest chain of Dubins paths (direct, or through one detour pose
+    beside a blocking circle; :func:`vsplam.planning.dubins.skeletons`) with curvature
+    ``f * phi`` for the first of ``dubins_curvature_fractions`` that fits: out of the circles
+    grown by the clearance and inside ``free_space`` with ``skeleton_tube_m`` to spare, then
+    relaxed. It is split where its heading leaves a +-``split_cone_deg`` cone around the
+    piece chord (:func:`split_dubins`), and each piece is one NLP (:func:`solve_segment`,
+    warm-started by the paper's QP and pseudo-inverse) from where the previous piece ended
+    (its heading and curvature: the heading rate is continuous) to the Dubins pose at the
+    next cut, with the Dubins curvature there. A piece whose dense check of (7) exceeds
+    ``max_violation`` is re-solved with that excess as margin (``violation_retries``); one
+    that still fails (NLP, goal, (7), obstacles, free space) is halved along the skeleton, up
+    to ``max_bisections`` deep; then the next chain is tried (up to ``max_words``), all
+    within ``max_total_iterations`` IPOPT iterations. The result's ``stats`` say which
+    skeleton was used, how many pieces, bisections and re-solves, and the CPU time."""
     config = config or PathConfig()
     if not phi > 0:
         raise ValueError(f"the curvature bound phi must be positive, got {phi}")

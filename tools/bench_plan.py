@@ -21,6 +21,7 @@ from vsplam.datasets.errors import InputError
 from vsplam.datasets.sim.world import World
 from vsplam.frontend.config import TrackingConfig
 from vsplam.planning.dubins import skeletons
+from vsplam.planning.flatness import PathConfig, plan_path
 from vsplam.planning.limits import RobotLimits, TrackerBudget, omega_max, v_max_from_depth
 from vsplam.planning.timescale import time_scale
 from vsplam.planning.world_inputs import clearance, median_depth, obstacle_circles
@@ -36,6 +37,9 @@ class PlanBench:
     flat_ok: int = 0
     flat_ok_certified: int = 0
     rrt_ok: int = 0
+    cli_ok: int = 0  # plan_on_world (``vsplam plan``): no wall test reaches plan_path yet
+    cli_ok_certified: int = 0
+    cli_failures: list[str] = field(default_factory=list)
     solve_ms: list[float] = field(default_factory=list)  # wall clock, successful solves
     cpu_ms: list[float] = field(default_factory=list)  # process CPU time, successful solves
     violation: list[float] = field(default_factory=list)
@@ -93,8 +97,13 @@ def speed_limit(world: World, s: dict[str, np.ndarray], budget, robot) -> np.nda
 
 
 def run(pairs: int = 50, seed: int = 0, per_world: int = 5, topp: bool = True) -> PlanBench:
+    """The bench. Per pair: phi as ``plan_on_world`` sets it; whether the pair is certified
+    feasible; RRT; ``plan_on_world`` as ``vsplam plan`` runs it (success only); and
+    ``plan_path`` given the world's free-space test besides the obstacle circles (the figures:
+    success, times, violation, traversal times, ratios)."""
     rng = np.random.default_rng(seed)
     robot, budget = RobotLimits(), TrackerBudget(TrackingConfig().fine_radius, 30.0, 500.0)
+    w_max = omega_max(budget, robot)
     out = PlanBench()
     try:
         import toppra  # noqa: F401
@@ -117,32 +126,45 @@ def run(pairs: int = 50, seed: int = 0, per_world: int = 5, topp: bool = True) -
         phi = line_phi(world, start, goal, budget, robot)
         cert = certified_feasible(world, start, goal, phi, ROBOT_RADIUS)
         out.certified += cert
+        tag = f"{'certified' if cert else 'uncertified'} pair {k}"
         try:
             _rrt_prof, rrt_info = plan_rrt(world, start, goal, robot, ROBOT_RADIUS, seed=k)
             out.rrt_ok += 1
         except InputError:
             rrt_info = None
         try:
-            path, prof, info = plan_on_world(world, start, goal, budget, robot, ROBOT_RADIUS)
+            plan_on_world(world, start, goal, budget, robot, ROBOT_RADIUS)
+            out.cli_ok += 1
+            out.cli_ok_certified += cert
         except InputError as exc:
-            out.failures.append(f"{'certified' if cert else 'uncertified'} pair {k}: {exc}")
+            out.cli_failures.append(f"{tag}: {exc}")
+
+        def free(xy: np.ndarray, w: World = world) -> np.ndarray:
+            return w.inside_free_space(xy, ROBOT_RADIUS)
+
+        circles = obstacle_circles(world, ROBOT_RADIUS)
+        path = plan_path(start, goal, phi, PathConfig(), circles, free)
+        s = path.sample()
+        xy = np.c_[s["x"], s["y"]]
+        inside = world.inside_free_space(xy, 0.5 * ROBOT_RADIUS)  # plan_on_world's check
+        if not (path.success and inside.all()):
+            why = path.message if not path.success else "leaves the free space"
+            out.failures.append(f"{tag}: {why}")
             continue
         out.flat_ok += 1
         out.flat_ok_certified += cert
-        out.solve_ms.append(info["solve_ms"])
-        out.cpu_ms.append(path.stats.get("cpu_ms", math.nan))
-        out.violation.append(info["max_violation_of_phi"])
+        out.solve_ms.append(path.solve_ms)
+        out.cpu_ms.append(path.stats["cpu_ms"])
+        out.violation.append(path.max_violation)
+        v_lim = speed_limit(world, s, budget, robot)
+        ours = time_scale(s, v_lim, w_max)
+        length = float(np.sum(np.hypot(np.diff(s["x"]), np.diff(s["y"]))))
         if rrt_info is not None:
-            out.length_ratio.append(info["length_m"] / rrt_info["length_m"])
-            out.duration_ratio.append(info["duration_s"] / rrt_info["duration_s"])
+            out.length_ratio.append(length / rrt_info["length_m"])
+            out.duration_ratio.append(ours.duration / rrt_info["duration_s"])
         if topp:
-            s = path.sample()
-            v_lim = speed_limit(world, s, budget, robot)
-            ours = time_scale(s, v_lim, info["omega_max"])
-            if not math.isclose(ours.duration, prof.duration, rel_tol=1e-9):
-                out.topp_note = "speed limits differ from plan_on_world's: ratio not comparable"
             try:
-                ref = toppra_profile(s, v_lim, info["omega_max"])
+                ref = toppra_profile(s, v_lim, w_max)
             except RuntimeError as exc:
                 out.topp_note = str(exc)
                 continue
@@ -160,10 +182,11 @@ def format_result(r: PlanBench) -> str:
     v = np.array(r.violation) if r.violation else np.array([np.nan])
     lines = [
         f"bench plan: {r.pairs} random start/goal pairs (random headings) in random rooms",
-        f"  flatness planner success: all pairs {_pct(r.flat_ok, r.pairs)}; pairs certified feasible {_pct(r.flat_ok_certified, r.certified)}   (target >= 95% where a feasible path exists)",
-        f"    certified feasible = a Dubins path with curvature phi (direct or through one detour pose) lies in the free space; {r.certified}/{r.pairs} pairs are",
+        f"  certified feasible: {r.certified}/{r.pairs} pairs (a Dubins path with curvature phi, direct or through one detour pose, lies in the free space)",
+        f"  flatness planner (plan_path with the world's free-space test): success all pairs {_pct(r.flat_ok, r.pairs)}; certified pairs {_pct(r.flat_ok_certified, r.certified)}   (target >= 95% where a feasible path exists)",
+        f"  vsplam plan as wired today (plan_on_world passes obstacle circles, no wall test): success all pairs {_pct(r.cli_ok, r.pairs)}; certified pairs {_pct(r.cli_ok_certified, r.certified)}",
         f"  RRT success {_pct(r.rrt_ok, r.pairs)}",
-        f"  solve time (successful solves): wall median {np.median(ms):.0f} ms, 95th percentile {np.percentile(ms, 95):.0f} ms; CPU median {np.median(cpu):.0f} ms, 95th percentile {np.percentile(cpu, 95):.0f} ms   (target median <= 50 ms)",
+        f"  solve time (successful plan_path): wall median {np.median(ms):.0f} ms, 95th percentile {np.percentile(ms, 95):.0f} ms; CPU median {np.median(cpu):.0f} ms, 95th percentile {np.percentile(cpu, 95):.0f} ms   (target median <= 50 ms)",
         f"  violation of (7) on the dense grid: max {100 * np.max(v):.2f}% of phi, median {100 * np.median(v):.2f}%   (target <= 1%)",
     ]
     if r.length_ratio:
@@ -179,4 +202,6 @@ def format_result(r: PlanBench) -> str:
         lines.append(f"  TOPP-RA: {r.topp_note}")
     for f in r.failures[:8]:
         lines.append(f"  failure: {f}")
+    for f in r.cli_failures[:3]:
+        lines.append(f"  vsplam plan failure: {f}")
     return "\n".join(lines)
