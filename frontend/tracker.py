@@ -114,7 +114,7 @@ class Frontend:
         self._init_levels = None
         self._init_t = 0
         self.last_keyframe: int | None = None
-        # Per tracked frame: (t_ns, segment, reference keyframe, T_kf_cam at tracking time).
+        # Per tracked frame: its reference keyframe, pose relative to it and matches.
         self.anchors: list[_Anchor] = []
 
     # ------------------------------------------------------------------ frames

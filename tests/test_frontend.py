@@ -245,8 +245,8 @@ def test_config_round_trips_and_rejects_unknown_keys() -> None:
 @pytest.mark.slow
 def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
     """The real benchmark (about 25 s): every frame after initialisation tracked in one
-    segment; ATE with bundle adjustment (measured 3.63 cm with fx = 525; the 3 cm target
-    of issue 4 is not met yet, see the notes there)."""
+    segment; ATE with bundle adjustment (measured 3.63 cm with fx = 525; issue 4's 3 cm
+    target is not met yet, so the bound stays at 5 cm)."""
     from vsplam.datasets.importers.sevenscenes import convert_7scenes
 
     src = shared("7scenes_redkitchen") / "data"
