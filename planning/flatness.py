@@ -65,6 +65,7 @@ class PathConfig:
     skeleton_tube_m: float = 0.15  # clearance of the Dubins skeleton inside the free space
     max_total_iterations: int = 1500  # IPOPT iterations per plan before giving up
     clearance_m: float = 0.1  # beyond the obstacle radius
+    near_obstacle_m: float = 0.3  # with a free-space test: circles this near a piece's skeleton
     ipopt_max_iter: int = 50
     ipopt_tol: float = 1e-6
     length_weight: float = 1e-2
@@ -595,6 +596,10 @@ def _solve_along(
         a = start if not segments else end_pose
         b = goal if last else _pose_at(dub, s1)
         margin = config.clearance_m + max(0.5, 0.5 * (s1 - s0))
+        if free_space is not None:
+            # the free-space check catches the rest: constrain only the circles the skeleton
+            # passes close to (each one makes the NLP about twice as slow) and clears
+            margin = config.clearance_m + config.near_obstacle_m
         near = _nearby(obstacles, dub, s0, s1, margin)
         if free_space is not None:
             near = tuple(o for o in near if dub_clears(dub, s0, s1, o))
