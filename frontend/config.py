@@ -75,9 +75,19 @@ class MappingConfig:
     max_candidates_per_level: int = 250
     min_distance_to_existing_px: float = 10.0
     epipolar_band_px: float = 2.0  # distance of a corner to the epipolar segment (level px)
-    depth_range_factor: float = 2.0  # search depths in [min / f, max * f] of the map
+    depth_range_factor: float = 2.0  # search depths from min / f of the points in view ...
+    # ... out to this many times their max depth (in effect to infinity: beyond the depths
+    # in view, where a turn towards a far wall puts every new point; min_parallax_deg
+    # rejects what is too far to triangulate). A segment that stops short of a point's true
+    # depth cannot contain its match and gives a wrong one, at a wrong (too near) depth.
+    max_depth_factor: float = 1000.0
     max_zssd_per_pixel: float = 500.0
-    min_parallax_deg: float = 1.0
+    # Lowest triangulation angle of a new point. 1 deg kept every point of a far wall out
+    # of the map while a slow, turning robot's baseline was small (4-5 m away, 0.4 deg of
+    # parallax): tracking then rested on a few tens of near points, drifted by 2 deg, and
+    # the first keyframe whose (wrong) parallax passed 1 deg put the far wall at a fraction
+    # of its depth. Far points with a small angle have uncertain depth but pin rotation.
+    min_parallax_deg: float = 0.5
     max_reprojection_px: float = 2.5
 
 

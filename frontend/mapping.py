@@ -2,8 +2,8 @@
 
 1. candidates: FAST corners of the new keyframe, every level, with a Shi-Tomasi score above
    a threshold, one per grid cell (non-maximum suppression), away from existing points;
-2. search along the epipolar line in the nearest keyframe, only over the disparities the
-   map's depth range allows ([min / f, max * f]), at FAST corners near the segment;
+2. search along the epipolar line in the nearest keyframe, from the nearest depth the points
+   in view allow (min / f) out to (in effect) infinity, at FAST corners near the segment;
 3. accept the lowest zero-mean SSD below a threshold, refine it to sub-pixel;
 4. triangulate; reject low-parallax points and points behind a camera or badly reprojected.
 """
@@ -62,7 +62,7 @@ def new_points(
     T2 = invert_transform(other.T_world_cam)
     dmin, dmax = (
         depth_range[0] / config.depth_range_factor,
-        depth_range[1] * config.depth_range_factor,
+        depth_range[1] * config.max_depth_factor,
     )
     out = []
     for lvl, level in enumerate(kf.levels):

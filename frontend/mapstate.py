@@ -127,18 +127,37 @@ class MapState:
 
     # ------------------------------------------------------------------ depth
     def depth_stats(
-        self, T_world_cam: np.ndarray, segment: int
+        self,
+        T_world_cam: np.ndarray,
+        segment: int,
+        ids: np.ndarray | None = None,
+        min_points: int = 10,
     ) -> tuple[float, float, float] | None:
-        """(min, mean, max) depth of the segment's live points in front of a camera."""
+        """(min, median, max) depth (2nd / 50th / 98th percentiles) in front of a camera.
+
+        With ``ids`` (the map points measured in that camera's image), of those points, as
+        PTAM does: the whole segment's points in front of the camera also include points
+        that are not in view (behind a wall, outside the field of view, the part of the map
+        the camera just turned away from), whose depths have nothing to do with the scene
+        the camera sees. Falls back to every live point in front of the camera when fewer
+        than ``min_points`` of ``ids`` are usable.
+        """
+        T_cw = invert_transform(T_world_cam)
+        if ids is not None and len(ids):
+            ids = np.unique(np.asarray(ids, np.int64))
+            ids = ids[self.alive[ids] & (self.segment[ids] == segment)]
+            z = self.xyz[ids] @ T_cw[2, :3] + T_cw[2, 3]
+            z = z[z > 0]
+            if len(z) >= min_points:
+                return _depth_percentiles(z)
         ids = self.live_ids(segment)
         if len(ids) == 0:
             return None
-        T_cw = invert_transform(T_world_cam)
         z = self.xyz[ids] @ T_cw[2, :3] + T_cw[2, 3]
         z = z[z > 0]
         if len(z) < 5:
             return None
-        return float(np.percentile(z, 2)), float(np.mean(z)), float(np.percentile(z, 98))
+        return _depth_percentiles(z)
 
     # --------------------------------------------------------- snapshot/apply
     def snapshot(self, t_ns: int, segment: int | None = None) -> MapSnapshot:
@@ -175,3 +194,8 @@ class MapState:
             self.alive[update.removed_points] = False
         for p, k in update.removed_observations.tolist():
             self._removed_obs.add((int(p), int(k)))
+
+
+def _depth_percentiles(z: np.ndarray) -> tuple[float, float, float]:
+    lo, mid, hi = np.percentile(z, (2, 50, 98))
+    return float(lo), float(mid), float(hi)

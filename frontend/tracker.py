@@ -114,7 +114,7 @@ class Frontend:
         self._init_levels = None
         self._init_t = 0
         self.last_keyframe: int | None = None
-        # Per tracked frame: its reference keyframe, pose relative to it and matches.
+        # Per tracked frame: (t_ns, segment, reference keyframe, T_kf_cam at tracking time).
         self.anchors: list[_Anchor] = []
 
     # ------------------------------------------------------------------ frames
@@ -168,7 +168,7 @@ class Frontend:
             )
             self._cull_bad_points()
             self.frames_since_kf += 1
-            if self.state == "tracking" and quality == "good" and self._need_keyframe():
+            if self.state == "tracking" and quality == "good" and self._need_keyframe(tracked.ids):
                 t2 = time.perf_counter()
                 new_kf = self._add_keyframe(t_ns, gray, levels, tracked)
                 events.append("keyframe")
@@ -534,14 +534,16 @@ class Frontend:
         return None
 
     # --------------------------------------------------------------- keyframes
-    def _need_keyframe(self) -> bool:
+    def _need_keyframe(self, ids: np.ndarray | None = None) -> bool:
+        """The paper's rules; the scene depth is that of the points measured in this frame
+        (``ids``), not of the whole map."""
         k = self.config.keyframes
         if self.frames_since_kf < k.min_frames_between:
             return False
         kfs = self.map.segment_keyframes(self.segment)
         C = invert_transform(self.T_cw)[:3, 3]
         dist = min(np.linalg.norm(kf.center - C) for kf in kfs)
-        stats = self.map.depth_stats(invert_transform(self.T_cw), self.segment)
+        stats = self.map.depth_stats(invert_transform(self.T_cw), self.segment, ids)
         if stats is None:
             return False
         return (
@@ -560,20 +562,28 @@ class Frontend:
             self.segment,
         )
         self.map.add_observations(tracked.ids, kid, tracked.uv, tracked.level)
-        self._map_new_points(kid, tracked.uv)
+        self._map_new_points(kid, tracked.uv, tracked.ids)
         self._run_backend(kid)
         self.frames_since_kf = 0
         self.last_keyframe = kid
         return kid
 
-    def _map_new_points(self, kid: int, existing_uv: np.ndarray) -> None:
+    def _map_new_points(
+        self, kid: int, existing_uv: np.ndarray, measured: np.ndarray | None = None
+    ) -> None:
+        """New points between keyframe ``kid`` and its nearest keyframe. The epipolar search
+        starts at the nearest depth of ``measured`` (the map points found in the keyframe's
+        image) and runs out to (in effect) infinity: the depths of the map as a whole can
+        miss the scene in view entirely (after a turn away from a near wall, say), and a
+        search that cannot reach a point's true depth accepts a wrong match inside its
+        range instead, at a wrong depth and scale."""
         m = self.map
         kf = m.keyframes[kid]
         others = [k for k in m.segment_keyframes(self.segment) if k.id != kid]
         if not others:
             return
         other = min(others, key=lambda k: np.linalg.norm(k.center - kf.center))
-        stats = m.depth_stats(kf.T_world_cam, self.segment)
+        stats = m.depth_stats(kf.T_world_cam, self.segment, measured)
         if stats is None:
             return
         new = new_points(
