@@ -130,7 +130,14 @@ def plan_on_world(
     w_max = omega_max(budget, robot)
     v_line = float(v_max_from_depth(np.array([z_med]), budget, robot)[0])
     phi = min(w_max / v_line, MAX_PHI)
-    path = plan_path(start, goal, phi, PathConfig(), obstacle_circles(world, robot_radius))
+    path = plan_path(
+        start,
+        goal,
+        phi,
+        PathConfig(),
+        obstacle_circles(world, robot_radius),
+        free_space=lambda xy: world.inside_free_space(xy, robot_radius),
+    )
     if not path.success:
         raise InputError(
             None,
