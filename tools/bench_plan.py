@@ -184,7 +184,7 @@ def format_result(r: PlanBench) -> str:
         f"bench plan: {r.pairs} random start/goal pairs (random headings) in random rooms",
         f"  certified feasible: {r.certified}/{r.pairs} pairs (a Dubins path with curvature phi, direct or through one detour pose, lies in the free space)",
         f"  flatness planner (plan_path with the world's free-space test): success all pairs {_pct(r.flat_ok, r.pairs)}; certified pairs {_pct(r.flat_ok_certified, r.certified)}   (target >= 95% where a feasible path exists)",
-        f"  vsplam plan as wired today (plan_on_world passes obstacle circles, no wall test): success all pairs {_pct(r.cli_ok, r.pairs)}; certified pairs {_pct(r.cli_ok_certified, r.certified)}",
+        f"  vsplam plan (plan_on_world: the same, plus its check of the sampled path): success all pairs {_pct(r.cli_ok, r.pairs)}; certified pairs {_pct(r.cli_ok_certified, r.certified)}",
         f"  RRT success {_pct(r.rrt_ok, r.pairs)}",
         f"  solve time (successful plan_path): wall median {np.median(ms):.0f} ms, 95th percentile {np.percentile(ms, 95):.0f} ms; CPU median {np.median(cpu):.0f} ms, 95th percentile {np.percentile(cpu, 95):.0f} ms   (target median <= 50 ms)",
         f"  violation of (7) on the dense grid: max {100 * np.max(v):.2f}% of phi, median {100 * np.median(v):.2f}%   (target <= 1%)",
