@@ -38,11 +38,12 @@ def rrt_waypoints(
     goal: tuple[float, float],
     robot_radius: float,
     seed: int = 0,
-    time_s: float = 1.0,
+    max_iterations: int = 20000,
     step_m: float = 0.5,
     simplify: bool = True,
 ) -> np.ndarray | None:
-    """(N, 2) RRT waypoints from start to goal, or None if none was found in ``time_s``.
+    """(N, 2) RRT waypoints from start to goal, or None if none was found in
+    ``max_iterations`` tree extensions.
 
     ``simplify``: shortcut the tree's path with OMPL's PathSimplifier (``simplifyMax``, which
     runs to convergence rather than to a time limit), as a robot would drive it; the raw
@@ -81,7 +82,10 @@ def rrt_waypoints(
     planner = og.RRT(ss.getSpaceInformation())
     planner.setRange(step_m)
     ss.setPlanner(planner)
-    ss.solve(time_s)
+    # Stop after a number of iterations, not a wall-clock time, so the result does not depend
+    # on the machine's load (RRT returns at its first solution anyway).
+    calls = itertools.count()
+    ss.solve(ob.PlannerTerminationCondition(lambda: next(calls) >= max_iterations))
     if not ss.haveExactSolutionPath():
         return None
     path = ss.getSolutionPath()

@@ -50,6 +50,7 @@ def _row(world: int, planner: str, q1: float, breaks: int) -> dict:
         "ate_whole_cm": 1.5 + breaks,
         "breaks": breaks,
         "tracked_after_init": 1.0 - 0.1 * breaks,
+        "main_coverage": 1.0 - 0.2 * breaks,
         "duration_s": 10.0,
     }
 

@@ -61,6 +61,7 @@ METRICS = (
     ("ate_whole_cm", "ATE all segs (cm)", "{:.2f}", False),
     ("breaks", "breaks", "{:.0f}", False),
     ("tracked_after_init", "tracked after init", "{:.1%}", True),
+    ("main_coverage", "in main segment", "{:.1%}", True),
     ("duration_s", "duration (s)", "{:.1f}", False),
 )
 
@@ -199,7 +200,9 @@ def plan_world(config: ExperimentConfig, index: int, out: Path) -> dict:
             _path, prof_c, info_c = plan_on_world(
                 world, start, goal, budget, robot, config.robot_radius
             )
-            info_u = _rrt_subprocess(world_yaml, start, goal, folder / "plan_U.mcap", 0.25)
+            info_u = _rrt_subprocess(
+                world_yaml, start, goal, folder / "plan_U.mcap", config.robot_radius
+            )
         except InputError as exc:
             reasons.append(str(exc))
             continue
@@ -267,7 +270,9 @@ def run_planner(config: ExperimentConfig, index: int, planner: str, out: Path) -
         traj,
         sim_log,
         config=SimConfig(
-            fps=config.fps, seed=index, render=RenderConfig(noise_sigma=config.noise_sigma)
+            fps=config.fps,
+            seed=int(np.random.SeedSequence([config.seed, index, 1]).generate_state(1)[0]),
+            render=RenderConfig(noise_sigma=config.noise_sigma),
         ),
         overwrite=True,
         source={"world": str(folder / "world.yaml"), "trajectory": f"plan_{planner}.mcap"},
@@ -280,8 +285,31 @@ def run_planner(config: ExperimentConfig, index: int, planner: str, out: Path) -
         overwrite=True,
     )
     t2 = time.perf_counter()
-    ev = evaluate(run_out, sim_log)
+    write_text_atomic(
+        folder / f"timings_{planner}.json",
+        json.dumps({"seconds_sim": t1 - t0, "seconds_run": t2 - t1}) + "\n",
+        overwrite=True,
+    )
+    duration = float((path.t_ns[-1] - path.t_ns[0]) * 1e-9)
     init_frame = _first_tracked_frame(run_out)
+    if init_frame is None:  # never initialised: a result (the worst), not an error
+        return {
+            "world": index,
+            "planner": planner,
+            "frames": rep.frames,
+            "initialized": False,
+            **{k: math.nan for k in ("q1", "q2", "q3", "ate_cm", "ate_whole_cm")},
+            "ate_percent_of_path": math.nan,
+            "breaks": 0,
+            "tracked": 0.0,
+            "init_frame": None,
+            "init_s": math.nan,
+            "tracked_after_init": 0.0,
+            "main_coverage": 0.0,
+            "duration_s": duration,
+            "keyframes": rep.keyframes,
+        }
+    ev = evaluate(run_out, sim_log)
     write_report(ev, folder / f"eval_{planner}", overwrite=True)
     main = ev.main
     gt_len = float(main.get("gt_path_m", math.nan)) if main else math.nan
@@ -289,6 +317,7 @@ def run_planner(config: ExperimentConfig, index: int, planner: str, out: Path) -
         "world": index,
         "planner": planner,
         "frames": ev.frames,
+        "initialized": True,
         "q1": ev.q1,
         "q2": ev.q2,
         "q3": ev.q3,
@@ -304,10 +333,9 @@ def run_planner(config: ExperimentConfig, index: int, planner: str, out: Path) -
         "tracked_after_init": ev.tracked / (ev.frames - init_frame)
         if init_frame is not None
         else 0.0,
-        "duration_s": float((path.t_ns[-1] - path.t_ns[0]) * 1e-9),
+        "main_coverage": main.get("poses", 0) / (ev.frames - init_frame),
+        "duration_s": duration,
         "keyframes": rep.keyframes,
-        "seconds_sim": t1 - t0,
-        "seconds_run": t2 - t1,
     }
     return row
 
