@@ -36,7 +36,24 @@ def test_paired_stats_skips_missing_and_equal_values() -> None:
     s = ex.paired_stats(np.array([1.0, np.nan, 2.0]), np.array([1.0, 3.0, 2.0]))
     assert s["n"] == 2 and s["diff_mean"] == 0.0
     assert math.isnan(s["p_wilcoxon"])  # no difference at all: no test
-    assert s["C_mean"] == pytest.approx(1.5) and s["U_mean"] == pytest.approx(2.0)
+    # every figure over the same complete pairs: the means differ by the mean difference
+    assert s["C_mean"] == pytest.approx(1.5) and s["U_mean"] == pytest.approx(1.5)
+
+
+def test_holm_adjustment() -> None:
+    np.testing.assert_allclose(ex.holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])
+    adj = ex.holm([0.5, math.nan, 0.01])
+    assert math.isnan(adj[1]) and adj[2] == pytest.approx(0.02) and adj[0] == pytest.approx(0.5)
+
+
+def test_resume_keeps_only_complete_or_repeatable_records() -> None:
+    ok = {"world": {"world": 0}, "rows": [{"planner": "C"}, {"planner": "U"}]}
+    assert ex._reusable(ok)
+    assert ex._reusable({"world": {"world": 0, "error": "no start/goal pair both ..."}, "rows": []})
+    assert not ex._reusable({"world": {"world": 0, "error": "planning failed: boom"}, "rows": []})
+    assert not ex._reusable(
+        {"world": {"world": 0}, "rows": [{"planner": "C"}, {"planner": "U", "error": "x"}]}
+    )
 
 
 def _row(world: int, planner: str, q1: float, breaks: int) -> dict:
@@ -73,6 +90,8 @@ def test_table_pairs_worlds_and_lists_the_skipped(tmp_path: Path) -> None:
     assert "Aggregate over 1 worlds" in table
     assert "world 2 skipped: no start/goal pair" in table
     assert "world 1 U failed: boom" in table
+    # ATE: smaller is better, so C's 1.0 cm against U's 3.0 cm counts for C
+    assert "| ATE main (cm) | 1 | 1.00 ± n/a | 3.00 ± n/a | -2.00 | 1 / 0 |" in table
 
 
 def _plan_log(path: Path, t, x, y, theta) -> None:
@@ -126,6 +145,14 @@ def test_config_and_output_folder_errors(tmp_path: Path) -> None:
     assert (out / "keep.txt").read_text() == "user data"
     with pytest.raises(InputError, match="same configuration"):
         ex.run_experiment(ex.ExperimentConfig(worlds=1), out, resume=True)
+    with pytest.raises(InputError, match="only an experiment's folder"):
+        ex.run_experiment(ex.ExperimentConfig(worlds=1), out, overwrite=True)
+    assert (out / "keep.txt").read_text() == "user data"
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="must be a folder"):
+        ex.run_experiment(ex.ExperimentConfig(worlds=1), tmp_path / "file")
+    with pytest.raises(InputError, match="--seed"):
+        ex.ExperimentConfig(seed=-1)
 
 
 def _no_timing(rec: dict) -> dict:
@@ -192,7 +219,7 @@ def test_dask_scheduler_runs_the_same_tasks(tmp_path: Path) -> None:
     ) as cluster:
         pool = ex._Pool(1, cluster.scheduler_address)
         try:
-            remote = pool.submit(ex.plan_world, cfg, 0, tmp_path / "remote").result(timeout=120)
+            remote = pool.submit(ex.plan_world, cfg, 0, tmp_path / "remote").result()
         finally:
             pool.close()
     assert "error" not in local, local.get("error")

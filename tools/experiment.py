@@ -66,6 +66,10 @@ METRICS = (
 )
 
 
+# aggregate rows of integer statistics need decimals
+AGG_FORMAT = {"breaks": "{:.2f}"}
+
+
 @dataclass(frozen=True)
 class ExperimentConfig:
     """What an experiment computes; the same config gives the same results.
@@ -99,6 +103,10 @@ class ExperimentConfig:
     def __post_init__(self) -> None:
         if self.worlds < 1:
             raise InputError(None, f"--worlds must be at least 1, got {self.worlds}")
+        if self.seed < 0:
+            raise InputError(None, f"--seed must be a non-negative integer, got {self.seed}")
+        if self.warmup_m <= 0 or self.warmup_speed <= 0 or self.fps <= 0:
+            raise InputError(None, "warmup_m, warmup_speed and fps must be positive")
         if not 0 < self.min_distance_m <= self.max_distance_m or self.pair_attempts < 1:
             raise InputError(
                 None, "need 0 < min_distance_m <= max_distance_m and pair_attempts >= 1"
@@ -165,10 +173,12 @@ def _rrt_subprocess(world_yaml: Path, start, goal, output: Path, radius: float) 
         str(output),
         "--overwrite",
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=600)
+    if proc.returncode == 2:  # vsplam's user-error exit: no path for this pair
         msg = (proc.stderr.strip().splitlines() or ["no message"])[-1]
         raise InputError(None, f"RRT: {msg}")
+    if proc.returncode != 0:  # a crash: not a property of the pair, do not resample
+        raise VsplamError(f"the RRT subprocess failed ({proc.returncode}): {proc.stderr.strip()}")
     from vsplam.datasets.log import topics
     from vsplam.datasets.log.reader import LogReader
 
@@ -370,7 +380,8 @@ class _Pool:
                 self.client = Client(scheduler, timeout="10s")
             except OSError as exc:
                 raise VsplamError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
-            self.executor = self.client.get_executor()
+            # tasks write files: never cache or deduplicate them (pure=False)
+            self.executor = self.client.get_executor(pure=False)
         elif jobs <= 1:
             self.executor = _InlineExecutor()
         else:
@@ -384,7 +395,7 @@ class _Pool:
         return self.executor.submit(fn, *args)
 
     def close(self) -> None:
-        self.executor.shutdown(wait=True)
+        self.executor.shutdown(wait=True, cancel_futures=True)
         if self.client is not None:
             self.client.close()
 
@@ -396,7 +407,7 @@ class _InlineExecutor(cf.Executor):
         f: cf.Future = cf.Future()
         try:
             f.set_result(fn(*args, **kwargs))
-        except BaseException as exc:
+        except Exception as exc:
             f.set_exception(exc)
         return f
 
@@ -418,15 +429,28 @@ class ExperimentResult:
         ]
 
 
+def _config_text(config: ExperimentConfig) -> str:
+    """The configuration that fixes each world's results (``worlds`` only says how many)."""
+    d = dataclasses.asdict(config)
+    d.pop("worlds")
+    return yaml.safe_dump(d, sort_keys=True)
+
+
 def _check_out(out: Path, config: ExperimentConfig, overwrite: bool, resume: bool) -> None:
     cfg_file = out / "config.yaml"
-    text = yaml.safe_dump(dataclasses.asdict(config), sort_keys=True)
+    text = _config_text(config)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "the experiment's output must be a folder, this is a file")
     if out.exists() and any(out.iterdir()):
         if resume:
             if not cfg_file.is_file() or cfg_file.read_text() != text:
                 raise InputError(out, "--resume needs a folder written with the same configuration")
         elif not overwrite:
             raise OutputExistsError(out)
+        elif not cfg_file.is_file():
+            raise InputError(
+                out, "--overwrite replaces only an experiment's folder (no config.yaml here)"
+            )
         else:
             import shutil
 
@@ -451,9 +475,16 @@ def run_experiment(
     finished world's ``result.json`` is written as soon as it is known (``--resume`` reuses
     them), so an interrupted experiment keeps what it did.
     """
-    out = Path(out)
+    out = Path(out).resolve()  # workers (Dask) may run elsewhere: absolute paths only
     _check_out(out, config, overwrite, resume)
-    say = progress or (lambda _m: None)
+    log_file = (out / "experiment.log").open("a", encoding="utf-8")
+
+    def say(msg: str) -> None:
+        log_file.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {msg}\n")
+        log_file.flush()
+        if progress is not None:
+            progress(msg)
+
     jobs = jobs or os.cpu_count() or 1
     t0 = time.perf_counter()
     worlds: dict[int, dict] = {}
@@ -462,9 +493,12 @@ def run_experiment(
         f = world_dir(out, i) / "result.json"
         if resume and f.is_file():
             done = json.loads(f.read_text())
-            worlds[i] = done["world"]
-            for r in done["rows"]:
-                rows[(i, r["planner"])] = r
+            if _reusable(done):
+                worlds[i] = done["world"]
+                for r in done["rows"]:
+                    rows[(i, r["planner"])] = r
+    if worlds:
+        say(f"resuming: {len(worlds)} worlds already done")
     pool = _Pool(jobs, scheduler)
     try:
         stage1 = {
@@ -476,13 +510,19 @@ def run_experiment(
         pending = set(stage1)
         while pending:
             done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-            for f in sorted(done, key=lambda f: stage1.get(f, stage2.get(f, (0,)))):
+            for f in sorted(done, key=lambda f: (stage1[f], "") if f in stage1 else stage2[f]):
                 if f in stage1:
                     i = stage1[f]
                     try:
                         worlds[i] = f.result()
+                    except cf.BrokenExecutor:
+                        raise  # a worker died: nothing about this world is known, keep no record
                     except Exception as exc:
-                        worlds[i] = {"world": i, "error": f"planning failed: {exc}"}
+                        worlds[i] = {
+                            "world": i,
+                            "error": f"planning failed: {type(exc).__name__}: {exc}",
+                            "traceback": _traceback(exc),
+                        }
                     if "error" in worlds[i]:
                         say(f"world {i}: skipped ({worlds[i]['error']})")
                         _write_world(out, i, worlds[i], [])
@@ -496,8 +536,15 @@ def run_experiment(
                     i, p = stage2[f]
                     try:
                         rows[(i, p)] = f.result()
+                    except cf.BrokenExecutor:
+                        raise
                     except Exception as exc:
-                        rows[(i, p)] = {"world": i, "planner": p, "error": str(exc)}
+                        rows[(i, p)] = {
+                            "world": i,
+                            "planner": p,
+                            "error": f"{type(exc).__name__}: {exc}",
+                            "traceback": _traceback(exc),
+                        }
                     r = rows[(i, p)]
                     say(
                         f"world {i} {p}: "
@@ -511,6 +558,7 @@ def run_experiment(
                         _write_world(out, i, worlds[i], [rows[(i, q)] for q in PLANNERS])
     finally:
         pool.close()
+        log_file.close()
     res = ExperimentResult(
         out,
         config,
@@ -520,6 +568,23 @@ def run_experiment(
     )
     write_outputs(res)
     return res
+
+
+def _reusable(done: dict) -> bool:
+    """A finished world's record that ``--resume`` keeps: complete results, or the
+    repeatable "no start/goal pair" outcome (a crash is retried)."""
+    w = done.get("world", {})
+    if "error" in w:
+        return w["error"].startswith("no start/goal pair")
+    return len(done.get("rows", [])) == len(PLANNERS) and not any(
+        "error" in r for r in done["rows"]
+    )
+
+
+def _traceback(exc: BaseException) -> str:
+    import traceback
+
+    return "".join(traceback.format_exception(exc))
 
 
 def _write_world(out: Path, i: int, world: dict, rows: list[dict]) -> None:
@@ -540,28 +605,44 @@ def _json_default(o):
 
 
 def paired_stats(c: np.ndarray, u: np.ndarray) -> dict:
-    """Mean/std per planner, the paired difference C - U and Wilcoxon's signed-rank test
-    (two-sided) over the worlds where both values are finite."""
+    """Over the worlds where both values are finite (the same subset for every figure): mean
+    and standard deviation per planner, the paired difference C - U (mean, median), how
+    often C is above or below U, and Wilcoxon's signed-rank test (two-sided; zero
+    differences dropped, no test when every difference is zero)."""
     from scipy.stats import wilcoxon
 
     c, u = np.asarray(c, float), np.asarray(u, float)
     ok = np.isfinite(c) & np.isfinite(u)
-    d = c[ok] - u[ok]
+    c, u = c[ok], u[ok]
+    d = c - u
+    n = len(d)
     out = {
-        "n": int(ok.sum()),
-        "C_mean": float(np.nanmean(c)) if np.isfinite(c).any() else math.nan,
-        "C_std": float(np.nanstd(c, ddof=1)) if np.isfinite(c).sum() > 1 else math.nan,
-        "U_mean": float(np.nanmean(u)) if np.isfinite(u).any() else math.nan,
-        "U_std": float(np.nanstd(u, ddof=1)) if np.isfinite(u).sum() > 1 else math.nan,
-        "diff_mean": float(d.mean()) if len(d) else math.nan,
-        "diff_median": float(np.median(d)) if len(d) else math.nan,
+        "n": n,
+        "C_mean": float(c.mean()) if n else math.nan,
+        "C_std": float(c.std(ddof=1)) if n > 1 else math.nan,
+        "U_mean": float(u.mean()) if n else math.nan,
+        "U_std": float(u.std(ddof=1)) if n > 1 else math.nan,
+        "diff_mean": float(d.mean()) if n else math.nan,
+        "diff_median": float(np.median(d)) if n else math.nan,
         "C_greater": int((d > 0).sum()),
         "C_less": int((d < 0).sum()),
         "p_wilcoxon": math.nan,
     }
-    if len(d) and np.any(d != 0):
+    if n and np.any(d != 0):
         out["p_wilcoxon"] = float(wilcoxon(d, zero_method="wilcox").pvalue)
     return out
+
+
+def holm(p: list[float]) -> list[float]:
+    """Holm-Bonferroni adjusted p-values (NaN entries are left out of the family)."""
+    idx = [i for i, v in enumerate(p) if np.isfinite(v)]
+    order = sorted(idx, key=lambda i: p[i])
+    adj = [math.nan] * len(p)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (len(order) - rank) * p[i]))
+        adj[i] = running
+    return adj
 
 
 def aggregate(res: ExperimentResult) -> dict[str, dict]:
@@ -571,6 +652,10 @@ def aggregate(res: ExperimentResult) -> dict[str, dict]:
         c = np.array([p[0][key] for p in pairs], float)
         u = np.array([p[1][key] for p in pairs], float)
         agg[key] = paired_stats(c, u)
+    tested = [k for k, *_ in METRICS if k != "duration_s"]
+    for k, q in zip(tested, holm([agg[k]["p_wilcoxon"] for k in tested]), strict=True):
+        agg[k]["p_holm"] = q
+    agg["duration_s"]["p_holm"] = math.nan
     return agg
 
 
@@ -591,19 +676,24 @@ def format_table(res: ExperimentResult) -> str:
     agg = aggregate(res)
     lines += [
         "",
-        f"Aggregate over {len(pairs)} worlds (mean ± standard deviation; paired difference C − U; "
-        "Wilcoxon signed-rank test, two-sided):",
+        f"Aggregate over {len(pairs)} worlds (n: worlds where both values exist; mean ± "
+        "standard deviation; paired difference C − U; 'better' counts the worlds where one "
+        "planner's value is the better one; Wilcoxon signed-rank test, two-sided, and "
+        f"Holm's adjustment over the {len(METRICS) - 1} statistics; a run that never initialised has no "
+        "Q1-Q3 or ATE):",
         "",
-        "| statistic | C | U | C − U (mean) | C > U / C < U | p |",
-        "|---|---|---|---|---|---|",
+        "| statistic | n | C | U | C − U (mean) | C better / U better | p | p (Holm) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for key, title, fmt, _ in METRICS:
+    for key, title, fmt, larger_better in METRICS:
         a = agg[key]
+        f = AGG_FORMAT.get(key, fmt)
+        better = (a["C_greater"], a["C_less"]) if larger_better else (a["C_less"], a["C_greater"])
         lines.append(
-            f"| {title} | {_fmt(fmt, a['C_mean'])} ± {_fmt(fmt, a['C_std'])} "
-            f"| {_fmt(fmt, a['U_mean'])} ± {_fmt(fmt, a['U_std'])} "
-            f"| {_fmt(fmt, a['diff_mean'])} | {a['C_greater']} / {a['C_less']} "
-            f"| {_fmt('{:.3g}', a['p_wilcoxon'])} |"
+            f"| {title} | {a['n']} | {_fmt(f, a['C_mean'])} ± {_fmt(f, a['C_std'])} "
+            f"| {_fmt(f, a['U_mean'])} ± {_fmt(f, a['U_std'])} "
+            f"| {_fmt(f, a['diff_mean'])} | {better[0]} / {better[1]} "
+            f"| {_fmt('{:.3g}', a['p_wilcoxon'])} | {_fmt('{:.3g}', a['p_holm'])} |"
         )
     skipped = [w for w in res.worlds if "error" in w]
     failed = [r for r in res.rows if "error" in r]
@@ -716,6 +806,16 @@ def _savefig(fig, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def reproduce_command(c: ExperimentConfig, out: str) -> str:
+    """The command line that reproduces an experiment (the CLI's options)."""
+    cmd = f"vsplam experiment table1 --worlds {c.worlds} --seed {c.seed}"
+    if c.kind != ExperimentConfig.kind:
+        cmd += f" --kind {c.kind}"
+    if not c.bundle_adjustment:
+        cmd += " --no-ba"
+    return cmd + f" -o {out}"
+
+
 def _index(res: ExperimentResult, table: str, figs: list[str]) -> str:
     c = res.config
     lines = [
@@ -725,8 +825,7 @@ def _index(res: ExperimentResult, table: str, figs: list[str]) -> str:
         f"{res.seconds:.0f} s. C: flatness planner with depth-driven limits and its velocity "
         "profile; U: RRT at the robot's maximum speed, turning on the spot.",
         "",
-        "Reproduce: `vsplam experiment table1 "
-        f"--worlds {c.worlds} --seed {c.seed} -o {res.out.name}`",
+        f"Reproduce: `{reproduce_command(c, res.out.name)}`",
         "",
         table,
         "",

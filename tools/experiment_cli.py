@@ -48,13 +48,23 @@ def run_experiment_cmd(args: argparse.Namespace) -> int:
     )
     print(format_table(res))
     print(f"\nreport: {res.out / 'index.md'} ({res.seconds:.0f} s)")
-    return 0
+    return _exit_code(res)
+
+
+def _exit_code(res) -> int:
+    """1 when no world has both runs or a task crashed (the table says which), so a script
+    notices; a world without a start/goal pair both planners solve is an outcome, not a
+    failure."""
+    crashed = any("error" in r for r in res.rows) or any(
+        "error" in w and not w["error"].startswith("no start/goal pair") for w in res.worlds
+    )
+    return 1 if crashed or not res.paired() else 0
 
 
 def run_demo(args: argparse.Namespace) -> int:
     out = args.output
-    if out == DEMO_OUTPUT and out.exists() and not args.overwrite:
-        args.overwrite = True  # the default folder is the demo's own: refresh it
+    if out == DEMO_OUTPUT and (out / "config.yaml").is_file() and not args.overwrite:
+        args.overwrite = True  # the default folder holds an earlier demo: refresh it
     print(
         "vsplam demo: one random room, a start/goal pair, the constrained planner (C) and RRT (U);\n"
         "both paths rendered at 30 frames/s, tracked and mapped by vsplam, evaluated against\n"
@@ -70,4 +80,4 @@ def run_demo(args: argparse.Namespace) -> int:
     )
     print(format_table(res))
     print(f"\nreport: {res.out / 'index.md'} ({res.seconds:.0f} s)")
-    return 0
+    return _exit_code(res)
