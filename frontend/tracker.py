@@ -370,8 +370,13 @@ class Frontend:
     def _search(self, levels, rows, uv_pred, L, templates, radius):
         t = self.config.tracking
         found_uv = np.full((len(rows), 2), np.nan)
+        # A point without a finite prediction (behind the camera under the pose it is
+        # searched from) cannot be found.
+        finite = np.all(np.isfinite(uv_pred[rows]), axis=1)
         for lvl in np.unique(L[rows]):
-            sel = rows[L[rows] == lvl]
+            sel = rows[(L[rows] == lvl) & finite]
+            if len(sel) == 0:
+                continue
             pred = to_level(uv_pred[sel], lvl)
             r = np.full(len(sel), max(radius / 2.0**lvl, t.min_search_radius_level))
             pos, _ = best_matches(

@@ -262,3 +262,25 @@ def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
     init = next(i for i, s in enumerate(stats) if "initialized" in s.events)
     assert {s.segment for s in stats[init:]} == {0}
     assert ate(est, gt).rmse < 0.05
+
+
+def test_search_skips_points_without_a_finite_prediction() -> None:
+    """A point that projects behind the camera under the pose it is searched from has a NaN
+    prediction: it is not found, and the others are still searched (the second fine pass on
+    a poor frame used to crash the KD-tree query on such a point)."""
+    from vsplam.frontend.features import build_pyramid, detect_levels
+    from vsplam.frontend.tracker import Frontend
+
+    cfg = FrontendConfig()
+    fe = Frontend(DEFAULT_CAMERA, cfg, NoBackend())
+    img = textured_image(np.random.default_rng(4))
+    levels = detect_levels(
+        build_pyramid(img, cfg.features.levels), cfg.features, cfg.tracking.border
+    )
+    corner = levels[0].corners[len(levels[0].corners) // 2]
+    templates = integer_patches(levels[0].image, np.array([corner]))
+    templates = np.repeat(templates, 2, axis=0)
+    uv = np.array([corner + 1.5, [np.nan, np.nan]])
+    found = fe._search(levels, np.array([0, 1]), uv, np.zeros(2, int), templates, 10.0)
+    assert np.all(np.isnan(found[1]))
+    np.testing.assert_allclose(found[0], corner, atol=0.5)
