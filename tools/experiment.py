@@ -395,7 +395,10 @@ class _Pool:
         return self.executor.submit(fn, *args)
 
     def close(self) -> None:
-        self.executor.shutdown(wait=True, cancel_futures=True)
+        if self.client is not None:  # Dask's executor has no cancel_futures
+            self.executor.shutdown(wait=True)
+        else:
+            self.executor.shutdown(wait=True, cancel_futures=True)
         if self.client is not None:
             self.client.close()
 
