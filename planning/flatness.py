@@ -239,6 +239,7 @@ def solve_segment(
     obstacles: tuple[Obstacle2D, ...] = (),
     initial_curvature: float = 0.0,
     final_curvature: float | None = None,
+    skeleton: tuple[DubinsPath, float, float] | None = None,
 ) -> tuple[PathSegment, dict]:
     """One polynomial piece from start (x, y, theta) to goal (x, y, theta), world frame
     (metres, radians), with |dtheta/ds| <= phi (rad/m) and the start curvature
@@ -246,10 +247,12 @@ def solve_segment(
     that pieces join with a continuous heading rate) and, if given, the end curvature
     ``final_curvature`` (rad/m; beyond the paper, for the cuts of a split path).
 
-    The hard-goal NLP is tried first (from the QP + pseudo-inverse guess, then, with
-    obstacles, from the guess bent to either side); the paper's soft objective (5) is the
-    fallback. The info dict has the IPOPT status, the iterations of all attempts, the
-    guesses and the solve attempts made."""
+    The hard-goal NLP is tried first from the paper's QP + pseudo-inverse guess, then,
+    given the piece's ``skeleton`` (Dubins path, s0, s1), from x and zeta fitted to it
+    (:func:`_dubins_fit_guess`), or without one, with obstacles, from the QP guess bent to
+    either side; the paper's soft objective (5) is the fallback, from the last guess. The
+    info dict has the IPOPT status, the iterations of all attempts, the guesses and the
+    attempts made (``tried``: hard goal, guess index, status, iterations)."""
     sx, sy, s_th = start
     gx, gy, g_th = goal
     length = math.hypot(gx - sx, gy - sy)
@@ -281,10 +284,19 @@ def solve_segment(
             (ob.r / length + clearance) ** 2,
         ]
     params = np.array([t0, tf, dz0, dx0, phi_u * (1.0 - config.phi_margin), c_f, *obs])
-    # With obstacles on the straight line the symmetric guess can stall: retry with the
-    # guess bent to either side.
-    bends = (0.0, 0.8, -0.8) if obstacles else (0.0,)
-    iterations, attempts = 0, 0
+    # The paper's guess first. When it fails, the guess fitted to the Dubins skeleton of the
+    # piece (near-feasible: its curvature is below phi and it clears the obstacles); without
+    # a skeleton, with obstacles on the straight line the symmetric guess can stall: retry
+    # with the guess bent to either side.
+    bend_b = np.array([0.0, 0.0, 1.0, -1.0, 0.0, 0.0])
+    guesses = [(a0, b0)]
+    if skeleton is not None:
+        fit = _dubins_fit_guess(*skeleton, (sx, sy), alpha, length, t0, tf, dz0, dx0, c_f)
+        if fit is not None:
+            guesses.append(fit)
+    elif obstacles:
+        guesses += [(a0, b0 + 0.8 * bend_b), (a0, b0 - 0.8 * bend_b)]
+    iterations, attempts, tried = 0, 0, []
     for hard in (True, False):
         solver, lbg, ubg = _nlp(
             config.constraint_points,
@@ -296,12 +308,13 @@ def solve_segment(
             hard,
             final_curvature is not None,
         )
-        for bend in bends if hard else (0.0,):  # the soft fallback: one attempt
-            guess_b = b0 + bend * np.array([0.0, 0.0, 1.0, -1.0, 0.0, 0.0])
-            res = solver(x0=np.r_[a0, guess_b], p=params, lbg=lbg, ubg=ubg)
+        # the soft fallback: one attempt, from the last guess
+        for k, (ga, gb) in enumerate(guesses if hard else guesses[-1:]):
+            res = solver(x0=np.r_[ga, gb], p=params, lbg=lbg, ubg=ubg)
             st = solver.stats()
             iterations += int(st.get("iter_count", 0))
             attempts += 1
+            tried.append((hard, k, st.get("return_status"), int(st.get("iter_count", 0))))
             if st.get("return_status") in ok_status:
                 break
         if st.get("return_status") in ok_status:
@@ -313,9 +326,74 @@ def solve_segment(
         "hard_goal": hard,
         "iterations": iterations,
         "attempts": attempts,
+        "tried": tried,
         "qp_b": b0,
         "pinv_a": a0,
     }
+
+
+def _dubins_fit_guess(
+    dub: DubinsPath,
+    s0: float,
+    s1: float,
+    origin: tuple[float, float],
+    alpha: float,
+    length: float,
+    t0: float,
+    tf: float,
+    dz0: float,
+    dx0: float,
+    c_f: float,
+    n: int = 40,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """A second initial guess (beyond the paper): x(q) and zeta(q) fitted by least squares
+    to the Dubins skeleton of the piece on [s0, s1] (m), in the piece frame (``origin``,
+    ``alpha``, units of the chord ``length``), subject to the NLP's linear boundary
+    conditions: zeta(0) = t0, zeta'(0) = dz0, zeta(1) = tf (and zeta'(1) = c_f x'(1)); x(0)
+    = 0, x'(0) = dx0, x(1) = 1 and y(1) = 0 (given zeta, linear in x's coefficients, as in
+    (11)). The skeleton is sampled at s(q) = s0 + (s1 - s0) (c q + (1 - c) q^2), with c set
+    so that its x'(0) is dx0. None when the skeleton turns back along the chord."""
+    p0 = dub.sample(np.array([s0]))
+    span = (s1 - s0) / length
+    cos0 = math.cos(float(p0["theta"][0]) - alpha)
+    if cos0 <= 0.1:
+        return None
+    c = min(max(dx0 / (span * cos0), 0.3), 1.7)
+    q = np.linspace(0.0, 1.0, n)
+    p = dub.sample(s0 + (s1 - s0) * (c * q + (1.0 - c) * q * q))
+    ca_, sa_ = math.cos(alpha), math.sin(alpha)
+    xs = (ca_ * (p["x"] - origin[0]) + sa_ * (p["y"] - origin[1])) / length
+    th = _wrap_arr(p["theta"] - alpha)
+    if np.abs(th).max() >= 0.45 * math.pi:
+        return None
+    nb, na = DEG_ZETA + 1, DEG_X + 1
+    Vb = np.vander(q, nb, increasing=True)
+    j = np.arange(nb)
+    Cb = [np.eye(nb)[0], np.eye(nb)[1], np.ones(nb)]
+    db = [t0, dz0, tf]
+    if c_f:  # zeta'(1) = c_f x'(1), with x'(1) that of the sampled skeleton
+        Cb.append(j.astype(float))
+        db.append(c_f * span * math.cos(float(th[-1])) * (2.0 - c))
+    b = _constrained_lstsq(Vb, np.tan(th), np.array(Cb), np.array(db))
+    i = np.arange(na)
+    Ca = np.zeros((4, na))
+    Ca[0, 0] = 1.0
+    Ca[1, 1] = 1.0
+    Ca[2, :] = 1.0
+    Ca[3, 1:] = [sum(k * b[m] / (k + m) for m in range(nb)) for k in i[1:]]
+    a = _constrained_lstsq(
+        np.vander(q, na, increasing=True), xs, Ca, np.array([0.0, dx0, 1.0, 0.0])
+    )
+    return a, b
+
+
+def _constrained_lstsq(V: np.ndarray, t: np.ndarray, C: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """argmin |V c - t| subject to C c = d (null-space method)."""
+    c_p = np.linalg.lstsq(C, d, rcond=None)[0]
+    _, sv, vt = np.linalg.svd(C)
+    null = vt[int(np.sum(sv > 1e-12 * sv[0])) :].T
+    z = np.linalg.lstsq(V @ null, t - V @ c_p, rcond=None)[0]
+    return c_p + null @ z
 
 
 @functools.lru_cache(maxsize=256)
@@ -608,7 +686,7 @@ def _solve_along(
         kappa1 = None if last else float(dub.sample(np.array([s1 - 1e-9]))["kappa"][0])
         cfg = config
         for _retry in range(config.violation_retries + 1):
-            seg, info = solve_segment(a, b, phi, cfg, near, kappa0, kappa1)
+            seg, info = solve_segment(a, b, phi, cfg, near, kappa0, kappa1, (dub, s0, s1))
             iterations += info["iterations"]
             reason, excess = _piece_failure(seg, info, b, phi, config, checked, free_space)
             if reason != VIOLATION:

@@ -150,6 +150,37 @@ def test_qp_warm_start_satisfies_its_constraints() -> None:
     assert np.all(np.abs(np.diff(z)) <= bound + 1e-6)
 
 
+def test_dubins_fit_guess_meets_the_boundary_conditions_and_follows_the_skeleton() -> None:
+    """The second warm start: x(q), zeta(q) fitted to a Dubins piece, in the piece frame."""
+    from vsplam.planning.dubins import dubins_paths
+    from vsplam.planning.flatness import PathSegment, _dubins_fit_guess, split_dubins
+
+    dub = dubins_paths((0.0, 0.0, 0.3), (3.0, 1.0, -0.4), 1.5)[0]
+    cuts = split_dubins(dub, 60.0)
+    s0, s1 = cuts[0], cuts[1]
+    p = dub.sample(np.array([s0, s1]))
+    length = math.hypot(p["x"][1] - p["x"][0], p["y"][1] - p["y"][0])
+    alpha = math.atan2(p["y"][1] - p["y"][0], p["x"][1] - p["x"][0])
+    t0, tf = math.tan(p["theta"][0] - alpha), math.tan(p["theta"][1] - alpha)
+    a, b = _dubins_fit_guess(
+        dub, s0, s1, (p["x"][0], p["y"][0]), alpha, length, t0, tf, 0.0, 1.0, 0.0
+    )
+    poly = np.polynomial.polynomial
+    assert poly.polyval(0.0, b) == pytest.approx(t0)
+    assert poly.polyval(1.0, b) == pytest.approx(tf)
+    assert poly.polyval(0.0, poly.polyder(b)) == pytest.approx(0.0, abs=1e-9)
+    assert poly.polyval(0.0, a) == pytest.approx(0.0, abs=1e-9)
+    assert poly.polyval(0.0, poly.polyder(a)) == pytest.approx(1.0)
+    ev = evaluate(
+        PathSegment(a * length, b, np.array([p["x"][0], p["y"][0]]), alpha, length),
+        np.linspace(0, 1, 50),
+    )
+    assert math.hypot(ev["x"][-1] - p["x"][1], ev["y"][-1] - p["y"][1]) < 1e-6  # x(1), y(1)
+    ref = dub.sample(np.linspace(s0, s1, 400))
+    gap = np.min(np.hypot(ev["x"][:, None] - ref["x"], ev["y"][:, None] - ref["y"]), axis=1)
+    assert gap.max() < 0.05 * length
+
+
 def test_path_keeps_clear_of_an_obstacle() -> None:
     ob = Obstacle2D(3.0, 0.1, 0.5)
     path = plan_path((0, 0, 0), (6, 0, 0), 0.6, PathConfig(), (ob,))
