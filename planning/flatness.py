@@ -513,7 +513,7 @@ def plan_path(
     next cut, with the Dubins curvature there. A piece whose dense check of (7) exceeds
     ``max_violation`` is re-solved with that excess as margin (``violation_retries``); one
     that still fails (NLP, goal, (7), obstacles, free space) is halved along the skeleton, up
-    to ``max_bisections`` deep; then the next chain is tried (up to ``max_words``), all
+    to ``max_bisections`` deep; then (the chain abandoned there) the next chain is tried (up to ``max_words``), all
     within ``max_total_iterations`` IPOPT iterations. The result's ``stats`` say which
     skeleton was used, how many pieces, bisections and re-solves, and the CPU time."""
     config = config or PathConfig()
@@ -559,7 +559,10 @@ def _skeleton(
 ) -> tuple[list[list[DubinsPath]], str, float]:
     """Dubins chains for the pieces, the test they pass (see :func:`skeletons`) and their
     curvature as a fraction of phi: the most slack (the first fraction) that gives a chain
-    with clearance; then, at the last fraction, one without; else the direct words."""
+    with clearance; then, at the last fraction, one without; then, at the last fraction, one
+    out of the circles and in the free space with no tube through detour poses at more
+    distances (``DENSE_DETOURS_M``: tight rooms, where the default two miss the gap); else
+    the direct words."""
     fractions = config.dubins_curvature_fractions
     for k, f in enumerate(fractions):
         chains, test = skeletons(
@@ -567,8 +570,17 @@ def _skeleton(
         )
         if test in ("circles+tube", "tube") or (test == "free" and k == len(fractions) - 1):
             return chains, test, f
+    # a tight room: at the least slack, detour poses closer to and farther from the circles
+    chains, test = skeletons(
+        start, goal, 1.0 / (fractions[-1] * phi), free_space, grown, 0.0, DENSE_DETOURS_M
+    )
+    if test != "none":
+        return chains, f"{test} (no tube, dense detours)", fractions[-1]
     chains, test = skeletons(start, goal, 1.0 / (fractions[0] * phi), None, grown)
     return chains, test if test == "none" else "circles only", fractions[0]
+
+
+DENSE_DETOURS_M = (0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3, 1.6)
 
 
 def split_dubins(dub: DubinsPath, cone_deg: float, step: float = 0.02) -> list[float]:
@@ -706,6 +718,12 @@ def _solve_along(
         else:
             statuses.append(info["status"] if info["hard_goal"] else f"{info['status']} (soft)")
         segments.append(seg)
+        if reason and reason != VIOLATION:
+            # the next piece would start off the skeleton (or from nonsense, after a failed
+            # NLP): give up on this chain and leave the budget to the next one
+            if todo:
+                statuses.append(f"{len(todo)} more not tried")
+            break
         e = evaluate(seg, np.array([1.0]))
         end_pose = (float(e["x"][0]), float(e["y"][0]), float(e["theta"][0]))
         kappa0 = float(e["kappa"][0])  # continuous heading rate
