@@ -513,8 +513,8 @@ def plan_path(
     next cut, with the Dubins curvature there. A piece whose dense check of (7) exceeds
     ``max_violation`` is re-solved with that excess as margin (``violation_retries``); one
     that still fails (NLP, goal, (7), obstacles, free space) is halved along the skeleton, up
-    to ``max_bisections`` deep; then (the chain abandoned there) the next chain is tried (up to ``max_words``), all
-    within ``max_total_iterations`` IPOPT iterations. The result's ``stats`` say which
+    to ``max_bisections`` deep; then (the chain abandoned there) the next chain is tried
+    (up to ``max_words``), all within ``max_total_iterations`` IPOPT iterations. The result's ``stats`` say which
     skeleton was used, how many pieces, bisections and re-solves, and the CPU time."""
     config = config or PathConfig()
     if not phi > 0:
