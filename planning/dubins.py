@@ -210,11 +210,7 @@ def shortest_path(
 ) -> DubinsPath | None:
     """The shortest Dubins word that stays in free space (see :meth:`DubinsPath.is_free`;
     with no test given, simply the shortest); None if none does."""
-    words = dubins_paths(start, goal, radius)
-    for p, f in zip(words, _free_words(words, free_space, circles, tube), strict=True):
-        if f:
-            return p
-    return None
+    return _first_free(dubins_paths(start, goal, radius), free_space, circles, tube)
 
 
 def skeletons(
@@ -225,6 +221,7 @@ def skeletons(
     circles: tuple[tuple[float, float, float], ...] = (),
     tube: float = 0.0,
     detour_m: tuple[float, ...] = (0.3, 0.8),
+    limit: int | None = None,
 ) -> tuple[list[list[DubinsPath]], str]:
     """Chains of Dubins paths from start to goal that stay in free space, shortest first,
     and which test they pass.
@@ -238,16 +235,19 @@ def skeletons(
     circles, and ``free_space`` with the tube clearance), "tube" (``free_space`` with the
     tube only: the circles, enclosing circles of obstacles, can block a gap the free space
     has), "free" (``free_space`` alone); "none" returns the direct words as they are, for
-    the NLP to try."""
+    the NLP to try. With ``limit``, only the ``limit`` shortest chains of the first test
+    that has any (the same as the first ``limit`` without it: detour chains are checked in
+    the order of a lower bound of their length, and no further once ``limit`` chains are
+    known to be shorter than the next bound)."""
     words = dubins_paths(start, goal, radius)
     tiers: list[tuple[str, tuple, float]] = [("circles+tube", circles, tube)]
     if free_space is not None:
         tiers += [("tube", (), tube), ("free", (), 0.0)]
     for name, circ, tb in tiers:
-        out = _chains(start, goal, radius, words, free_space, circ, tb, circles, detour_m)
+        out = _chains(start, goal, radius, words, free_space, circ, tb, circles, detour_m, limit)
         if out:
             return out, name
-    return [[w] for w in words], "none"
+    return [[w] for w in words][:limit], "none"
 
 
 def _free_words(
@@ -286,8 +286,10 @@ def _chains(
     tube: float,
     blockers_of: tuple[tuple[float, float, float], ...],
     detour_m: tuple[float, ...],
+    limit: int | None = None,
 ) -> list[list[DubinsPath]]:
-    """The free chains of one test of :func:`skeletons`, shortest first."""
+    """The free chains of one test of :func:`skeletons`, shortest first (the first
+    ``limit`` of them)."""
     free = _free_words(words, free_space, circ, tube)
     out: list[tuple[float, list[DubinsPath]]] = [
         (w.length, [w]) for w, f in zip(words, free, strict=True) if f
@@ -296,20 +298,52 @@ def _chains(
         blockers = [c for c in blockers_of if not words[0].is_free(None, (c,))]
         ux, uy = goal[0] - start[0], goal[1] - start[1]
         norm = math.hypot(ux, uy)
+        vias = []
         if norm > 1e-9:
             ux, uy = ux / norm, uy / norm
             heading = math.atan2(uy, ux)
-            for cx, cy, r in blockers:
-                for side in (1.0, -1.0):
-                    for m in detour_m:
-                        via = (cx - side * uy * (r + m), cy + side * ux * (r + m), heading)
-                        if free_space is not None and not free_space(np.array([via[:2]]))[0]:
-                            continue
-                        first = shortest_path(start, via, radius, free_space, circ, tube)
-                        if first is None:
-                            continue
-                        second = shortest_path(via, goal, radius, free_space, circ, tube)
-                        if second is not None:
-                            out.append((first.length + second.length, [first, second]))
+            vias = [
+                (cx - side * uy * (r + m), cy + side * ux * (r + m), heading)
+                for cx, cy, r in blockers
+                for side in (1.0, -1.0)
+                for m in detour_m
+            ]
+        if vias and free_space is not None:  # one call for all the detour poses
+            inside = free_space(np.array([v[:2] for v in vias]))
+            vias = [v for v, f in zip(vias, inside, strict=True) if f]
+        # a lower bound of each detour chain's length: its legs' shortest words, free or not
+        cands = []
+        for via in vias:
+            first, second = dubins_paths(start, via, radius), dubins_paths(via, goal, radius)
+            if first and second:
+                cands.append((first[0].length + second[0].length, first, second))
+        cands.sort(key=lambda t: t[0])
+        for bound, first_words, second_words in cands:
+            if limit is not None and len(out) >= limit:
+                out.sort(key=lambda t: t[0])
+                if out[limit - 1][0] <= bound:
+                    break
+            first = _first_free(first_words, free_space, circ, tube)
+            if first is None:
+                continue
+            second = _first_free(second_words, free_space, circ, tube)
+            if second is not None:
+                out.append((first.length + second.length, [first, second]))
     out.sort(key=lambda t: t[0])
-    return [chain for _, chain in out]
+    return [chain for _, chain in out][:limit]
+
+
+def _first_free(
+    words: list[DubinsPath],
+    free_space: FreeSpace | None,
+    circles: tuple[tuple[float, float, float], ...],
+    tube: float,
+) -> DubinsPath | None:
+    """The shortest of ``words`` (sorted) that stays in free space, None if none does: the
+    shortest alone first (it usually is free), then the rest with one call of the test."""
+    if words and _free_words(words[:1], free_space, circles, tube)[0]:
+        return words[0]
+    for p, f in zip(words[1:], _free_words(words[1:], free_space, circles, tube), strict=True):
+        if f:
+            return p
+    return None

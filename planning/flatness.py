@@ -564,19 +564,20 @@ def _skeleton(
     distances (``DENSE_DETOURS_M``: tight rooms, where the default two miss the gap); else
     the direct words."""
     fractions = config.dubins_curvature_fractions
+    limit = config.max_words  # the planner tries no more chains than these
     for k, f in enumerate(fractions):
         chains, test = skeletons(
-            start, goal, 1.0 / (f * phi), free_space, grown, config.skeleton_tube_m
+            start, goal, 1.0 / (f * phi), free_space, grown, config.skeleton_tube_m, limit=limit
         )
         if test in ("circles+tube", "tube") or (test == "free" and k == len(fractions) - 1):
             return chains, test, f
     # a tight room: at the least slack, detour poses closer to and farther from the circles
     chains, test = skeletons(
-        start, goal, 1.0 / (fractions[-1] * phi), free_space, grown, 0.0, DENSE_DETOURS_M
+        start, goal, 1.0 / (fractions[-1] * phi), free_space, grown, 0.0, DENSE_DETOURS_M, limit
     )
     if test != "none":
         return chains, f"{test} (no tube, dense detours)", fractions[-1]
-    chains, test = skeletons(start, goal, 1.0 / (fractions[0] * phi), None, grown)
+    chains, test = skeletons(start, goal, 1.0 / (fractions[0] * phi), None, grown, limit=limit)
     return chains, test if test == "none" else "circles only", fractions[0]
 
 

@@ -369,3 +369,16 @@ def test_time_scaling_against_toppra() -> None:
     # and it is the optimum: the integral of ds / (largest admissible speed)
     bound = np.minimum(v_lim, w_max / np.maximum(np.abs(s["kappa"]), 1e-12))
     assert ref.duration == pytest.approx(np.trapezoid(1.0 / bound, arc_length(s)), rel=0.01)
+
+
+def test_skeletons_with_a_limit_are_the_shortest_of_all() -> None:
+    """``limit`` prunes the detour search but returns the same first chains."""
+    from vsplam.planning.dubins import skeletons
+
+    circles = ((2.0, 0.1, 0.6), (4.0, -0.3, 0.4))
+    for goal in ((6.0, 0.0, 0.0), (5.0, 1.0, 1.5), (6.0, -0.5, -2.5)):
+        full, test = skeletons((0.0, 0.0, 0.0), goal, 1.0, None, circles)
+        some, test_l = skeletons((0.0, 0.0, 0.0), goal, 1.0, None, circles, limit=2)
+        assert test_l == test and len(full) > 2
+        key = [[(d.word, round(d.length, 9), d.start) for d in ch] for ch in full[:2]]
+        assert [[(d.word, round(d.length, 9), d.start) for d in ch] for ch in some] == key
