@@ -668,7 +668,8 @@ def _solve_along(
     constraint of its NLP and every circle is checked. With ``free_space`` (which then must
     include the obstacles) the circles are constraints only where the Dubins skeleton
     clears them (an enclosing circle can close a gap the free space has) and the free-space
-    test is the check."""
+    test is the check; a piece is then solved without its circles first, and that solution
+    kept when it clears them by ``clearance_m`` (and passes the other checks)."""
     todo = []
     for i, dub in enumerate(chain):
         cuts = split_dubins(dub, config.split_cone_deg)
@@ -698,7 +699,15 @@ def _solve_along(
         # the Dubins curvature where the piece ends (just before s1: arcs meet lines there)
         kappa1 = None if last else float(dub.sample(np.array([s1 - 1e-9]))["kappa"][0])
         cfg = config
-        for _retry in range(config.violation_retries + 1):
+        reason = "not solved"
+        if near and free_space is not None:
+            # lazily: without the circles first (each one makes the NLP about twice as slow);
+            # kept if it clears them by the clearance the constraints would impose
+            seg, info = solve_segment(a, b, phi, cfg, (), kappa0, kappa1, (dub, s0, s1))
+            iterations += info["iterations"]
+            grown_near = tuple(replace(o, r=o.r + config.clearance_m) for o in near)
+            reason, _ = _piece_failure(seg, info, b, phi, config, grown_near, free_space)
+        for _retry in range(config.violation_retries + 1 if reason else 0):
             seg, info = solve_segment(a, b, phi, cfg, near, kappa0, kappa1, (dub, s0, s1))
             iterations += info["iterations"]
             reason, excess = _piece_failure(seg, info, b, phi, config, checked, free_space)
