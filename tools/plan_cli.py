@@ -122,14 +122,13 @@ def plan_on_world(
                 None,
                 f"{name} ({p[0]:.2f}, {p[1]:.2f}) is off the map or within {robot_radius} m of a wall or obstacle",
             )
+
     # Curvature bound from the scene depth along the straight line (its median), clipped
     # to what a wheeled robot can turn.
-    line = np.linspace(start[:2], goal[:2], 20)
-    heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
-    z_med = float(np.median([median_depth(world, x, y, heading) for x, y in line]))
-    w_max = omega_max(budget, robot)
-    v_line = float(v_max_from_depth(np.array([z_med]), budget, robot)[0])
-    phi = min(w_max / v_line, MAX_PHI)
+    def depth_at(x: float, y: float, theta: float) -> float:
+        return median_depth(world, x, y, theta)
+
+    z_med, w_max, v_line, phi = _line_limits(depth_at, start, goal, budget, robot)
     path = plan_path(
         start,
         goal,
@@ -152,17 +151,35 @@ def plan_on_world(
             None,
             f"the planned path leaves the free space at ({xy[k, 0]:.2f}, {xy[k, 1]:.2f}); try other waypoints",
         )
-    depth = np.array(
-        [
-            median_depth(world, x, y, th)
-            for x, y, th in zip(s["x"][::10], s["y"][::10], s["theta"][::10], strict=True)
-        ]
-    )
-    depth = np.interp(np.arange(len(s["x"])), np.arange(0, len(s["x"]), 10)[: len(depth)], depth)
-    v_lim = v_max_from_depth(depth, budget, robot, clearance(world, xy))
-    prof = time_scale(s, v_lim, w_max)
-    info = {
-        "planner": "flat",
+    prof = _profile(s, depth_at, clearance(world, xy), budget, robot, w_max)
+    info = {"planner": "flat", **_flat_info(path, prof, s, phi, w_max, v_line, z_med)}
+    return path, prof, info
+
+
+def _line_limits(depth_at, start, goal, budget: TrackerBudget, robot: RobotLimits):
+    """(median depth, omega_max, v_max, phi) along the straight start-goal line: phi from the
+    median scene depth seen looking along the line, clipped to what a wheeled robot can turn.
+    ``depth_at(x, y, theta)`` is the median depth (m) the camera sees from a pose."""
+    line = np.linspace(start[:2], goal[:2], 20)
+    heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
+    z_med = float(np.median([depth_at(x, y, heading) for x, y in line]))
+    w_max = omega_max(budget, robot)
+    v_line = float(v_max_from_depth(np.array([z_med]), budget, robot)[0])
+    return z_med, w_max, v_line, min(w_max / v_line, MAX_PHI)
+
+
+def _profile(s, depth_at, clearance_m, budget: TrackerBudget, robot: RobotLimits, w_max: float):
+    """The time scaling of a sampled path ``s``: the speed limit from the depth seen every
+    10th sample (interpolated; no depth counts as very far) and the clearance (N,)."""
+    idx = np.arange(0, len(s["x"]), 10)
+    depth = np.array([depth_at(s["x"][k], s["y"][k], s["theta"][k]) for k in idx])
+    depth = np.interp(np.arange(len(s["x"])), idx, np.minimum(depth, 1e6))
+    return time_scale(s, v_max_from_depth(depth, budget, robot, clearance_m), w_max)
+
+
+def _flat_info(path, prof: Profile, s, phi: float, w_max: float, v_line: float, z_med: float):
+    """The flatness plan's figures for its log and report."""
+    return {
         "phi_rad_per_m": phi,
         "omega_max": w_max,
         "v_max_line": v_line,
@@ -173,7 +190,6 @@ def plan_on_world(
         "duration_s": prof.duration,
         "length_m": float(np.sum(np.hypot(np.diff(s["x"]), np.diff(s["y"])))),
     }
-    return path, prof, info
 
 
 def plan_rrt(
@@ -250,12 +266,11 @@ def plan_on_map(
     along the path. Raises InputError with the reason when there is no admissible path."""
     for name, p in (("start", start), ("goal", goal)):
         _check_pose(mi, name, p, spec)
-    line = np.linspace(start[:2], goal[:2], 20)
-    heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
-    z_med = float(np.median([_map_depth(mi, x, y, heading) for x, y in line]))
-    w_max = omega_max(budget, robot)
-    v_line = float(v_max_from_depth(np.array([z_med]), budget, robot)[0])
-    phi = min(w_max / v_line, MAX_PHI)
+
+    def depth_at(x: float, y: float, theta: float) -> float:
+        return _map_depth(mi, x, y, theta)
+
+    z_med, w_max, v_line, phi = _line_limits(depth_at, start, goal, budget, robot)
     path, circles = plan_path_on_grid(start, goal, phi, mi.grid, PathConfig())
     if not path.success:
         raise InputError(
@@ -264,11 +279,7 @@ def plan_on_map(
         )
     s = path.sample()
     xy = np.c_[s["x"], s["y"]]
-    idx = np.arange(0, len(s["x"]), 10)
-    depth = np.array([_map_depth(mi, s["x"][k], s["y"][k], s["theta"][k]) for k in idx])
-    depth = np.interp(np.arange(len(s["x"])), idx, np.minimum(depth, 1e6))
-    v_lim = v_max_from_depth(depth, budget, robot, mi.grid.clearance_at(xy))
-    prof = time_scale(s, v_lim, w_max)
+    prof = _profile(s, depth_at, mi.grid.clearance_at(xy), budget, robot, w_max)
     g = mi.ground
     info = {
         "planner": "flat",
@@ -284,15 +295,7 @@ def plan_on_map(
         "grid_resolution_m": mi.grid.resolution,
         "occupied_cells": int(mi.grid.occupied.sum()),
         "obstacle_circles": len(circles),
-        "phi_rad_per_m": phi,
-        "omega_max": w_max,
-        "v_max_line": v_line,
-        "median_depth_m": z_med,
-        "solve_ms": path.solve_ms,
-        "max_violation_of_phi": path.max_violation,
-        "segments": len(path.segments),
-        "duration_s": prof.duration,
-        "length_m": float(np.sum(np.hypot(np.diff(s["x"]), np.diff(s["y"])))),
+        **_flat_info(path, prof, s, phi, w_max, v_line, z_med),
         "goal": [float(v) for v in goal],
     }
     return path, prof, info, circles
