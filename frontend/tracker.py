@@ -114,7 +114,8 @@ class Frontend:
         self._init_levels = None
         self._init_t = 0
         self.last_keyframe: int | None = None
-        # Per tracked frame: (t_ns, segment, reference keyframe, T_kf_cam at tracking time).
+        # Per tracked frame: its keyframe, pose relative to it and matches (for the
+        # trajectory after BA, see refined_trajectory).
         self.anchors: list[_Anchor] = []
 
     # ------------------------------------------------------------------ frames
@@ -178,13 +179,7 @@ class Frontend:
             self._anchor(t_ns, pose, tracked.ids, tracked.uv)
         return self._result(t_ns, pose, quality, events, tracked, new_kf, stages)
 
-    def _anchor(
-        self,
-        t_ns: int,
-        T_world_cam: np.ndarray,
-        ids: np.ndarray | None = None,
-        uv: np.ndarray | None = None,
-    ) -> None:
+    def _anchor(self, t_ns: int, T_world_cam: np.ndarray, ids: np.ndarray, uv: np.ndarray) -> None:
         if self.last_keyframe is not None and self.last_keyframe in self.map.keyframes:
             kf = self.map.keyframes[self.last_keyframe]
             self.anchors.append(
@@ -193,8 +188,8 @@ class Frontend:
                     self.segment,
                     kf.id,
                     invert_transform(kf.T_world_cam) @ T_world_cam,
-                    np.zeros(0, np.int64) if ids is None else ids,
-                    np.zeros((0, 2)) if uv is None else uv,
+                    ids,
+                    uv,
                 )
             )
 
@@ -210,7 +205,6 @@ class Frontend:
         ``camera``: the calibration to re-solve with (the backend's refined one, if any).
         """
         t = self.config.tracking
-        refine = t.refine_trajectory
         solver = (
             self.pose
             if camera is None
@@ -223,9 +217,9 @@ class Frontend:
             if kf is None:
                 continue
             T = kf.T_world_cam @ a.T_kf_cam
-            if refine and len(a.point_ids):
+            if t.refine_trajectory and len(a.point_ids):
                 live = m.alive[a.point_ids]
-                if live.sum() >= self.config.tracking.min_found_for_pose:
+                if live.sum() >= t.min_found_for_pose:
                     T_cw = solver.refine(invert_transform(T), a.uv[live], m.xyz[a.point_ids[live]])
                     if T_cw is not None:
                         T = invert_transform(T_cw)
