@@ -7,8 +7,22 @@ import math
 
 import numpy as np
 
+from vsplam.datasets.errors import InputError
 from vsplam.datasets.sim.world import World
 from vsplam.planning.flatness import Obstacle2D
+
+
+def random_free_point(
+    world: World, rng: np.random.Generator, margin: float, tries: int = 2000
+) -> tuple[float, float]:
+    """A uniform random (x, y) of the world's bounding box that is at least ``margin`` m inside
+    the free space (rejection sampling); InputError when ``tries`` draws found none."""
+    x0, y0, x1, y1 = world.bounds()
+    for _ in range(tries):
+        p = (float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)))
+        if world.inside_free_space(np.array([p]), margin)[0]:
+            return p
+    raise InputError(None, f"no free point {margin} m inside the world in {tries} draws")
 
 
 def obstacle_circles(world: World, robot_radius: float) -> tuple[Obstacle2D, ...]:

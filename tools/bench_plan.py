@@ -24,7 +24,12 @@ from vsplam.planning.dubins import skeletons
 from vsplam.planning.flatness import PathConfig, plan_path
 from vsplam.planning.limits import RobotLimits, TrackerBudget, omega_max, v_max_from_depth
 from vsplam.planning.timescale import time_scale
-from vsplam.planning.world_inputs import clearance, median_depth, obstacle_circles
+from vsplam.planning.world_inputs import (
+    clearance,
+    median_depth,
+    obstacle_circles,
+    random_free_point,
+)
 from vsplam.tools.plan_cli import MAX_PHI, plan_on_world, plan_rrt
 
 ROBOT_RADIUS = 0.25  # m
@@ -48,15 +53,6 @@ class PlanBench:
     topp_ratio: list[float] = field(default_factory=list)  # ours / TOPP-RA traversal time
     topp_note: str = ""
     failures: list[str] = field(default_factory=list)
-
-
-def _free_point(world: World, rng: np.random.Generator, margin: float) -> tuple[float, float]:
-    x0, y0, x1, y1 = world.bounds()
-    for _ in range(1000):
-        p = (float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)))
-        if world.inside_free_space(np.array([p]), margin)[0]:
-            return p
-    raise RuntimeError("no free point")
 
 
 def line_phi(world: World, start, goal, budget: TrackerBudget, robot: RobotLimits) -> float:
@@ -117,7 +113,7 @@ def run(pairs: int = 50, seed: int = 0, per_world: int = 5, topp: bool = True) -
         if k % per_world == 0:
             world = World.random(rng, "room")
         while True:
-            a, b = _free_point(world, rng, 0.6), _free_point(world, rng, 0.6)
+            a, b = random_free_point(world, rng, 0.6), random_free_point(world, rng, 0.6)
             if math.dist(a, b) >= 2.5:
                 break
         start = (*a, float(rng.uniform(-math.pi, math.pi)))

@@ -47,7 +47,7 @@ import numpy as np
 import yaml
 
 from vsplam.datasets.errors import InputError, OutputExistsError, VsplamError
-from vsplam.datasets.fileio import write_text_atomic
+from vsplam.datasets.fileio import atomic_path, write_text_atomic
 
 log = logging.getLogger(__name__)
 
@@ -125,15 +125,6 @@ def world_dir(out: Path, index: int) -> Path:
 # Stage 1: a world and its two plans
 
 
-def _free_point(world, rng: np.random.Generator, margin: float) -> tuple[float, float]:
-    x0, y0, x1, y1 = world.bounds()
-    for _ in range(2000):
-        p = (float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)))
-        if world.inside_free_space(np.array([p]), margin)[0]:
-            return p
-    raise InputError(None, "the world has no free space for a start or goal")
-
-
 def _warmup_start(pose: tuple[float, float, float], config: ExperimentConfig) -> np.ndarray:
     """(2,) where the warm-up drive begins: ``warmup_m`` behind the start pose."""
     return np.array(pose[:2]) - config.warmup_m * np.array([math.cos(pose[2]), math.sin(pose[2])])
@@ -142,8 +133,10 @@ def _warmup_start(pose: tuple[float, float, float], config: ExperimentConfig) ->
 def _sample_pair(world, rng: np.random.Generator, config: ExperimentConfig, margin: float):
     """A start and goal (x, y, theta) in the free space, ``min_distance_m`` to
     ``max_distance_m`` apart, headings uniform, with room for the warm-up drive."""
+    from vsplam.planning.world_inputs import random_free_point
+
     for _ in range(1000):
-        a, b = _free_point(world, rng, margin), _free_point(world, rng, margin)
+        a, b = random_free_point(world, rng, margin), random_free_point(world, rng, margin)
         start = (*a, float(rng.uniform(-math.pi, math.pi)))
         goal = (*b, float(rng.uniform(-math.pi, math.pi)))
         if not config.min_distance_m <= math.dist(a, b) <= config.max_distance_m:
@@ -804,9 +797,8 @@ def _plot_world(res: ExperimentResult, w: dict) -> str:
 
 
 def _savefig(fig, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
-    fig.savefig(tmp, dpi=100, bbox_inches="tight")
-    os.replace(tmp, path)
+    with atomic_path(path, overwrite=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=100, bbox_inches="tight")
 
 
 def reproduce_command(c: ExperimentConfig, out: str) -> str:
