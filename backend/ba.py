@@ -100,6 +100,7 @@ def _camera_from(cal_model: str, K, camera: CameraModel) -> CameraModel:
     v = np.asarray(K.vector()).ravel()
     fields = {"fx": v[0], "fy": v[1], "cx": v[3], "cy": v[4]}
     if cal_model == "radtan":
+        fields["distortion"] = "plumb_bob"
         fields["coeffs"] = (v[5], v[6], v[7], v[8], 0.0)
     elif cal_model == "fisheye":
         fields["coeffs"] = tuple(v[5:9])
@@ -146,7 +147,7 @@ def bundle_adjust(
     poses = {k: snap.keyframes.T_world_cam[kf_index[k]] for k in used}
     pidx = snap.point_index(points)
     xyz = {int(p): snap.points.xyz_world[i] for p, i in zip(points, pidx, strict=True)}
-    cal = calibration(snap.camera)
+    cal = calibration(snap.camera, with_distortion=refine_intrinsics == "all")
     meas = cal.measurement(snap.camera, obs.uv[rows])
     noises = {}
     graph = gtsam.NonlinearFactorGraph()

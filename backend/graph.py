@@ -35,8 +35,16 @@ class Calibration:
         return np.c_[camera.fx * xy[:, 0] + camera.cx, camera.fy * xy[:, 1] + camera.cy]
 
 
-def calibration(camera: CameraModel) -> Calibration:
+def calibration(camera: CameraModel, with_distortion: bool = False) -> Calibration:
+    """The GTSAM calibration of a camera. ``with_distortion`` gives an undistorted pinhole
+    camera a radial-tangential model with zero coefficients (so that they can be refined)."""
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
+    if with_distortion and not camera.is_distorted:
+        return Calibration(
+            "radtan",
+            gtsam.Cal3DS2(fx, fy, 0.0, cx, cy, 0.0, 0.0, 0.0, 0.0),
+            gtsam.GenericProjectionFactorCal3DS2,
+        )
     if camera.distortion == "equidistant" and camera.is_distorted:
         return Calibration(
             "fisheye",

@@ -20,9 +20,15 @@ NOISE_PX = 1.0
 
 
 def scene(
-    n_kf: int = 10, n_pts: int = 400, outliers: float = 0.0, seed: int = 0, turn: float = 0.04
+    n_kf: int = 10,
+    n_pts: int = 400,
+    outliers: float = 0.0,
+    seed: int = 0,
+    turn: float = 0.04,
+    camera: CameraModel = CAM,
 ):
-    """Keyframes on an arc looking at points 3-6 m away; observations with 1 px noise."""
+    """Keyframes on an arc looking at points 3-6 m away; observations (through ``camera``)
+    with 1 px noise."""
     rng = np.random.default_rng(seed)
     T = []
     for k in range(n_kf):
@@ -34,10 +40,10 @@ def scene(
     ]
     obs_p, obs_k, obs_uv = [], [], []
     for k in range(n_kf):
-        uv, valid = CAM.project(
+        uv, valid = camera.project(
             P @ invert_transform(T[k])[:3, :3].T + invert_transform(T[k])[:3, 3]
         )
-        ok = np.flatnonzero(valid & CAM.in_image(uv))
+        ok = np.flatnonzero(valid & camera.in_image(uv))
         obs_p += ok.tolist()
         obs_k += [k] * len(ok)
         obs_uv.append(uv[ok] + rng.normal(0, NOISE_PX, (len(ok), 2)))
@@ -194,6 +200,25 @@ def test_intrinsics_refinement_recovers_the_focal_length() -> None:
         CAM.fy, rel=0.015
     )
     assert (res.camera.cx, res.camera.cy) == pytest.approx((wrong.cx, wrong.cy), abs=1e-3)  # held
+
+
+def test_refining_all_intrinsics_gives_an_undistorted_camera_its_distortion() -> None:
+    """``refine_intrinsics="all"`` on a camera calibrated without distortion estimates
+    radial-tangential coefficients (from zero) instead of refining the pinhole part only."""
+    from dataclasses import replace
+
+    true = replace(CAM, distortion="plumb_bob", coeffs=(-0.12, 0.03, 0.0, 0.0, 0.0))
+    snap, _truth, _ = scene(n_kf=12, n_pts=800, seed=7, turn=0.08, camera=true)
+    n = len(snap.keyframes)
+    kw = dict(scale_pair=(0, 1))
+    pinhole = bundle_adjust(snap, np.arange(1, n), np.array([0]), BAConfig(), 60, **kw)
+    res = bundle_adjust(
+        snap, np.arange(1, n), np.array([0]), BAConfig(), 60, refine_intrinsics="all", **kw
+    )
+    assert res.camera is not None and res.camera.distortion == "plumb_bob"
+    assert res.camera.coeffs[0] == pytest.approx(-0.12, abs=0.02)
+    # the pinhole model absorbs part of the distortion; the full model fits better
+    assert res.final_rms_px < 0.95 * pinhole.final_rms_px
 
 
 def test_covariances_are_symmetric_positive_definite() -> None:

@@ -256,7 +256,10 @@ def _run(args: argparse.Namespace) -> int:
     print(report.summary())
     if report.refined_camera is not None:
         c = report.refined_camera
-        print(f"refined intrinsics: fx={c.fx:.2f} fy={c.fy:.2f} cx={c.cx:.2f} cy={c.cy:.2f}")
+        coeffs = f" {c.distortion} {', '.join(f'{k:.4f}' for k in c.coeffs)}" if c.coeffs else ""
+        print(
+            f"refined intrinsics: fx={c.fx:.2f} fy={c.fy:.2f} cx={c.cx:.2f} cy={c.cy:.2f}{coeffs}"
+        )
     return 0
 
 
