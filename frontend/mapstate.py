@@ -96,6 +96,11 @@ class MapState:
             b[: len(a)] = a
             setattr(self, name, b)
 
+    def size(self, segment: int) -> tuple[int, int]:
+        """(live map points, keyframes) of a segment."""
+        points = int(np.count_nonzero(self.alive[: self.n] & (self.segment[: self.n] == segment)))
+        return points, sum(k.segment == segment for k in self.keyframes.values())
+
     def live_ids(self, segment: int) -> np.ndarray:
         return np.flatnonzero(self.alive[: self.n] & (self.segment[: self.n] == segment))
 

@@ -93,7 +93,13 @@ def test_output_log_holds_what_evaluation_needs(demo_run) -> None:
         assert topics_[topics.SLAM_TRACKING].message_count == demo_run["report"].frames
         snap = read_map_snapshot(r).check()
         tracks = [m.message for m in r.messages([topics.SLAM_FEATURE_TRACKS])]
+        stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
     assert len(snap.keyframes) >= 5 and len(snap.points) > 500
+    # Tracking statistics carry the map's size: it grows with the keyframes, and at the end
+    # (after the final BA's culling) it is at least the snapshot's.
+    kfs = [s.keyframes for s in stats if s.quality != "initializing"]
+    assert kfs == sorted(kfs) and kfs[-1] == len(snap.keyframes)
+    assert stats[-1].map_points >= len(snap.points) > 0
     # Feature tracks name live map points and their pixels.
     last = tracks[-1]
     assert len(last.point_ids) == len(last.u) > 50

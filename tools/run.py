@@ -67,7 +67,10 @@ def _annotations(r: FrameResult) -> ImageAnnotations:
     return ImageAnnotations(points=[pts])
 
 
-def _write_frame(w: LogWriter, r: FrameResult) -> None:
+def _write_frame(w: LogWriter, r: FrameResult, map_size: tuple[int, int]) -> None:
+    """The frame's pose, tracking statistics (with the size of its segment's map: points,
+    keyframes) and found features. Stage timings stay out of the log: it is byte-identical
+    between runs."""
     t = r.t_ns
     if r.T_world_cam is not None:
         w.write(
@@ -87,6 +90,8 @@ def _write_frame(w: LogWriter, r: FrameResult) -> None:
             quality=r.quality,
             events=list(r.events),
             segment=r.segment,
+            map_points=map_size[0],
+            keyframes=map_size[1],
         ),
         t,
     )
@@ -191,7 +196,7 @@ def run_log(
                         f"frame {i} is {gray.shape[1]}x{gray.shape[0]}, the calibration {camera.width}x{camera.height}",
                     )
                 result = frontend.process(frame.t_ns, gray)
-                _write_frame(writer, result)
+                _write_frame(writer, result, frontend.map.size(result.segment))
                 if result.new_keyframe is not None:
                     _write_map(writer, frontend, frame.t_ns)
                 for k, v in result.stage_ms.items():
