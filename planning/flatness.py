@@ -67,7 +67,9 @@ class PathConfig:
     clearance_m: float = 0.1  # beyond the obstacle radius
     near_obstacle_m: float = 0.3  # with a free-space test: circles this near a piece's skeleton
     ipopt_max_iter: int = 50
-    ipopt_tol: float = 1e-6
+    # IPOPT's tol: the dense check of (7), the goal tolerance and the obstacle checks judge
+    # a solve; 1e-4 instead of 1e-6 saves the last barrier steps (about 0.5% on the length)
+    ipopt_tol: float = 1e-4
     length_weight: float = 1e-2
     max_violation: float = 0.01  # of phi on the dense grid, beyond which a solve is a failure
 
@@ -275,6 +277,7 @@ def solve_segment(
     b0 = _qp_initial_guess(t0, tf, dz0, phi_u, D, qk)
     a0 = _x_from_pinv(b0, D, dx0)
     ok_status = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    Tx, Tz = _chebyshev(DEG_X)[1], _chebyshev(DEG_ZETA)[1]
     c, s = math.cos(alpha), math.sin(alpha)
     obs = []
     for ob in obstacles:  # obstacle centres in the piece frame (units of the chord)
@@ -310,7 +313,8 @@ def solve_segment(
         )
         # the soft fallback: one attempt, from the last guess
         for k, (ga, gb) in enumerate(guesses if hard else guesses[-1:]):
-            res = solver(x0=np.r_[ga, gb], p=params, lbg=lbg, ubg=ubg)
+            x0 = np.r_[np.linalg.solve(Tx, ga), np.linalg.solve(Tz, gb)]  # to Chebyshev
+            res = solver(x0=x0, p=params, lbg=lbg, ubg=ubg)
             st = solver.stats()
             iterations += int(st.get("iter_count", 0))
             attempts += 1
@@ -320,7 +324,8 @@ def solve_segment(
         if st.get("return_status") in ok_status:
             break
     w = np.asarray(res["x"]).ravel()
-    seg = PathSegment(w[: DEG_X + 1] * length, w[DEG_X + 1 :], np.array([sx, sy]), alpha, length)
+    wa, wb = Tx @ w[: DEG_X + 1], Tz @ w[DEG_X + 1 :]
+    seg = PathSegment(wa * length, wb, np.array([sx, sy]), alpha, length)
     return seg, {
         "status": st.get("return_status", ""),
         "hard_goal": hard,
@@ -396,6 +401,35 @@ def _constrained_lstsq(V: np.ndarray, t: np.ndarray, C: np.ndarray, d: np.ndarra
     return c_p + null @ z
 
 
+@functools.lru_cache(maxsize=4)
+def _chebyshev(deg: int) -> tuple[list[np.polynomial.Chebyshev], np.ndarray]:
+    """The Chebyshev polynomials T_0..T_deg shifted to q in [0, 1] and the matrix whose
+    column n holds the monomial coefficients of T_n (monomial = matrix @ Chebyshev)."""
+    fs = [np.polynomial.Chebyshev.basis(n, domain=[0.0, 1.0]) for n in range(deg + 1)]
+    T = np.zeros((deg + 1, deg + 1))
+    for n, f in enumerate(fs):
+        c = f.convert(kind=np.polynomial.Polynomial).coef
+        T[: len(c), n] = c
+    return fs, T
+
+
+def _rows(qv: float) -> tuple[np.ndarray, ...]:
+    """At q = qv, the values of the Chebyshev bases of x and zeta and of their derivatives,
+    and the matrix M with y(qv) = cx^T M cz (cx, cz: the Chebyshev coefficients)."""
+    fx, fz = _chebyshev(DEG_X)[0], _chebyshev(DEG_ZETA)[0]
+    dfx = [f.deriv() for f in fx]
+    px = np.array([f(qv) for f in fx])
+    dpx = np.array([f(qv) for f in dfx])
+    pz = np.array([f(qv) for f in fz])
+    dpz = np.array([f.deriv()(qv) for f in fz])
+    # y(qv) = int_0^qv x'(s) zeta(s) ds, a polynomial of degree 17: Gauss-Legendre with 10
+    # nodes is exact
+    g, wg = np.polynomial.legendre.leggauss(10)
+    s = 0.5 * qv * (g + 1.0)
+    M = (np.array([f(s) for f in dfx]) * (0.5 * qv * wg)) @ np.array([f(s) for f in fz]).T
+    return px, dpx, pz, dpz, M
+
+
 @functools.lru_cache(maxsize=256)
 def _nlp(
     n_points: int,
@@ -409,24 +443,26 @@ def _nlp(
 ) -> tuple[ca.Function, np.ndarray, np.ndarray]:
     """The NLP (5)-(7) for unit start-goal distance, built once per shape and reused: its
     parameters are [tan theta0, tan thetaf, zeta'(0), x'(0), phi, c_f, (ox, oy, (r + c)^2)
-    ...]; with ``end_curvature``, zeta'(1) = c_f x'(1) (a given end curvature)."""
-    a = ca.SX.sym("a", DEG_X + 1)
-    b = ca.SX.sym("b", DEG_ZETA + 1)
+    ...]; with ``end_curvature``, zeta'(1) = c_f x'(1) (a given end curvature).
+
+    The variables are the coefficients of x(q) and zeta(q) in the Chebyshev basis on
+    [0, 1] (:func:`_chebyshev`; the same polynomials as the paper's monomials, whose
+    degree-12 coefficients are badly conditioned: IPOPT took about 20% more iterations on
+    them and crawled with tiny steps from infeasible starts)."""
+    cx = ca.SX.sym("cx", DEG_X + 1)
+    cz = ca.SX.sym("cz", DEG_ZETA + 1)
     p = ca.SX.sym("p", NP + 3 * n_obstacles)
     t0, tf, dz0, dx0, phi, c_f = (p[i] for i in range(NP))
-    q = ca.SX.sym("q")
-    xq = sum(a[i] * q**i for i in range(DEG_X + 1))
-    zq = sum(b[j] * q**j for j in range(DEG_ZETA + 1))
-    yq = sum(
-        i * a[i] * b[j] * q ** (i + j) / (i + j)
-        for i in range(1, DEG_X + 1)
-        for j in range(DEG_ZETA + 1)
-    )
-    dxq = ca.jacobian(xq, q)
-    dzq = ca.jacobian(zq, q)
-    f = ca.Function("f", [a, b, q], [xq, yq, dxq, zq, dzq, dzq / (1 + zq * zq)])
-    X0, _Y0, DX0, Z0, DZ0, _ = f(a, b, 0.0)
-    XF, YF, DXF, ZF, DZF, _ = f(a, b, 1.0)
+
+    def f(qv: float) -> tuple[ca.SX, ...]:  # x, y, x', zeta, zeta', theta' at q = qv
+        px, dpx, pz, dpz, M = _rows(qv)
+        xq, dxq = ca.dot(ca.DM(px), cx), ca.dot(ca.DM(dpx), cx)
+        zq, dzq = ca.dot(ca.DM(pz), cz), ca.dot(ca.DM(dpz), cz)
+        yq = ca.dot(cx, ca.mtimes(ca.DM(M), cz))
+        return xq, yq, dxq, zq, dzq, dzq / (1 + zq * zq)
+
+    X0, _Y0, DX0, Z0, DZ0, _ = f(0.0)
+    XF, YF, DXF, ZF, DZF, _ = f(1.0)
     # eq. (6); y(0) = 0 holds identically (y is an integral from 0): a zero row would make
     # the constraint Jacobian rank-deficient
     cons = [X0, DX0 - dx0, Z0 - t0, DZ0 - dz0, ZF - tf]
@@ -437,7 +473,7 @@ def _nlp(
     lbg, ubg = [0.0] * len(cons), [0.0] * len(cons)
     speed2 = 0
     for qv in np.linspace(0.0, 1.0, n_points):
-        Xk, Yk, DXk, Zk, _DZk, DTk = f(a, b, float(qv))
+        Xk, Yk, DXk, Zk, _DZk, DTk = f(float(qv))
         cons.append(DTk**2 - phi**2 * DXk**2 * (1 + Zk**2))  # eq. (7): theta'^2 <= phi^2 s'^2
         lbg.append(-ca.inf)
         ubg.append(0.0)
@@ -459,6 +495,7 @@ def _nlp(
         if hard_goal
         else (XF - 1.0) ** 2 + YF**2 + length_weight * speed2 / n_points
     )
+    push = 1e-6  # keep the warm start where it is (IPOPT's defaults move it 1e-2 / 1e-3 in)
     opts = {
         "ipopt.print_level": 0,
         "print_time": False,
@@ -467,11 +504,22 @@ def _nlp(
         "ipopt.tol": tol,
         "ipopt.acceptable_tol": max(1e-6, 100 * tol),
         "ipopt.acceptable_iter": 5,
-        # the monotone barrier update takes two to three times as many iterations here
-        "ipopt.mu_strategy": "adaptive",
+        # The guesses are good (the QP + pseudo-inverse, the Dubins fit): start IPOPT there
+        # with a small barrier parameter decreased monotonically, instead of the adaptive
+        # update from mu = 0.1 (on the bench: half the iterations, each cheaper; the
+        # adaptive oracle was half of IPOPT's time)
+        "ipopt.mu_strategy": "monotone",
+        "ipopt.mu_init": 1e-3,
+        "ipopt.warm_start_init_point": "yes",
+        "ipopt.bound_push": push,
+        "ipopt.bound_frac": push,
+        "ipopt.warm_start_bound_push": push,
+        "ipopt.warm_start_bound_frac": push,
+        "ipopt.warm_start_slack_bound_push": push,
+        "ipopt.warm_start_slack_bound_frac": push,
     }
     solver = ca.nlpsol(
-        "path", "ipopt", {"x": ca.vertcat(a, b), "p": p, "f": obj, "g": ca.vertcat(*cons)}, opts
+        "path", "ipopt", {"x": ca.vertcat(cx, cz), "p": p, "f": obj, "g": ca.vertcat(*cons)}, opts
     )
     return solver, np.array(lbg), np.array(ubg)
 
