@@ -74,8 +74,10 @@ class DubinsPath:
 
     def end(self) -> tuple[float, float, float]:
         """The final pose (x, y, theta wrapped to [-pi, pi))."""
-        e = self.sample(np.array([self.length]))
-        return (float(e["x"][0]), float(e["y"][0]), _wrap(float(e["theta"][0])))
+        x, y, th = (float(v) for v in self.start)
+        for seg_len, curv in zip(self.lengths, self.curvatures(), strict=True):
+            x, y, th = _advance_scalar(x, y, th, seg_len, curv)
+        return x, y, _wrap(th)
 
     def is_free(
         self,
@@ -112,6 +114,17 @@ def _advance(
     r = 1.0 / curv
     th1 = th + curv * u
     return x + r * (np.sin(th1) - math.sin(th)), y - r * (np.cos(th1) - math.cos(th)), th1
+
+
+def _advance_scalar(
+    x: float, y: float, th: float, u: float, curv: float
+) -> tuple[float, float, float]:
+    """:func:`_advance` for one arc length, in plain floats (no array overhead)."""
+    if curv == 0.0:
+        return x + u * math.cos(th), y + u * math.sin(th), th
+    r = 1.0 / curv
+    th1 = th + curv * u
+    return x + r * (math.sin(th1) - math.sin(th)), y - r * (math.cos(th1) - math.cos(th)), th1
 
 
 def _wrap(a: float) -> float:

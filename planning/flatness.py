@@ -642,17 +642,19 @@ def split_dubins(dub: DubinsPath, cone_deg: float, step: float = 0.02) -> list[f
     cone = math.radians(cone_deg)
     cuts, i0 = [0], 0
     while i0 < n - 1:
-        j = np.arange(i0 + 1, n)
-        chord = np.arctan2(y[j] - y[i0], x[j] - x[i0])
-        dev = np.abs(_wrap_arr(th[None, i0:] - chord[:, None]))  # (candidate end, sample)
-        dev = np.where(np.arange(i0, n)[None, :] <= j[:, None], dev, 0.0)
-        good = dev.max(axis=1) <= cone
-        bad = np.flatnonzero(~good)
-        end = (
-            int(j[bad[0] - 1])
-            if len(bad) and bad[0] > 0
-            else (int(j[-1]) if not len(bad) else i0 + 1)
-        )
+        # the first candidate end j whose chord the heading leaves on [i0, j], scanned in
+        # blocks of candidates (the cut usually comes long before the path's end)
+        end = n - 1
+        for jb in range(i0 + 1, n, 64):
+            j = np.arange(jb, min(jb + 64, n))
+            chord = np.arctan2(y[j] - y[i0], x[j] - x[i0])
+            cols = np.arange(i0, j[-1] + 1)
+            dev = np.abs(_wrap_arr(th[None, cols] - chord[:, None]))  # (candidate end, sample)
+            dev = np.where(cols[None, :] <= j[:, None], dev, 0.0)
+            bad = np.flatnonzero(dev.max(axis=1) > cone)
+            if len(bad):
+                end = max(int(j[bad[0]]) - 1, i0 + 1)
+                break
         cuts.append(end)
         i0 = end
     s = p["s"][cuts]
