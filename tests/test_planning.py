@@ -150,6 +150,29 @@ def test_qp_warm_start_satisfies_its_constraints() -> None:
     assert np.all(np.abs(np.diff(z)) <= bound + 1e-6)
 
 
+def test_chebyshev_rows_match_the_monomial_polynomials() -> None:
+    """The NLP's variables are Chebyshev coefficients: at any q, its basis rows give the
+    same x, x', zeta, zeta' and y (eq. 4) as the monomial coefficients they map to
+    (coefficients decaying with the degree, as a smooth path's do: T_12's monomial
+    coefficients reach 2e8, and the monomials' round-off with them)."""
+    from vsplam.planning.flatness import DEG_X, DEG_ZETA, PathSegment, _chebyshev, _rows
+
+    rng = np.random.default_rng(3)
+    cx = rng.normal(size=DEG_X + 1) * 0.3 ** np.arange(DEG_X + 1)
+    cz = rng.normal(size=DEG_ZETA + 1) * 0.3 ** np.arange(DEG_ZETA + 1)
+    a, b = _chebyshev(DEG_X)[1] @ cx, _chebyshev(DEG_ZETA)[1] @ cz
+    seg = PathSegment(a, b, np.zeros(2), 0.0, 1.0)
+    P = np.polynomial.polynomial
+    for q in (0.0, 0.3, 1.0):
+        px, dpx, pz, dpz, M = _rows(q)
+        ev = evaluate(seg, np.array([q]))
+        assert px @ cx == pytest.approx(P.polyval(q, a), abs=1e-9)
+        assert dpx @ cx == pytest.approx(P.polyval(q, P.polyder(a)), abs=1e-9)
+        assert pz @ cz == pytest.approx(P.polyval(q, b), abs=1e-9)
+        assert dpz @ cz == pytest.approx(P.polyval(q, P.polyder(b)), abs=1e-9)
+        assert cx @ M @ cz == pytest.approx(ev["y"][0], abs=1e-9)
+
+
 def test_dubins_fit_guess_meets_the_boundary_conditions_and_follows_the_skeleton() -> None:
     """The second warm start: x(q), zeta(q) fitted to a Dubins piece, in the piece frame."""
     from vsplam.planning.dubins import dubins_paths
