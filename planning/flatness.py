@@ -447,8 +447,8 @@ def _nlp(
 
     The variables are the coefficients of x(q) and zeta(q) in the Chebyshev basis on
     [0, 1] (:func:`_chebyshev`; the same polynomials as the paper's monomials, whose
-    degree-12 coefficients are badly conditioned: IPOPT took about 20% more iterations on
-    them and crawled with tiny steps from infeasible starts)."""
+    degree-12 coefficients are badly conditioned: on the plan bench IPOPT took 20-35% more
+    iterations on them, crawling with tiny steps from infeasible starts)."""
     cx = ca.SX.sym("cx", DEG_X + 1)
     cz = ca.SX.sym("cz", DEG_ZETA + 1)
     p = ca.SX.sym("p", NP + 3 * n_obstacles)
