@@ -81,6 +81,13 @@ def _add_parsers() -> argparse.ArgumentParser:
     )
     p.add_argument("--align", default="sim3", choices=("sim3", "se3", "scale", "none"))
     p.add_argument(
+        "--from",
+        dest="t_from",
+        type=float,
+        metavar="SECONDS",
+        help="evaluate only the frames from this log time on (e.g. after a warm-up drive)",
+    )
+    p.add_argument(
         "-o", "--output", type=Path, help="report folder (metrics.json, summary.md, plots)"
     )
     p.add_argument("--overwrite", action="store_true")
@@ -266,7 +273,8 @@ def _run(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     from vsplam.tools.evaluate import evaluate, format_eval, write_report
 
-    res = evaluate(args.log, args.gt, args.align)
+    t_from = None if args.t_from is None else round(args.t_from * 1e9)
+    res = evaluate(args.log, args.gt, args.align, t_from_ns=t_from)
     print(format_eval(res))
     if args.output:
         print(write_report(res, args.output, args.overwrite))

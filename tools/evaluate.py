@@ -51,6 +51,7 @@ class EvalResult:
     map_points: np.ndarray | None = None  # aligned map points of the main segment
     truth_points: np.ndarray | None = None
     whole: dict = field(default_factory=dict)  # every segment aligned on its own, errors pooled
+    t_from_ns: int | None = None  # only frames at or after this time were evaluated
 
     @property
     def main(self) -> dict:
@@ -61,6 +62,7 @@ class EvalResult:
             "run": str(self.run),
             "ground_truth": str(self.gt),
             "align": self.align,
+            "from_s": None if self.t_from_ns is None else self.t_from_ns * 1e-9,
             "frames": self.frames,
             "tracked_fraction": self.tracked / self.frames if self.frames else 0.0,
             "breaks": self.breaks,
@@ -83,9 +85,24 @@ def _surface_distance(P: np.ndarray, surfaces) -> np.ndarray:
     return best
 
 
+def _since(traj: Trajectory, t_from_ns: int | None) -> Trajectory | None:
+    """The part of a trajectory at or after ``t_from_ns`` (None when nothing is left)."""
+    if t_from_ns is None:
+        return traj
+    keep = traj.t_ns >= t_from_ns
+    return Trajectory(traj.t_ns[keep], traj.T_world_cam[keep]) if keep.any() else None
+
+
 def evaluate(
-    run: str | Path, gt_log: str | Path, align: str = "sim3", tau: float = 0.05
+    run: str | Path,
+    gt_log: str | Path,
+    align: str = "sim3",
+    tau: float = 0.05,
+    t_from_ns: int | None = None,
 ) -> EvalResult:
+    """A run against the ground truth of ``gt_log``. With ``t_from_ns`` only the frames from
+    that time on count (poses, alignment, breaks, Q1-Q3): e.g. the planned part of a drive
+    that began with a warm-up; the map is the whole run's."""
     run, gt_log = Path(run), Path(gt_log)
     with LogReader(gt_log) as r:
         if r.schema_of(topics.GT_POSE) is None:
@@ -114,6 +131,13 @@ def evaluate(
         stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
         tracks = [m.message for m in r.messages([topics.SLAM_FEATURE_TRACKS])]
         snap = read_map_snapshot(r)
+    if t_from_ns is not None:
+        gt = _since(gt, t_from_ns)
+        if gt is None:
+            raise InputError(gt_log, f"no ground truth at or after t = {t_from_ns * 1e-9:.3f} s")
+        segs = {k: w for k, v in segs.items() if (w := _since(v, t_from_ns)) is not None}
+        stats = [s for s in stats if s.timestamp_ns >= t_from_ns]
+        tracks = [t for t in tracks if t.timestamp_ns >= t_from_ns]
     res = EvalResult(
         run,
         gt_log,
@@ -121,6 +145,7 @@ def evaluate(
         len(stats),
         sum(len(t) for t in segs.values()),
         sum("new_map" in s.events for s in stats),
+        t_from_ns=t_from_ns,
     )
     for name, est in segs.items():
         try:
@@ -226,7 +251,8 @@ def _completeness(world, P: np.ndarray, tau: float, spacing: float = 0.1) -> dic
 
 def format_eval(r: EvalResult) -> str:
     lines = [
-        f"{r.run} against {r.gt} (alignment {r.align})",
+        f"{r.run} against {r.gt} (alignment {r.align})"
+        + ("" if r.t_from_ns is None else f", from t = {r.t_from_ns * 1e-9:.3f} s"),
         f"  frames {r.frames}, tracked {r.tracked} ({100 * r.tracked / max(r.frames, 1):.1f}%), breaks {r.breaks}",
     ]
     for name, s in r.segments.items():

@@ -85,6 +85,8 @@ class ExperimentConfig:
         warmup_m, warmup_speed: the straight drive before the start pose (m, m/s).
         noise_sigma: sensor noise of the rendered images (grey levels).
         bundle_adjustment: run the GTSAM backend in the loop.
+        planned_only: evaluate from the start pose on (the planned motion, as the paper's
+            table does); the shared warm-up drive is left out of every statistic.
     """
 
     worlds: int = 20
@@ -99,6 +101,7 @@ class ExperimentConfig:
     warmup_speed: float = 0.3
     noise_sigma: float = 2.0
     bundle_adjustment: bool = True
+    planned_only: bool = True
 
     def __post_init__(self) -> None:
         if self.worlds < 1:
@@ -233,6 +236,11 @@ def _plain(d: dict) -> dict:
 # Stage 2: render, run, evaluate one planner's path
 
 
+def warmup_ns(config: ExperimentConfig) -> int:
+    """Duration of the warm-up drive: the planned motion starts this long after t = 0."""
+    return round(config.warmup_m / config.warmup_speed * 1e9)
+
+
 def robot_path_with_warmup(plan_log: Path, config: ExperimentConfig):
     """The plan's robot path behind the straight warm-up drive (a RobotPath)."""
     from vsplam.datasets.sim.robot import RobotPath, path_from_plan_log
@@ -244,7 +252,7 @@ def robot_path_with_warmup(plan_log: Path, config: ExperimentConfig):
     s = np.linspace(0.0, 1.0, n, endpoint=False)
     xy = w0 + s[:, None] * (plan.xy[0] - w0)
     t_w = np.round(s * config.warmup_m / config.warmup_speed * 1e9).astype(np.int64)
-    shift = round(config.warmup_m / config.warmup_speed * 1e9)
+    shift = warmup_ns(config)
     return RobotPath(
         np.concatenate([t_w, plan.t_ns - plan.t_ns[0] + shift]),
         np.concatenate([xy, plan.xy]),
@@ -293,7 +301,7 @@ def run_planner(config: ExperimentConfig, index: int, planner: str, out: Path) -
         json.dumps({"seconds_sim": t1 - t0, "seconds_run": t2 - t1}) + "\n",
         overwrite=True,
     )
-    duration = float((path.t_ns[-1] - path.t_ns[0]) * 1e-9)
+    duration = float((path.t_ns[-1] - path.t_ns[0] - warmup_ns(config)) * 1e-9)  # planned part
     init_frame = _first_tracked_frame(run_out)
     if init_frame is None:  # never initialised: a result (the worst), not an error
         return {
@@ -312,8 +320,12 @@ def run_planner(config: ExperimentConfig, index: int, planner: str, out: Path) -
             "duration_s": duration,
             "keyframes": rep.keyframes,
         }
-    ev = evaluate(run_out, sim_log)
+    t_from = int(path.t_ns[0]) + warmup_ns(config) if config.planned_only else None
+    ev = evaluate(run_out, sim_log, t_from_ns=t_from)
     write_report(ev, folder / f"eval_{planner}", overwrite=True)
+    # frames the evaluation counts from the initialisation on (it may come after the start)
+    skipped = rep.frames - ev.frames  # frames before the evaluated part
+    after_init = ev.frames - max(0, init_frame - skipped)
     main = ev.main
     gt_len = float(main.get("gt_path_m", math.nan)) if main else math.nan
     row = {
@@ -333,10 +345,8 @@ def run_planner(config: ExperimentConfig, index: int, planner: str, out: Path) -
         "tracked": ev.tracked / ev.frames if ev.frames else 0.0,
         "init_frame": init_frame,
         "init_s": init_frame / config.fps if init_frame is not None else math.nan,
-        "tracked_after_init": ev.tracked / (ev.frames - init_frame)
-        if init_frame is not None
-        else 0.0,
-        "main_coverage": main.get("poses", 0) / (ev.frames - init_frame),
+        "tracked_after_init": ev.tracked / after_init if after_init > 0 else 0.0,
+        "main_coverage": main.get("poses", 0) / after_init if after_init > 0 else 0.0,
         "duration_s": duration,
         "keyframes": rep.keyframes,
     }
