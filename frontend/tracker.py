@@ -143,9 +143,24 @@ class Frontend:
         stages["tracking"] = (time.perf_counter() - t1) * 1e3
         quality = self._quality(tracked)
         new_kf = None
-        if quality == "lost":
+        recovering = False  # lost, and this frame does not end it
+        if quality != "lost" and self.state == "lost":
+            self.good_streak += 1
+            if quality == "good" and self.good_streak >= cfg.reloc.good_frames_to_recover:
+                events.append("relocalized")
+                self.state = "tracking"
+                self.lost_frames = 0
+            else:
+                recovering = True
+        if quality == "lost" or recovering:
+            # Still lost. A poor frame does not end it: its pose (from a relocalisation
+            # attempt on a map it barely sees) is not reported, and it counts towards the new
+            # segment like a lost frame; otherwise a robot that keeps tracking a few points
+            # poorly (say after turning on the spot towards an unmapped wall) would drive on
+            # for hundreds of frames on a map that never grows, its scale lost, without a break.
             self.lost_frames += 1
-            self.good_streak = 0
+            if quality == "lost":
+                self.good_streak = 0
             if self.state == "tracking":
                 events.append("lost")
                 self.state = "lost"
@@ -154,13 +169,7 @@ class Frontend:
                 events.append("new_map")
                 self._new_segment()
         else:
-            if self.state == "lost":
-                self.good_streak += 1
-                if quality == "good" and self.good_streak >= cfg.reloc.good_frames_to_recover:
-                    events.append("relocalized")
-                    self.state = "tracking"
-                    self.lost_frames = 0
-            else:
+            if self.state != "lost":
                 self.lost_frames = 0
             T_prev = self.T_cw
             self.T_cw = tracked.T_cw
@@ -174,7 +183,11 @@ class Frontend:
                 new_kf = self._add_keyframe(t_ns, gray, levels, tracked)
                 events.append("keyframe")
                 stages["mapping"] = (time.perf_counter() - t2) * 1e3
-        pose = None if tracked is None or quality == "lost" else invert_transform(tracked.T_cw)
+        pose = (
+            None
+            if tracked is None or quality == "lost" or recovering
+            else invert_transform(tracked.T_cw)
+        )
         if pose is not None:
             self._anchor(t_ns, pose, tracked.ids, tracked.uv)
         return self._result(t_ns, pose, quality, events, tracked, new_kf, stages)

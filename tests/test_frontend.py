@@ -290,3 +290,37 @@ def test_search_skips_points_without_a_finite_prediction() -> None:
     found = fe._search(levels, np.array([0, 1]), uv, np.zeros(2, int), templates, 10.0)
     assert np.all(np.isnan(found[1]))
     np.testing.assert_allclose(found[0], corner, atol=0.5)
+
+
+def test_poor_frames_while_lost_neither_recover_nor_report_a_pose() -> None:
+    """Lost, a frame that tracks only poorly (a relocalisation attempt on a map the camera
+    barely sees) gives no pose and counts towards a new segment; good frames recover."""
+    import dataclasses
+
+    from vsplam.frontend import tracker as tr
+
+    cfg = FrontendConfig()
+    cfg = dataclasses.replace(cfg, reloc=dataclasses.replace(cfg.reloc, max_reloc_frames=5))
+    levels = cfg.features.levels
+
+    def attempt(found: int):
+        z = np.zeros(levels, np.int64)
+        return lambda *a: tr._Tracked(
+            np.eye(4), np.arange(found), np.zeros((found, 2)), np.zeros(found, np.int64), 100, z, z
+        )
+
+    img = textured_image(np.random.default_rng(3))
+    fe = tr.Frontend(DEFAULT_CAMERA, cfg)
+    fe.state, fe.T_cw = "lost", np.eye(4)
+    fe._relocalize = attempt(20)  # 20% found: poor
+    res = [fe.process(i, img) for i in range(7)]
+    assert [r.quality for r in res[:5]] == ["poor"] * 5
+    assert all(r.T_world_cam is None for r in res) and fe.anchors == []
+    assert "new_map" in res[5].events and fe.segment == 1 and fe.state == "initializing"
+
+    fe = tr.Frontend(DEFAULT_CAMERA, cfg)
+    fe.state, fe.T_cw = "lost", np.eye(4)
+    fe._relocalize = attempt(60)  # good: recovered after good_frames_to_recover frames
+    res = [fe.process(i, img) for i in range(2)]
+    assert res[0].T_world_cam is None and "relocalized" in res[1].events
+    assert res[1].T_world_cam is not None and fe.state == "tracking" and fe.segment == 0
