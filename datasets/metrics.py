@@ -43,9 +43,15 @@ def associate(
     return i[np.sort(first)], j[np.sort(first)]
 
 
-def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> Sim3:
+def umeyama(
+    src: np.ndarray, dst: np.ndarray, with_scale: bool = True, allow_collinear: bool = False
+) -> Sim3:
     """The similarity (or rigid, ``with_scale=False``) transform minimising
-    sum |dst - (s R src + t)|^2 (Umeyama 1991). src, dst: (N, 3)."""
+    sum |dst - (s R src + t)|^2 (Umeyama 1991). src, dst: (N, 3).
+
+    When the positions are collinear (a straight drive) the rotation about the line is
+    free: ``allow_collinear`` returns one of the minimisers (the residuals, and so the ATE,
+    are the same for all of them) instead of raising."""
     src, dst = np.asarray(src, float), np.asarray(dst, float)
     if len(src) < 3:
         raise MetricsError(f"alignment needs at least 3 associated poses, got {len(src)}")
@@ -56,7 +62,7 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> Sim3:
         raise MetricsError("degenerate alignment: the estimated positions do not move")
     cov = xd.T @ xs / len(src)
     U, D, Vt = np.linalg.svd(cov)
-    if np.linalg.matrix_rank(cov, tol=1e-12 * max(D[0], 1e-300)) < 2:
+    if not allow_collinear and np.linalg.matrix_rank(cov, tol=1e-12 * max(D[0], 1e-300)) < 2:
         raise MetricsError("degenerate alignment: all positions are collinear")
     S = np.eye(3)
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:
@@ -96,7 +102,7 @@ def ate(
         s = float(np.sqrt(((q - q.mean(0)) ** 2).sum() / max(((p - p.mean(0)) ** 2).sum(), 1e-300)))
         S = Sim3(s, np.eye(3), q.mean(0) - s * p.mean(0))
     elif align in ("sim3", "se3"):
-        S = umeyama(p, q, with_scale=align == "sim3")
+        S = umeyama(p, q, with_scale=align == "sim3", allow_collinear=True)
     else:
         raise MetricsError(f"unknown alignment {align!r}; valid: sim3, se3, scale, none")
     e = np.linalg.norm(S.apply(p) - q, axis=1)

@@ -104,6 +104,23 @@ def test_bad_inputs_say_what_is_wrong() -> None:
     line = np.c_[np.linspace(0, 1, 10), np.zeros(10), np.zeros(10)]
     with pytest.raises(MetricsError, match="collinear"):
         umeyama(line, line)
+    # ... but the ATE of a straight drive is well defined (the free rotation about the line
+    # moves no residual): an exact similarity of it has none, a lateral offset pattern keeps
+    # its size whichever way it points
+    t = np.arange(10) * 10**8
+    eye = np.tile(np.eye(4), (10, 1, 1))
+    gt_line = eye.copy()
+    gt_line[:, :3, 3] = line
+    est = eye.copy()
+    est[:, :3, 3] = 0.5 * line[:, [1, 0, 2]] + [1.0, 2.0, 3.0]
+    assert ate(Trajectory(t, est), Trajectory(t, gt_line)).rmse < 1e-12
+    wiggle = 0.01 * np.r_[1, -1].repeat(5)
+    rmse = []
+    for ang in (0.0, 1.0):
+        est = eye.copy()
+        est[:, :3, 3] = line + wiggle[:, None] * [0.0, np.cos(ang), np.sin(ang)]
+        rmse.append(ate(Trajectory(t, est), Trajectory(t, gt_line)).rmse)
+    assert rmse[0] == pytest.approx(rmse[1], rel=1e-9) and 0 < rmse[0] <= 0.01
     still = np.zeros((10, 3))
     with pytest.raises(MetricsError, match="do not move"):
         umeyama(still, line)
