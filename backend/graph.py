@@ -4,7 +4,9 @@ Variables: ``X(k)`` Pose3 = T_world_cam of keyframe k (GTSAM poses are body-in-w
 its projection factors take the camera-to-world pose); ``L(j)`` Point3 of map point j.
 Projection factors use the camera's own model: Cal3_S2 (no distortion), Cal3DS2 (plumb_bob
 with k3 = 0) or Cal3Fisheye (equidistant); a plumb_bob with k3 != 0, which Cal3DS2 cannot
-express, is handled by undistorting the measurements to the pinhole camera (Cal3_S2).
+express, is handled by undistorting the measurements to the pinhole camera (Cal3_S2). When
+the distortion is to be refined (``refine_intrinsics="all"``) a camera without distortion
+starts from a zero-coefficient Cal3DS2 (Cal3Fisheye if equidistant).
 """
 
 from __future__ import annotations
@@ -36,9 +38,16 @@ class Calibration:
 
 
 def calibration(camera: CameraModel, with_distortion: bool = False) -> Calibration:
-    """The GTSAM calibration of a camera. ``with_distortion`` gives an undistorted pinhole
-    camera a radial-tangential model with zero coefficients (so that they can be refined)."""
+    """The GTSAM calibration of a camera. ``with_distortion`` gives a camera without
+    distortion (or with all-zero coefficients) its model with zero coefficients so that they
+    can be refined: radial-tangential (Cal3DS2), or Cal3Fisheye for an equidistant one."""
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
+    if with_distortion and not camera.is_distorted and camera.distortion == "equidistant":
+        return Calibration(
+            "fisheye",
+            gtsam.Cal3Fisheye(fx, fy, 0.0, cx, cy, 0.0, 0.0, 0.0, 0.0),
+            gtsam.GenericProjectionFactorCal3Fisheye,
+        )
     if with_distortion and not camera.is_distorted:
         return Calibration(
             "radtan",

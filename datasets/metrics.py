@@ -62,7 +62,10 @@ def umeyama(
         raise MetricsError("degenerate alignment: the estimated positions do not move")
     cov = xd.T @ xs / len(src)
     U, D, Vt = np.linalg.svd(cov)
-    if not allow_collinear and np.linalg.matrix_rank(cov, tol=1e-12 * max(D[0], 1e-300)) < 2:
+    rank = np.linalg.matrix_rank(cov, tol=1e-12 * max(D[0], 1e-300))
+    if rank < 1:
+        raise MetricsError("degenerate alignment: the reference positions do not move")
+    if rank < 2 and not allow_collinear:
         raise MetricsError("degenerate alignment: all positions are collinear")
     S = np.eye(3)
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:

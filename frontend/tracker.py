@@ -145,8 +145,9 @@ class Frontend:
         new_kf = None
         recovering = False  # lost, and this frame does not end it
         if quality != "lost" and self.state == "lost":
-            self.good_streak += 1
-            if quality == "good" and self.good_streak >= cfg.reloc.good_frames_to_recover:
+            # consecutive good frames end the lost state; a poor one starts the count again
+            self.good_streak = self.good_streak + 1 if quality == "good" else 0
+            if self.good_streak >= cfg.reloc.good_frames_to_recover:
                 events.append("relocalized")
                 self.state = "tracking"
                 self.lost_frames = 0
@@ -161,6 +162,10 @@ class Frontend:
             self.lost_frames += 1
             if quality == "lost":
                 self.good_streak = 0
+            else:
+                # not reported, but the seed of the next relocalisation attempt and the pose
+                # the velocity is taken from when the next frame ends the lost state
+                self.T_cw = tracked.T_cw
             if self.state == "tracking":
                 events.append("lost")
                 self.state = "lost"

@@ -191,11 +191,13 @@ def test_run_and_eval_on_the_demo(tmp_path: Path, capsys) -> None:
     # --from: only the frames from 3 s on (of 5 s at 30 fps) count
     code, text, err = run(capsys, "eval", str(out), "--gt", str(log), "--from", "3")
     assert code == 0, err
-    assert "from t = 3.000 s" in text and "frames 61," in text
+    assert "from log time 3.000 s" in text and "frames 61," in text
     poses = int(text.split("map0: ")[1].split(" poses")[0])
     assert 0 < poses <= 61 and poses < metrics["segments"]["map0"]["poses"]
     code, _, err = run(capsys, "eval", str(out), "--gt", str(log), "--from", "60")
-    assert code == 2 and "no ground truth at or after t = 60.000 s" in err
+    assert code == 2 and "no ground truth at or after log time 60.000 s" in err
+    code, _, err = run(capsys, "eval", str(out), "--gt", str(log), "--from", "nan")
+    assert code == 2 and "--from must be a finite time" in err
     code, _, err = run(capsys, "eval", str(out), "--gt", str(out))
     assert code == 2 and "no ground truth" in err
     code, text, err = run(

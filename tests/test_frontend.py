@@ -303,10 +303,12 @@ def test_poor_frames_while_lost_neither_recover_nor_report_a_pose() -> None:
     cfg = dataclasses.replace(cfg, reloc=dataclasses.replace(cfg.reloc, max_reloc_frames=5))
     levels = cfg.features.levels
 
-    def attempt(found: int):
+    def attempt(found: int, x: float = 0.0):
         z = np.zeros(levels, np.int64)
+        T = np.eye(4)
+        T[0, 3] = x
         return lambda *a: tr._Tracked(
-            np.eye(4), np.arange(found), np.zeros((found, 2)), np.zeros(found, np.int64), 100, z, z
+            T, np.arange(found), np.zeros((found, 2)), np.zeros(found, np.int64), 100, z, z
         )
 
     img = textured_image(np.random.default_rng(3))
@@ -315,12 +317,19 @@ def test_poor_frames_while_lost_neither_recover_nor_report_a_pose() -> None:
     fe._relocalize = attempt(20)  # 20% found: poor
     res = [fe.process(i, img) for i in range(7)]
     assert [r.quality for r in res[:5]] == ["poor"] * 5
-    assert all(r.T_world_cam is None for r in res) and fe.anchors == []
+    assert all(r.T_world_cam is None for r in res)
     assert "new_map" in res[5].events and fe.segment == 1 and fe.state == "initializing"
 
     fe = tr.Frontend(DEFAULT_CAMERA, cfg)
     fe.state, fe.T_cw = "lost", np.eye(4)
-    fe._relocalize = attempt(60)  # good: recovered after good_frames_to_recover frames
-    res = [fe.process(i, img) for i in range(2)]
-    assert res[0].T_world_cam is None and "relocalized" in res[1].events
-    assert res[1].T_world_cam is not None and fe.state == "tracking" and fe.segment == 0
+    # good frames recover after good_frames_to_recover consecutive ones (a poor frame
+    # between them starts the count again); the camera moves 0.01 per frame meanwhile
+    seq = [attempt(60, 0.20), attempt(20, 0.21), attempt(60, 0.22), attempt(60, 0.23)]
+    res = []
+    for i, f in enumerate(seq):
+        fe._relocalize = f
+        res.append(fe.process(i, img))
+    assert [r.T_world_cam is None for r in res] == [True, True, True, False]
+    assert "relocalized" in res[3].events and fe.state == "tracking" and fe.segment == 0
+    # the velocity is the last frame's motion, not the motion since tracking was lost
+    assert np.linalg.norm(fe.velocity[3:]) == pytest.approx(0.01, abs=1e-9)  # [rotvec, t]

@@ -121,6 +121,9 @@ def test_bad_inputs_say_what_is_wrong() -> None:
         est[:, :3, 3] = line + wiggle[:, None] * [0.0, np.cos(ang), np.sin(ang)]
         rmse.append(ate(Trajectory(t, est), Trajectory(t, gt_line)).rmse)
     assert rmse[0] == pytest.approx(rmse[1], rel=1e-9) and 0 < rmse[0] <= 0.01
+    # a reference that does not move gives no alignment (and no zero ATE)
+    with pytest.raises(MetricsError, match="reference positions do not move"):
+        umeyama(line, np.tile([1.0, 2.0, 3.0], (10, 1)), allow_collinear=True)
     still = np.zeros((10, 3))
     with pytest.raises(MetricsError, match="do not move"):
         umeyama(still, line)

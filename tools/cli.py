@@ -85,7 +85,8 @@ def _add_parsers() -> argparse.ArgumentParser:
         dest="t_from",
         type=float,
         metavar="SECONDS",
-        help="evaluate only the frames from this log time on (e.g. after a warm-up drive)",
+        help="evaluate only the frames from this many seconds after the first ground-truth "
+        "pose on (e.g. after a warm-up drive)",
     )
     p.add_argument(
         "-o", "--output", type=Path, help="report folder (metrics.json, summary.md, plots)"
@@ -273,8 +274,7 @@ def _run(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     from vsplam.tools.evaluate import evaluate, format_eval, write_report
 
-    t_from = None if args.t_from is None else round(args.t_from * 1e9)
-    res = evaluate(args.log, args.gt, args.align, t_from_ns=t_from)
+    res = evaluate(args.log, args.gt, args.align, from_start_s=args.t_from)
     print(format_eval(res))
     if args.output:
         print(write_report(res, args.output, args.overwrite))

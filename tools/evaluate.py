@@ -99,16 +99,22 @@ def evaluate(
     align: str = "sim3",
     tau: float = 0.05,
     t_from_ns: int | None = None,
+    from_start_s: float | None = None,
 ) -> EvalResult:
-    """A run against the ground truth of ``gt_log``. With ``t_from_ns`` only the frames from
-    that time on count (poses, alignment, breaks, Q1-Q3): e.g. the planned part of a drive
-    that began with a warm-up; the map is the whole run's."""
+    """A run against the ground truth of ``gt_log``. With ``t_from_ns`` (log time) or
+    ``from_start_s`` (seconds after the first ground-truth pose) only the frames from then on
+    count (poses, alignment, breaks, Q1-Q3): e.g. the planned part of a drive that began with
+    a warm-up; the map is the whole run's (aligned by the window's alignment)."""
+    if from_start_s is not None and not (math.isfinite(from_start_s) and from_start_s >= 0):
+        raise InputError(None, f"--from must be a finite time >= 0 s, got {from_start_s}")
     run, gt_log = Path(run), Path(gt_log)
     with LogReader(gt_log) as r:
         if r.schema_of(topics.GT_POSE) is None:
             raise InputError(gt_log, f"no ground truth ({topics.GT_POSE}) in the log")
         gts = read_segments(r, topics.GT_POSE)
         gt = next(iter(gts.values()))
+        if from_start_s is not None:
+            t_from_ns = int(gt.t_ns[0]) + round(from_start_s * 1e9)
         world = None
         truth_cloud = None
         if r.schema_of(topics.SIM_WORLD_DESCRIPTION):
@@ -134,7 +140,9 @@ def evaluate(
     if t_from_ns is not None:
         gt = _since(gt, t_from_ns)
         if gt is None:
-            raise InputError(gt_log, f"no ground truth at or after t = {t_from_ns * 1e-9:.3f} s")
+            raise InputError(
+                gt_log, f"no ground truth at or after log time {t_from_ns * 1e-9:.3f} s"
+            )
         segs = {k: w for k, v in segs.items() if (w := _since(v, t_from_ns)) is not None}
         stats = [s for s in stats if s.timestamp_ns >= t_from_ns]
         tracks = [t for t in tracks if t.timestamp_ns >= t_from_ns]
@@ -189,13 +197,16 @@ def evaluate(
         }
     found = np.array([s.found for s in stats])
     attempted = np.array([s.attempted for s in stats])
-    tracked = np.array([s.quality in ("good", "poor") for s in stats])
+    # Q1-Q3 count the frames with a pose: not the relocalisation attempts of a lost tracker
+    posed = {int(t) for v in segs.values() for t in v.t_ns}
+    tracked = np.array([s.timestamp_ns in posed for s in stats], bool)
+    with_pose = [t for t in tracks if t.timestamp_ns in posed]
     ts = track_stats(
         found,
         attempted,
         tracked,
-        [np.asarray(t.point_ids) for t in tracks],
-        [np.c_[t.u, t.v] if len(t.u) else np.zeros((0, 2)) for t in tracks],
+        [np.asarray(t.point_ids) for t in with_pose],
+        [np.c_[t.u, t.v] if len(t.u) else np.zeros((0, 2)) for t in with_pose],
     )
     res.q1, res.q2, res.q3, res.track_lengths = ts.q1, ts.q2, ts.q3, ts.track_lengths
     main = res.main
@@ -252,7 +263,7 @@ def _completeness(world, P: np.ndarray, tau: float, spacing: float = 0.1) -> dic
 def format_eval(r: EvalResult) -> str:
     lines = [
         f"{r.run} against {r.gt} (alignment {r.align})"
-        + ("" if r.t_from_ns is None else f", from t = {r.t_from_ns * 1e-9:.3f} s"),
+        + ("" if r.t_from_ns is None else f", from log time {r.t_from_ns * 1e-9:.3f} s"),
         f"  frames {r.frames}, tracked {r.tracked} ({100 * r.tracked / max(r.frames, 1):.1f}%), breaks {r.breaks}",
     ]
     for name, s in r.segments.items():

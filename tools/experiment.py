@@ -86,7 +86,8 @@ class ExperimentConfig:
         noise_sigma: sensor noise of the rendered images (grey levels).
         bundle_adjustment: run the GTSAM backend in the loop.
         planned_only: evaluate from the start pose on (the planned motion, as the paper's
-            table does); the shared warm-up drive is left out of every statistic.
+            table does); the shared warm-up drive is left out of every statistic. (The
+            duration column is always the planned motion's.)
     """
 
     worlds: int = 20
