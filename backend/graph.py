@@ -42,30 +42,20 @@ def calibration(camera: CameraModel, with_distortion: bool = False) -> Calibrati
     distortion (or with all-zero coefficients) its model with zero coefficients so that they
     can be refined: radial-tangential (Cal3DS2), or Cal3Fisheye for an equidistant one."""
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
-    if with_distortion and not camera.is_distorted and camera.distortion == "equidistant":
+    distorted = camera.is_distorted or with_distortion
+    fisheye = camera.distortion == "equidistant"
+    k = camera.coeffs if camera.is_distorted else (0.0,) * (4 if fisheye else 5)
+    if distorted and fisheye:
         return Calibration(
             "fisheye",
-            gtsam.Cal3Fisheye(fx, fy, 0.0, cx, cy, 0.0, 0.0, 0.0, 0.0),
+            gtsam.Cal3Fisheye(fx, fy, 0.0, cx, cy, *k),
             gtsam.GenericProjectionFactorCal3Fisheye,
         )
-    if with_distortion and not camera.is_distorted:
-        return Calibration(
-            "radtan",
-            gtsam.Cal3DS2(fx, fy, 0.0, cx, cy, 0.0, 0.0, 0.0, 0.0),
-            gtsam.GenericProjectionFactorCal3DS2,
-        )
-    if camera.distortion == "equidistant" and camera.is_distorted:
-        return Calibration(
-            "fisheye",
-            gtsam.Cal3Fisheye(fx, fy, 0.0, cx, cy, *camera.coeffs),
-            gtsam.GenericProjectionFactorCal3Fisheye,
-        )
-    if camera.distortion == "plumb_bob" and camera.is_distorted:
-        if camera.coeffs[4] == 0.0:
-            k1, k2, p1, p2, _ = camera.coeffs
+    if distorted:  # plumb_bob (or none, to be refined from zero)
+        if k[4] == 0.0:
             return Calibration(
                 "radtan",
-                gtsam.Cal3DS2(fx, fy, 0.0, cx, cy, k1, k2, p1, p2),
+                gtsam.Cal3DS2(fx, fy, 0.0, cx, cy, *k[:4]),
                 gtsam.GenericProjectionFactorCal3DS2,
             )
         return Calibration(

@@ -98,8 +98,7 @@ class MapState:
 
     def size(self, segment: int) -> tuple[int, int]:
         """(live map points, keyframes) of a segment."""
-        points = int(np.count_nonzero(self.alive[: self.n] & (self.segment[: self.n] == segment)))
-        return points, sum(k.segment == segment for k in self.keyframes.values())
+        return len(self.live_ids(segment)), len(self.segment_keyframes(segment))
 
     def live_ids(self, segment: int) -> np.ndarray:
         return np.flatnonzero(self.alive[: self.n] & (self.segment[: self.n] == segment))

@@ -150,7 +150,6 @@ class Frontend:
             if self.good_streak >= cfg.reloc.good_frames_to_recover:
                 events.append("relocalized")
                 self.state = "tracking"
-                self.lost_frames = 0
             else:
                 recovering = True
         if quality == "lost" or recovering:
@@ -173,9 +172,8 @@ class Frontend:
             if self.lost_frames > cfg.reloc.max_reloc_frames:
                 events.append("new_map")
                 self._new_segment()
-        else:
-            if self.state != "lost":
-                self.lost_frames = 0
+        else:  # tracking (again)
+            self.lost_frames = 0
             T_prev = self.T_cw
             self.T_cw = tracked.T_cw
             self.velocity = (
