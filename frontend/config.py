@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from vsplam.datasets.errors import ConfigError
@@ -46,6 +47,17 @@ class TrackingConfig:
     # the final map (motion-only BA) instead of only re-anchoring it to its keyframe.
     refine_trajectory: bool = True
     border: int = 6
+    # Rolling shutter: the fraction of the frame interval that reading the rows top to
+    # bottom takes (0: global shutter, negative: bottom to top). A property of the sensor;
+    # with it the frontend searches where a moving camera's rows put a point and gives
+    # pose, triangulation and BA first-order global-shutter positions (rolling_shutter.py).
+    rolling_shutter: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.rolling_shutter) or abs(self.rolling_shutter) > 1.0:
+            raise ConfigError(
+                f"frontend.tracking.rolling_shutter must be in [-1, 1] (fraction of the frame interval), got {self.rolling_shutter}"
+            )
 
 
 @dataclass(frozen=True)

@@ -25,26 +25,31 @@ def patch_warps(
     T_sw: np.ndarray,
     X: np.ndarray,
     src_uv: np.ndarray,
-    uv: np.ndarray,
 ) -> np.ndarray:
     """Jacobians J (N, 2, 2): level-0 displacements in the source keyframe -> in the current
     image, for a patch on the plane through X at constant depth in the source camera (PTAM).
 
     Args:
         T_cw: (4, 4) current camera from world. T_sw: (N, 4, 4) source cameras from world.
-        X: (N, 3) world points; src_uv: (N, 2) their source pixels; uv: (N, 2) projections.
+        X: (N, 3) world points (their depths in the source cameras set the plane);
+        src_uv: (N, 2) their source pixels.
     """
     Xs = np.einsum("nij,nj->ni", T_sw[:, :3, :3], X) + T_sw[:, :3, 3]
     z = Xs[:, 2:3]
     J = np.empty((len(X), 2, 2))
     R_ws = np.transpose(T_sw[:, :3, :3], (0, 2, 1))
-    for k, d in enumerate(((1.0, 0.0), (0.0, 1.0))):
+    # Differences of projections of the source pixel and its neighbours, all at the point's
+    # depth: the point itself need not project exactly onto its source pixel (after BA, or
+    # at a rolling shutter's global-shutter position), and an offset must not enter J.
+    proj = []
+    for d in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0)):
         xy = camera.unproject(src_uv + np.array(d))
         P_s = np.concatenate([xy * z, z], axis=1)
         P_w = np.einsum("nij,nj->ni", R_ws, P_s - T_sw[:, :3, 3])
         Pc = P_w @ T_cw[:3, :3].T + T_cw[:3, 3]
-        c, _ = camera.project(Pc)
-        J[:, :, k] = c - uv
+        proj.append(camera.project(Pc)[0])
+    J[:, :, 0] = proj[1] - proj[0]
+    J[:, :, 1] = proj[2] - proj[0]
     return J
 
 

@@ -6,6 +6,10 @@
    in view allow (min / f) out to (in effect) infinity, at FAST corners near the segment;
 3. accept the lowest zero-mean SSD below a threshold, refine it to sub-pixel;
 4. triangulate; reject low-parallax points and points behind a camera or badly reprojected.
+
+With a rolling shutter the search runs on the images' raw positions; both measurements are
+then moved to their global-shutter positions (each keyframe's own motion, the point's
+first triangulated depth) and triangulated again.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import numpy as np
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.poses import invert_transform
+from vsplam.frontend import rolling_shutter as rs
 from vsplam.frontend.config import MappingConfig
 from vsplam.frontend.features import grid_select, shi_tomasi, to_level, to_level0
 from vsplam.frontend.geometry import project_points, triangulate
@@ -27,8 +32,9 @@ from vsplam.frontend.patches import PATCH, best_pairs, integer_patches, refine_s
 class NewPoints:
     xyz: np.ndarray  # (N, 3) world
     level: np.ndarray  # (N,) level of the source patch
-    uv_new: np.ndarray  # (N, 2) level-0 pixel in the new keyframe (the source patch)
-    uv_other: np.ndarray  # (N, 2) level-0 pixel in the other keyframe
+    uv_new: np.ndarray  # (N, 2) level-0 pixel in the new keyframe (global shutter)
+    uv_other: np.ndarray  # (N, 2) level-0 pixel in the other keyframe (global shutter)
+    uv_src: np.ndarray  # (N, 2) level-0 image position of the source patch in the new keyframe
 
 
 def _segment_pairs(
@@ -56,8 +62,13 @@ def new_points(
     existing_uv: np.ndarray,
     depth_range: tuple[float, float],
     config: MappingConfig,
+    readout: float = 0.0,
 ) -> NewPoints:
-    """Triangulated new points between keyframe ``kf`` (their source) and ``other``."""
+    """Triangulated new points between keyframe ``kf`` (their source) and ``other``.
+
+    ``existing_uv``: image positions of the points already measured in ``kf`` (level 0);
+    ``readout``: the rolling shutter (see :mod:`vsplam.frontend.rolling_shutter`).
+    """
     T1 = invert_transform(kf.T_world_cam)
     T2 = invert_transform(other.T_world_cam)
     dmin, dmax = (
@@ -116,19 +127,34 @@ def new_points(
         rows, pos = rows[conv], pos[conv]
         if len(rows) == 0:
             continue
-        uv_new = uv0[idx[rows]]
-        uv_other = to_level0(pos, lvl)
+        uv_src = uv0[idx[rows]]
+        uv_new, uv_other = uv_src, to_level0(pos, lvl)
         X, angle, err = triangulate(camera, T1, T2, uv_new, uv_other)
+        if readout != 0.0:
+            X0 = np.nan_to_num(X)
+            uv_new = rs.to_global(camera, uv_new, rs.image_flow(camera, T1, kf.twist, X0), readout)
+            uv_other = rs.to_global(
+                camera, uv_other, rs.image_flow(camera, T2, other.twist, X0), readout
+            )
+            X, angle, err = triangulate(camera, T1, T2, uv_new, uv_other)
         good = (angle >= config.min_parallax_deg) & (err <= config.max_reprojection_px * 2**lvl)
         if good.any():
-            out.append(NewPoints(X[good], np.full(good.sum(), lvl), uv_new[good], uv_other[good]))
+            out.append(
+                NewPoints(
+                    X[good], np.full(good.sum(), lvl), uv_new[good], uv_other[good], uv_src[good]
+                )
+            )
     if not out:
         return NewPoints(
-            np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2))
+            np.zeros((0, 3)),
+            np.zeros(0, np.int64),
+            np.zeros((0, 2)),
+            np.zeros((0, 2)),
+            np.zeros((0, 2)),
         )
     return NewPoints(
         *(
             np.concatenate([getattr(p, f) for p in out])
-            for f in ("xyz", "level", "uv_new", "uv_other")
+            for f in ("xyz", "level", "uv_new", "uv_other", "uv_src")
         )
     )

@@ -5,7 +5,7 @@ patches, and observations. Mutable, owned by the frontend; others see it only th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -24,6 +24,8 @@ class KeyframeData:
     levels: list[Level]
     sbi: np.ndarray  # small blurry image, zero mean, float32
     segment: int
+    # (6,) the camera's per-frame motion when the keyframe was taken (rolling shutter)
+    twist: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
     @property
     def center(self) -> np.ndarray:
@@ -53,11 +55,25 @@ class MapState:
 
     # -------------------------------------------------------------- keyframes
     def add_keyframe(
-        self, t_ns: int, T_world_cam: np.ndarray, levels: list[Level], sbi: np.ndarray, segment: int
+        self,
+        t_ns: int,
+        T_world_cam: np.ndarray,
+        levels: list[Level],
+        sbi: np.ndarray,
+        segment: int,
+        twist: np.ndarray | None = None,
     ) -> int:
         kid = self._next_kf
         self._next_kf += 1
-        self.keyframes[kid] = KeyframeData(kid, t_ns, T_world_cam.copy(), levels, sbi, segment)
+        self.keyframes[kid] = KeyframeData(
+            kid,
+            t_ns,
+            T_world_cam.copy(),
+            levels,
+            sbi,
+            segment,
+            np.zeros(6) if twist is None else np.asarray(twist, float).copy(),
+        )
         return kid
 
     def segment_keyframes(self, segment: int) -> list[KeyframeData]:

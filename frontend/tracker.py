@@ -16,9 +16,15 @@ import numpy as np
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.poses import invert_transform
 from vsplam.frontend import motion
+from vsplam.frontend import rolling_shutter as rs
 from vsplam.frontend.config import FrontendConfig
 from vsplam.frontend.features import build_pyramid, detect_levels, to_level, to_level0
-from vsplam.frontend.geometry import patch_warps, project_points, small_blurry_image
+from vsplam.frontend.geometry import (
+    patch_warps,
+    project_points,
+    small_blurry_image,
+    triangulate,
+)
 from vsplam.frontend.initializer import Initializer
 from vsplam.frontend.interface import KeyframeSink, NoBackend
 from vsplam.frontend.mapping import new_points
@@ -66,6 +72,13 @@ class _Tracked:
     attempted: int
     attempted_per_level: np.ndarray
     found_per_level: np.ndarray
+    # image positions of the found points (uv holds their global-shutter positions; the
+    # same array without a rolling shutter)
+    uv_image: np.ndarray | None = None
+
+    @property
+    def image_uv(self) -> np.ndarray:
+        return self.uv if self.uv_image is None else self.uv_image
 
 
 @dataclass(frozen=True)
@@ -138,8 +151,8 @@ class Frontend:
         if self.state == "lost":
             tracked = self._relocalize(gray, levels, events)
         else:
-            T_pred = motion.apply(cfg.tracking.motion_decay * self.velocity, self.T_cw)
-            tracked = self._track(levels, T_pred, coarse=None)
+            twist = cfg.tracking.motion_decay * self.velocity
+            tracked = self._track(levels, motion.apply(twist, self.T_cw), coarse=None, twist=twist)
         stages["tracking"] = (time.perf_counter() - t1) * 1e3
         quality = self._quality(tracked)
         new_kf = None
@@ -262,26 +275,29 @@ class Frontend:
         if res is not None:
             seg = self.segment
             sbi_cfg = self.config.reloc
+            frames = max(1, self.index - init.ref_index)
+            T_cw_cur, X, uv_ref, uv_cur, twist = self._init_global_shutter(res, frames)
             k0 = self.map.add_keyframe(
                 self._init_t,
                 invert_transform(res.T_cw_ref),
                 self._init_levels,
                 small_blurry_image(self._init_gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma),
                 seg,
+                twist,
             )
             k1 = self.map.add_keyframe(
                 t_ns,
-                invert_transform(res.T_cw_cur),
+                invert_transform(T_cw_cur),
                 levels,
                 small_blurry_image(gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma),
                 seg,
+                twist,
             )
-            ids = self.map.add_points(res.X, k0, np.zeros(len(res.X), np.int64), res.uv_ref, seg)
-            self.map.add_observations(ids, k0, res.uv_ref, np.zeros(len(ids), np.int64))
-            self.map.add_observations(ids, k1, res.uv_cur, np.zeros(len(ids), np.int64))
-            frames = max(1, self.index - init.ref_index)
-            self.T_cw = res.T_cw_cur
-            self.velocity = motion.delta(res.T_cw_cur, res.T_cw_ref) / frames
+            ids = self.map.add_points(X, k0, np.zeros(len(X), np.int64), res.uv_ref, seg)
+            self.map.add_observations(ids, k0, uv_ref, np.zeros(len(ids), np.int64))
+            self.map.add_observations(ids, k1, uv_cur, np.zeros(len(ids), np.int64))
+            self.T_cw = T_cw_cur
+            self.velocity = twist
             self._map_new_points(k1, res.uv_cur)
             self._run_backend(k1)
             self.state = "tracking"
@@ -290,7 +306,7 @@ class Frontend:
             new_kf = k1
             self.last_keyframe = k1
             pose = invert_transform(self.T_cw)
-            self._anchor(t_ns, pose, ids, res.uv_cur)
+            self._anchor(t_ns, pose, ids, uv_cur)
             log.info("segment %d initialised at frame %d with %d points", seg, self.index, len(ids))
         stages["initialization"] = (time.perf_counter() - t1) * 1e3
         lv = self.config.features.levels
@@ -315,6 +331,34 @@ class Frontend:
             new_kf,
             stages,
         )
+
+    def _init_global_shutter(self, res, frames: int):
+        """(current pose, points, reference and current measurements, motion per frame) of
+        a two-view initialisation ``frames`` apart, at global-shutter positions.
+
+        The initialiser works on raw image tracks, so its pose and points absorb part of
+        a rolling shutter; with one, the measurements are moved to global-shutter positions
+        (both frames taken to move at the average motion between them) and the current
+        pose and the points re-solved from them, a few times in turn."""
+        r = self.config.tracking.rolling_shutter
+        T_ref, T_cur, X = res.T_cw_ref, res.T_cw_cur, res.X
+        twist = motion.delta(T_cur, T_ref) / frames
+        uv_ref, uv_cur = res.uv_ref, res.uv_cur
+        if r == 0.0:
+            return T_cur, X, uv_ref, uv_cur, twist
+        cam = self.camera
+        for _ in range(3):
+            uv_ref = rs.to_global(cam, res.uv_ref, rs.image_flow(cam, T_ref, twist, X), r)
+            uv_cur = rs.to_global(cam, res.uv_cur, rs.image_flow(cam, T_cur, twist, X), r)
+            T_new = self.pose.refine(T_cur, uv_cur, X)
+            if T_new is None:
+                break
+            T_cur = T_new
+            X_new, _, err = triangulate(cam, T_ref, T_cur, uv_ref, uv_cur)
+            ok = np.isfinite(err) & (err < self.config.init.max_reprojection_px)
+            X = np.where(ok[:, None], X_new, X)
+            twist = motion.delta(T_cur, T_ref) / frames
+        return T_cur, X, uv_ref, uv_cur, twist
 
     def _new_segment(self) -> None:
         self.segment += 1
@@ -347,7 +391,7 @@ class Frontend:
             if len(ids)
             else np.zeros((0, 4, 4))
         )
-        J = patch_warps(self.camera, T_cw, T_sw, X, m.src_uv[ids], uv)
+        J = patch_warps(self.camera, T_cw, T_sw, X, m.src_uv[ids])
         det = np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0])
         ok = det > 1e-6
         ids, X, uv, J, det = ids[ok], X[ok], uv[ok], J[ok], det[ok]
@@ -410,14 +454,37 @@ class Frontend:
                 found_uv[np.searchsorted(rows, sel[idx])] = to_level0(refined[conv], lvl)
         return found_uv
 
+    def _raw(self, T_cw: np.ndarray, twist: np.ndarray, X: np.ndarray, uv: np.ndarray):
+        """Image positions (N, 2) of global-shutter projections uv (N, 2) of X (N, 3)."""
+        r = self.config.tracking.rolling_shutter
+        if r == 0.0:
+            return uv
+        return rs.to_raw(self.camera, uv, rs.image_flow(self.camera, T_cw, twist, X), r)
+
+    def _global(self, T_cw: np.ndarray, twist: np.ndarray, X: np.ndarray, uv_image: np.ndarray):
+        """Global-shutter positions (N, 2) of image measurements uv_image (N, 2) of X."""
+        r = self.config.tracking.rolling_shutter
+        if r == 0.0:
+            return uv_image
+        return rs.to_global(self.camera, uv_image, rs.image_flow(self.camera, T_cw, twist, X), r)
+
     def _track(
-        self, levels, T_pred: np.ndarray, coarse: bool | None, coarse_radius: float | None = None
+        self,
+        levels,
+        T_pred: np.ndarray,
+        coarse: bool | None,
+        coarse_radius: float | None = None,
+        twist: np.ndarray | None = None,
     ) -> _Tracked | None:
+        """Track the map from the predicted pose T_pred; ``twist``: the camera's motion per
+        frame (for the rolling shutter; none when relocalising)."""
         t = self.config.tracking
+        twist = np.zeros(6) if twist is None else twist
         vis = self._visible(T_pred)
         if vis is None:
             return None
         ids, X, uv, J, Ls, L = vis
+        uv_search = self._raw(T_pred, twist, X, uv)
         templates = self._templates(ids, J, Ls, L, L)
         T_cw = T_pred
         speed = (
@@ -439,13 +506,17 @@ class Frontend:
                 Lfull[cand] = Lc[cand]
                 tfull = templates.copy()
                 tfull[cand] = tc
-                fu = self._search(levels, cand, uv, Lfull, tfull, coarse_radius or t.coarse_radius)
+                fu = self._search(
+                    levels, cand, uv_search, Lfull, tfull, coarse_radius or t.coarse_radius
+                )
                 ok = np.all(np.isfinite(fu), axis=1)
                 if ok.sum() >= t.coarse_min_points // 2:
-                    T_new = self.pose.refine(T_cw, fu[ok], X[cand[ok]])
+                    Xc = X[cand[ok]]
+                    T_new = self.pose.refine(T_cw, self._global(T_cw, twist, Xc, fu[ok]), Xc)
                     if T_new is not None:
                         T_cw = T_new
                         uv, _ = project_points(self.camera, T_cw, X)
+                        uv_search = self._raw(T_cw, twist, X, uv)
         # Fine stage: every visible point (spread over the image if there are too many).
         good = np.flatnonzero(
             np.all(np.isfinite(uv), axis=1)
@@ -456,7 +527,7 @@ class Frontend:
         fu = self._search(
             levels,
             good,
-            uv,
+            uv_search,
             L,
             templates,
             coarse_radius if coarse_radius and not use_coarse else t.fine_radius,
@@ -473,7 +544,7 @@ class Frontend:
                 attempted_per_level,
                 np.zeros(len(levels), np.int64),
             )
-        T_cw, rows, meas = self._fine_pose(T_cw, X, L, good[ok], fu[ok])
+        T_cw, rows, meas, raw, twist = self._fine_pose(T_cw, X, L, good[ok], fu[ok], twist)
         for _ in range(t.poor_fine_passes):
             if len(rows) >= t.quality_good * len(good):
                 break
@@ -481,37 +552,61 @@ class Frontend:
             # prediction may have been too far off for the first search) and keep the
             # pass that finds more points.
             uv2, _ = project_points(self.camera, T_cw, X[good])
-            uv_all = uv.copy()
-            uv_all[good] = uv2
+            uv_all = uv_search.copy()
+            uv_all[good] = self._raw(T_cw, twist, X[good], uv2)
             fu2 = self._search(levels, good, uv_all, L, templates, t.fine_radius)
             ok2 = np.all(np.isfinite(fu2), axis=1)
             if ok2.sum() < t.min_found_for_pose:
                 break
-            T2, rows2, meas2 = self._fine_pose(T_cw, X, L, good[ok2], fu2[ok2])
-            if len(rows2) <= len(rows):
+            found2 = self._fine_pose(T_cw, X, L, good[ok2], fu2[ok2], twist)
+            if len(found2[1]) <= len(rows):
                 break
-            T_cw, rows, meas = T2, rows2, meas2
+            T_cw, rows, meas, raw, twist = found2
         found_per_level = np.bincount(L[rows], minlength=len(levels))
         m = self.map
         m.attempts[ids[good]] += 1
         m.found[ids[rows]] += 1
         return _Tracked(
-            T_cw, ids[rows], meas, L[rows], len(good), attempted_per_level, found_per_level
+            T_cw,
+            ids[rows],
+            meas,
+            L[rows],
+            len(good),
+            attempted_per_level,
+            found_per_level,
+            raw,
         )
 
     def _fine_pose(
-        self, T_cw: np.ndarray, X: np.ndarray, L: np.ndarray, rows: np.ndarray, fu: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Robust pose from matches ``fu`` of points ``rows``; then (pose, inlier rows, their
-        measurements), outliers being beyond 3 sigma of their level."""
+        self,
+        T_cw: np.ndarray,
+        X: np.ndarray,
+        L: np.ndarray,
+        rows: np.ndarray,
+        fu_image: np.ndarray,
+        twist: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Robust pose from image matches ``fu_image`` of points ``rows``; then (pose, inlier
+        rows, their global-shutter and image measurements, the motion per frame), outliers
+        being beyond 3 sigma of their level.
+
+        With a rolling shutter and a previous frame, the matches are moved to global-shutter
+        positions twice: with the predicted motion ``twist``, then with the motion from the
+        previous frame to the pose found."""
         t = self.config.tracking
-        T_new = self.pose.refine(T_cw, fu, X[rows])
-        if T_new is not None:
-            T_cw = T_new
-        proj, _ = project_points(self.camera, T_cw, X[rows])
+        Xr = X[rows]
+        passes = 2 if t.rolling_shutter != 0.0 and self.state == "tracking" else 1
+        for k in range(passes):
+            if k == 1:
+                twist = motion.delta(T_cw, self.T_cw)
+            fu = self._global(T_cw, twist, Xr, fu_image)
+            T_new = self.pose.refine(T_cw, fu, Xr)
+            if T_new is not None:
+                T_cw = T_new
+        proj, _ = project_points(self.camera, T_cw, Xr)
         err = np.linalg.norm(proj - fu, axis=1)
         inl = err < 3.0 * 2.0 ** L[rows] * t.pose_loss_scale_px
-        return T_cw, rows[inl], fu[inl]
+        return T_cw, rows[inl], fu[inl], fu_image[inl], twist
 
     def _quality(self, tracked: _Tracked | None) -> str:
         t = self.config.tracking
@@ -575,9 +670,10 @@ class Frontend:
             levels,
             small_blurry_image(gray, sbi_cfg.sbi_size, sbi_cfg.sbi_blur_sigma),
             self.segment,
+            self.velocity,
         )
         self.map.add_observations(tracked.ids, kid, tracked.uv, tracked.level)
-        self._map_new_points(kid, tracked.uv, tracked.ids)
+        self._map_new_points(kid, tracked.image_uv, tracked.ids)
         self._run_backend(kid)
         self.frames_since_kf = 0
         self.last_keyframe = kid
@@ -602,10 +698,16 @@ class Frontend:
         if stats is None:
             return
         new = new_points(
-            self.camera, kf, other, existing_uv, (stats[0], stats[2]), self.config.mapping
+            self.camera,
+            kf,
+            other,
+            existing_uv,
+            (stats[0], stats[2]),
+            self.config.mapping,
+            self.config.tracking.rolling_shutter,
         )
         if len(new.xyz):
-            ids = m.add_points(new.xyz, kid, new.level, new.uv_new, self.segment)
+            ids = m.add_points(new.xyz, kid, new.level, new.uv_src, self.segment)
             m.add_observations(ids, kid, new.uv_new, new.level)
             m.add_observations(ids, other.id, new.uv_other, new.level)
 
@@ -642,7 +744,7 @@ class Frontend:
             tuple(int(x) for x in tracked.attempted_per_level),
             tuple(int(x) for x in tracked.found_per_level),
             tracked.ids,
-            tracked.uv,
+            tracked.image_uv,
             tracked.level,
             new_kf,
             stages,

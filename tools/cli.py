@@ -73,6 +73,12 @@ def _add_parsers() -> argparse.ArgumentParser:
         help="in the final global BA",
     )
     p.add_argument("--covariance", action="store_true", help="write keyframe pose covariances")
+    p.add_argument(
+        "--rolling-shutter",
+        type=float,
+        metavar="FRACTION",
+        help="rolling-shutter readout, fraction of the frame interval (0: global shutter)",
+    )
     p.add_argument("--max-frames", type=int)
     p = sub.add_parser("eval", help="compare a run with ground truth (ATE/RPE, Q1-Q3, map)")
     p.add_argument("log", type=Path, help="output log of vsplam run")
@@ -218,6 +224,13 @@ def _run(args: argparse.Namespace) -> int:
     from vsplam.tools.run import load_configs, run_log
 
     frontend_cfg, backend_cfg = load_configs(args.config)
+    if args.rolling_shutter is not None:
+        from dataclasses import replace
+
+        frontend_cfg = replace(
+            frontend_cfg,
+            tracking=replace(frontend_cfg.tracking, rolling_shutter=args.rolling_shutter),
+        )
     if args.refine_intrinsics or args.covariance:
         from dataclasses import replace
 

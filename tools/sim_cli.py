@@ -54,6 +54,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--gain-sigma", type=float, default=0.0, help="exposure change per frame (log gain)"
     )
     p.add_argument("--exposure", type=float, default=0.0, help="exposure time for motion blur, s")
+    p.add_argument(
+        "--rolling-shutter",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="rolling-shutter readout, fraction of the frame interval (0: global shutter)",
+    )
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--save-world", type=Path, help="also write the world description YAML here")
 
@@ -137,6 +144,7 @@ def run_sim(args: argparse.Namespace) -> SimReport:
             vignetting=args.vignetting,
             gain_sigma=args.gain_sigma,
             exposure_s=args.exposure,
+            rolling_shutter=args.rolling_shutter,
         ),
     )
     source = {"world": world_spec, "trajectory": traj_spec}

@@ -52,6 +52,10 @@ class RenderConfig:
         exposure_s: exposure time for motion blur, seconds (0 = no blur).
         blur_max_samples: upper bound on the sub-frames averaged for motion blur.
         background: grey level where no surface is seen.
+        rolling_shutter: fraction of the frame interval that reading the rows top to bottom
+            takes (0 = global shutter); the frame's pose is that of its middle row.
+        rolling_shutter_bands: row bands rendered at their own pose (rolling shutter; odd,
+            so that the middle band is centred on the frame time).
     """
 
     color: bool = False
@@ -64,6 +68,8 @@ class RenderConfig:
     exposure_s: float = 0.0
     blur_max_samples: int = 8
     background: int = 0
+    rolling_shutter: float = 0.0
+    rolling_shutter_bands: int = 31
 
 
 @dataclass

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +58,15 @@ class SimConfig:
             )
         if self.fps <= 0:
             raise InputError(None, f"frame rate must be positive, got {self.fps}")
+        r = self.render
+        if not (math.isfinite(r.rolling_shutter) and abs(r.rolling_shutter) <= 1.0):
+            raise InputError(
+                None, f"rolling-shutter readout must be in [-1, 1] frames, got {r.rolling_shutter}"
+            )
+        if r.rolling_shutter_bands < 1:
+            raise InputError(
+                None, f"rolling-shutter bands must be at least 1, got {r.rolling_shutter_bands}"
+            )
         object.__setattr__(self, "fps", float(self.fps))
 
 
@@ -145,6 +155,30 @@ def _exposure_poses(traj: Trajectory, t: int, config: SimConfig, camera: CameraM
     return interpolate_poses(times, traj.t_ns, traj.T_world_cam)[0]
 
 
+def _rolling_shutter_image(
+    renderer: Renderer, traj: Trajectory, t: int, config: SimConfig, camera: CameraModel
+) -> np.ndarray:
+    """A frame whose rows are read one after another (``render.rolling_shutter``): each band
+    of rows is rendered (with its motion blur) at the pose of its own time, the middle row's
+    time being the frame's ``t``."""
+    r, n, h = config.render.rolling_shutter, config.render.rolling_shutter_bands, camera.height
+    edges = np.linspace(0, h, max(1, n) + 1).round().astype(int)
+    out = None
+    for r0, r1 in itertools.pairwise(edges):
+        if r1 <= r0:
+            continue
+        dt_s = r * (0.5 * (r0 + r1 - 1) - 0.5 * (h - 1)) / h / config.fps
+        tb = int(np.clip(t + round(dt_s * 1e9), traj.t_ns[0], traj.t_ns[-1]))
+        poses = _exposure_poses(traj, tb, config, camera)
+        img = (
+            renderer.render(poses[0]).image if len(poses) == 1 else renderer.render_exposure(poses)
+        )
+        if out is None:
+            out = np.empty_like(img)
+        out[r0:r1] = img[r0:r1]
+    return out
+
+
 def _encode(image: np.ndarray, t: int, config: SimConfig):
     if config.image_format == "raw":
         return messages.raw_image_msg(t, image, "mono8" if image.ndim == 2 else "bgr8")
@@ -194,7 +228,10 @@ def simulate(
         for i, t in enumerate(times):
             t = int(t)
             poses = _exposure_poses(trajectory, t, config, camera)
-            if len(poses) == 1:
+            if config.render.rolling_shutter != 0.0:
+                image = _rolling_shutter_image(renderer, trajectory, t, config, camera)
+                depth = renderer.render(poses[-1]).depth if config.write_depth else None
+            elif len(poses) == 1:
                 frame = renderer.render(poses[0])
                 image, depth = frame.image, frame.depth
             else:
