@@ -43,7 +43,8 @@ class FrameResult:
 
     ``T_world_cam`` is None while initialising or lost; ``segment`` names the map segment
     (its frame is ``map<segment>``). ``point_ids``/``uv``/``levels`` are the map points found
-    in this frame (level-0 pixels).
+    in this frame (level-0 image positions; with a rolling shutter the geometry uses their
+    global-shutter positions instead).
     """
 
     index: int

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -250,24 +251,33 @@ def test_config_round_trips_and_rejects_unknown_keys() -> None:
 
 @pytest.mark.slow
 def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
-    """The real benchmark (about 25 s): every frame after initialisation tracked in one
-    segment; ATE with bundle adjustment (measured 3.63 cm with fx = 525; issue 4's 3 cm
-    target is not met yet, so the bound stays at 5 cm)."""
+    """The real benchmark (about 50 s): every frame after initialisation tracked in one
+    segment; ATE with bundle adjustment, measured 3.66 cm as a global shutter (fx = 525) and
+    3.29 cm with the Kinect's rolling shutter modelled (readout 0.8); issue 4's target is
+    3 cm."""
     from vsplam.datasets.importers.sevenscenes import convert_7scenes
 
     src = shared("7scenes_redkitchen") / "data"
     log = tmp_path / "k.mcap"
     convert_7scenes(src, log, intrinsics=(525.0, 525.0, 320.0, 240.0))
-    out = tmp_path / "o.mcap"
-    run_log(log, out)
-    with LogReader(out) as r:
-        stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
-        est = read_trajectory(r, topics.SLAM_POSE_REFINED)
     with LogReader(log) as r:
         gt = read_trajectory(r, topics.GT_POSE)
-    init = next(i for i, s in enumerate(stats) if "initialized" in s.events)
-    assert {s.segment for s in stats[init:]} == {0}
-    assert ate(est, gt).rmse < 0.05
+    cfg = FrontendConfig()
+    errors = {}
+    for readout in (0.0, 0.8):
+        out = tmp_path / f"o{readout}.mcap"
+        run_log(
+            log, out, config=replace(cfg, tracking=replace(cfg.tracking, rolling_shutter=readout))
+        )
+        with LogReader(out) as r:
+            stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
+            est = read_trajectory(r, topics.SLAM_POSE_REFINED)
+        init = next(i for i, s in enumerate(stats) if "initialized" in s.events)
+        assert {s.segment for s in stats[init:]} == {0}
+        assert len(est) == len(stats) - init  # every frame after initialisation has a pose
+        errors[readout] = ate(est, gt).rmse
+    assert errors[0.0] < 0.042, errors
+    assert errors[0.8] < 0.036, errors
 
 
 def test_search_skips_points_without_a_finite_prediction() -> None:
