@@ -87,12 +87,14 @@ class MappingConfig:
     max_candidates_per_level: int = 250
     min_distance_to_existing_px: float = 10.0
     epipolar_band_px: float = 2.0  # distance of a corner to the epipolar segment (level px)
-    # Search depths from min / f of the points in view (the issue's "disparity range given by
-    # the map's minimum depth" at 1) ... With 2, a robot nearing a wall (few points in view,
-    # 3-5 cm keyframe baselines) took wrong epipolar matches at half the nearest depth into the
-    # map, the next keyframe searched nearer still, and the map's scale collapsed 20-fold
-    # (simulated world 10, 130 cm ATE; at 1: 3.2 cm). 7-Scenes: 3.66 -> 3.67 cm.
-    depth_range_factor: float = 1.0
+    depth_range_factor: float = 2.0  # search depths from min / f of the points in view ...
+    # ... that have been found in at least this many frames. A new point at a wrong depth
+    # must not set the next keyframe's range: a robot nearing a wall (90-130 points in view,
+    # 3-5 cm keyframe baselines) took epipolar matches at half the nearest depth, the next
+    # keyframe's range started at those points and searched nearer still, and the map's
+    # scale fell 20-fold in 10 frames (simulated world 10, 130 cm ATE). Points found in
+    # fewer frames count only when fewer than 10 points in view are older.
+    depth_range_min_found: int = 10
     # ... out to this many times their max depth (in effect to infinity: beyond the depths
     # in view, where a turn towards a far wall puts every new point; min_parallax_deg
     # rejects what is too far to triangulate). A segment that stops short of a point's true

@@ -695,6 +695,9 @@ class Frontend:
         if not others:
             return
         other = min(others, key=lambda k: np.linalg.norm(k.center - kf.center))
+        if measured is not None:
+            mature = measured[m.found[measured] >= self.config.mapping.depth_range_min_found]
+            measured = mature if len(mature) >= 10 else measured
         stats = m.depth_stats(kf.T_world_cam, self.segment, measured)
         if stats is None:
             return
