@@ -252,7 +252,7 @@ def test_config_round_trips_and_rejects_unknown_keys() -> None:
 @pytest.mark.slow
 def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
     """The real benchmark (about 50 s): every frame after initialisation tracked in one
-    segment; ATE with bundle adjustment, measured 3.66 cm as a global shutter (fx = 525) and
+    segment; ATE with bundle adjustment, measured 3.69 cm as a global shutter (fx = 525) and
     3.29 cm with the Kinect's rolling shutter modelled (readout 0.8); issue 4's target is
     3 cm."""
     from vsplam.datasets.importers.sevenscenes import convert_7scenes
@@ -343,3 +343,41 @@ def test_poor_frames_while_lost_neither_recover_nor_report_a_pose() -> None:
     assert "relocalized" in res[3].events and fe.state == "tracking" and fe.segment == 0
     # the velocity is the last frame's motion, not the motion since tracking was lost
     assert np.linalg.norm(fe.velocity[3:]) == pytest.approx(0.01, abs=1e-9)  # [rotvec, t]
+
+
+def test_epipolar_depth_range_comes_from_established_points(monkeypatch) -> None:
+    """New points' epipolar search starts at the nearest depth of the points in view that
+    were found in enough frames: a young point at a wrong (near) depth must not pull the
+    next keyframe's search nearer still (the cascade that collapsed a map's scale)."""
+    import vsplam.frontend.tracker as tracker
+    from vsplam.datasets.poses import make_transform
+    from vsplam.frontend.mapping import NewPoints
+    from vsplam.frontend.tracker import Frontend
+
+    fe = Frontend(DEFAULT_CAMERA, FrontendConfig(), NoBackend())
+    m = fe.map
+    sbi = np.zeros((30, 40), np.float32)
+    k0 = m.add_keyframe(0, np.eye(4), [], sbi, 0)
+    k1 = m.add_keyframe(1, make_transform(np.eye(3), np.array([0.1, 0.0, 0.0])), [], sbi, 0)
+    rng = np.random.default_rng(0)
+    uv = rng.uniform([50, 50], [590, 430], (40, 2))
+
+    def points(z: np.ndarray) -> np.ndarray:
+        return np.c_[DEFAULT_CAMERA.unproject(uv[: len(z)]) * z[:, None], z]
+
+    old = m.add_points(points(rng.uniform(2.0, 4.0, 30)), k0, np.zeros(30, int), uv[:30], 0)
+    young = m.add_points(points(np.full(10, 0.5)), k0, np.zeros(10, int), uv[:10], 0)
+    m.found[old] = 40
+    m.found[young] = 2
+    ranges = []
+
+    def fake_new_points(camera, kf, other, existing_uv, depth_range, config, readout):
+        ranges.append(depth_range)
+        return NewPoints(*(np.zeros((0, 3)), np.zeros(0, int), *(np.zeros((0, 2)),) * 3))
+
+    monkeypatch.setattr(tracker, "new_points", fake_new_points)
+    fe._map_new_points(k1, np.zeros((0, 2)), np.concatenate([old, young]))
+    assert ranges[-1][0] > 1.9  # the young points at 0.5 m are left out ...
+    m.found[old] = 3
+    fe._map_new_points(k1, np.zeros((0, 2)), np.concatenate([old, young]))
+    assert ranges[-1][0] < 0.6  # ... unless too few points in view are established

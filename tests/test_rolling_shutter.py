@@ -174,8 +174,9 @@ def test_rolling_shutter_frames_rows_at_their_own_times(fast_turn) -> None:
 
 def test_rolling_shutter_model_removes_most_of_its_error(fast_turn) -> None:
     """Tracked as a global shutter, the rolling-shutter log has a clearly larger ATE than
-    the global-shutter log; with the sensor's readout it comes back near it (measured:
-    5.0 cm as global shutter, 3.6 cm with the model, 3.4 cm for the global-shutter log)."""
+    with the sensor's readout modelled, which comes back near the global-shutter log's
+    (measured: 5.1 cm as global shutter, 3.4 cm with the model, 4.0 cm for the
+    global-shutter log; simulated runs scatter by about 20%)."""
     tmp = fast_turn["tmp"]
     as_global = _ate(fast_turn["rolling"], tmp / "rg.mcap", 0.0)
     modelled = _ate(fast_turn["rolling"], tmp / "rr.mcap", 1.0)
