@@ -183,3 +183,15 @@ def test_rolling_shutter_model_removes_most_of_its_error(fast_turn) -> None:
     reference = _ate(fast_turn["global"], tmp / "gg.mcap", 0.0)
     assert modelled < 0.8 * as_global
     assert modelled < 1.2 * reference
+
+
+def test_readouts_out_of_range_are_clear_errors() -> None:
+    from vsplam.datasets.errors import ConfigError, InputError
+    from vsplam.frontend.config import TrackingConfig
+
+    with pytest.raises(ConfigError, match="rolling_shutter"):
+        TrackingConfig(rolling_shutter=1.5)
+    with pytest.raises(InputError, match="rolling-shutter"):
+        SimConfig(render=RenderConfig(rolling_shutter=float("nan")))
+    with pytest.raises(InputError, match="bands"):
+        SimConfig(render=RenderConfig(rolling_shutter=0.5, rolling_shutter_bands=0))
