@@ -113,13 +113,18 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("--count", type=int, default=12, help="number of frames, evenly spaced")
     p.add_argument("--overwrite", action="store_true")
     p = sub.add_parser("bench", help="benchmarks (figures and ratios against a peer)")
-    p.add_argument("which", choices=("io", "sim", "run", "ba", "plan"))
+    p.add_argument("which", choices=("io", "sim", "run", "ba", "plan", "sfm"))
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument(
         "--log",
         type=Path,
-        help="bench run: the camera log (default: 7-Scenes if present, else the demo)",
+        help="bench run/sfm: the camera log (default: 7-Scenes if present, else the demo)",
+    )
+    p.add_argument("--step", type=int, default=2, help="bench sfm: every STEP-th frame")
+    p.add_argument("--refine-focal", action="store_true", help="bench sfm: refine the focal")
+    p.add_argument(
+        "--rolling-shutter", type=float, default=0.0, help="bench sfm: readout for vsplam run"
     )
     return parser
 
@@ -209,6 +214,11 @@ def _bench(args: argparse.Namespace) -> int:
         from vsplam.tools import bench_plan
 
         print(bench_plan.format_result(bench_plan.run(pairs=min(args.frames, 50))))
+    elif args.which == "sfm":
+        from vsplam.tools import bench_sfm
+
+        result = bench_sfm.run(args.log, args.step, args.refine_focal, args.rolling_shutter)
+        print(bench_sfm.format_result(result))
     elif args.which == "run":
         from vsplam.tools import bench_run
 
