@@ -129,6 +129,12 @@ class FrontendConfig:
     reloc: RelocConfig = field(default_factory=RelocConfig)
     seed: int = 0  # seeds every RANSAC
 
+    def with_rolling_shutter(self, readout: float) -> FrontendConfig:
+        """This config with the camera's rolling-shutter readout (``tracking.rolling_shutter``)."""
+        return dataclasses.replace(
+            self, tracking=dataclasses.replace(self.tracking, rolling_shutter=readout)
+        )
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 

@@ -23,13 +23,18 @@ from vsplam.frontend.geometry import project_points
 
 
 def image_flow(
-    camera: CameraModel, T_cw: np.ndarray, twist: np.ndarray, X: np.ndarray
+    camera: CameraModel,
+    T_cw: np.ndarray,
+    twist: np.ndarray,
+    X: np.ndarray,
+    uv: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per-frame image motion (N, 2) of world points X (N, 3) seen from T_cw (world->cam)
-    while the camera moves by ``twist`` per frame; 0 where a point does not project."""
+    while the camera moves by ``twist`` per frame; 0 where a point does not project.
+    ``uv``: the points' projections in T_cw, when the caller has them already."""
     if len(X) == 0 or not np.any(twist):
         return np.zeros((len(X), 2))
-    a, _ = project_points(camera, T_cw, X)
+    a = project_points(camera, T_cw, X)[0] if uv is None else uv
     b, _ = project_points(camera, motion.apply(twist, T_cw), X)
     return np.nan_to_num(b - a, nan=0.0)
 

@@ -75,11 +75,7 @@ class _Tracked:
     found_per_level: np.ndarray
     # image positions of the found points (uv holds their global-shutter positions; the
     # same array without a rolling shutter)
-    uv_image: np.ndarray | None = None
-
-    @property
-    def image_uv(self) -> np.ndarray:
-        return self.uv if self.uv_image is None else self.uv_image
+    uv_image: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -456,11 +452,12 @@ class Frontend:
         return found_uv
 
     def _raw(self, T_cw: np.ndarray, twist: np.ndarray, X: np.ndarray, uv: np.ndarray):
-        """Image positions (N, 2) of global-shutter projections uv (N, 2) of X (N, 3)."""
+        """Image positions (N, 2) of global-shutter projections uv (N, 2) of X (N, 3) in
+        T_cw."""
         r = self.config.tracking.rolling_shutter
         if r == 0.0:
             return uv
-        return rs.to_raw(self.camera, uv, rs.image_flow(self.camera, T_cw, twist, X), r)
+        return rs.to_raw(self.camera, uv, rs.image_flow(self.camera, T_cw, twist, X, uv), r)
 
     def _global(self, T_cw: np.ndarray, twist: np.ndarray, X: np.ndarray, uv_image: np.ndarray):
         """Global-shutter positions (N, 2) of image measurements uv_image (N, 2) of X."""
@@ -544,6 +541,7 @@ class Frontend:
                 len(good),
                 attempted_per_level,
                 np.zeros(len(levels), np.int64),
+                np.zeros((0, 2)),
             )
         T_cw, rows, meas, raw, twist = self._fine_pose(T_cw, X, L, good[ok], fu[ok], twist)
         for _ in range(t.poor_fine_passes):
@@ -674,7 +672,7 @@ class Frontend:
             self.velocity,
         )
         self.map.add_observations(tracked.ids, kid, tracked.uv, tracked.level)
-        self._map_new_points(kid, tracked.image_uv, tracked.ids)
+        self._map_new_points(kid, tracked.uv_image, tracked.ids)
         self._run_backend(kid)
         self.frames_since_kf = 0
         self.last_keyframe = kid
@@ -735,6 +733,7 @@ class Frontend:
                 0,
                 zeros,
                 zeros,
+                np.zeros((0, 2)),
             )
         return FrameResult(
             self.index,
@@ -748,7 +747,7 @@ class Frontend:
             tuple(int(x) for x in tracked.attempted_per_level),
             tuple(int(x) for x in tracked.found_per_level),
             tracked.ids,
-            tracked.image_uv,
+            tracked.uv_image,
             tracked.level,
             new_kf,
             stages,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -266,9 +265,7 @@ def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
     errors = {}
     for readout in (0.0, 0.8):
         out = tmp_path / f"o{readout}.mcap"
-        run_log(
-            log, out, config=replace(cfg, tracking=replace(cfg.tracking, rolling_shutter=readout))
-        )
+        run_log(log, out, config=cfg.with_rolling_shutter(readout))
         with LogReader(out) as r:
             stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
             est = read_trajectory(r, topics.SLAM_POSE_REFINED)

@@ -3,8 +3,6 @@ patch warp's independence of where a point projects in its source keyframe."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
@@ -151,7 +149,7 @@ def fast_turn(tmp_path_factory) -> dict:
 
 def _ate(src, out, readout: float) -> float:
     cfg = FrontendConfig()
-    run_log(src, out, config=replace(cfg, tracking=replace(cfg.tracking, rolling_shutter=readout)))
+    run_log(src, out, config=cfg.with_rolling_shutter(readout))
     with LogReader(out) as r:
         est = read_trajectory(r, topics.SLAM_POSE_REFINED)
     with LogReader(src) as r:

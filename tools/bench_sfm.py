@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -115,14 +115,14 @@ def run(
         t0 = time.perf_counter()
         sfm, n_images, n_reg, cam = colmap_sfm(src, tmp / "sfm", step, refine_focal)
         t1 = time.perf_counter()
-        cfg = FrontendConfig()
-        cfg = replace(cfg, tracking=replace(cfg.tracking, rolling_shutter=rolling_shutter))
-        run_log(src, tmp / "run.mcap", config=cfg)
+        run_log(
+            src, tmp / "run.mcap", config=FrontendConfig().with_rolling_shutter(rolling_shutter)
+        )
         t2 = time.perf_counter()
         with LogReader(tmp / "run.mcap") as reader:
             est = read_trajectory(reader, topics.SLAM_POSE_REFINED)
         return SfmBenchResult(
-            Path(log) if log else src.name,
+            Path(log) if log else Path(src.name),
             n_images,
             n_reg,
             ate(sfm, gt).rmse,

@@ -235,12 +235,7 @@ def _run(args: argparse.Namespace) -> int:
 
     frontend_cfg, backend_cfg = load_configs(args.config)
     if args.rolling_shutter is not None:
-        from dataclasses import replace
-
-        frontend_cfg = replace(
-            frontend_cfg,
-            tracking=replace(frontend_cfg.tracking, rolling_shutter=args.rolling_shutter),
-        )
+        frontend_cfg = frontend_cfg.with_rolling_shutter(args.rolling_shutter)
     if args.refine_intrinsics or args.covariance:
         from dataclasses import replace
 

@@ -162,7 +162,7 @@ def _rolling_shutter_image(
     of rows is rendered (with its motion blur) at the pose of its own time, the middle row's
     time being the frame's ``t``."""
     r, n, h = config.render.rolling_shutter, config.render.rolling_shutter_bands, camera.height
-    edges = np.linspace(0, h, max(1, n) + 1).round().astype(int)
+    edges = np.linspace(0, h, n + 1).round().astype(int)
     out = None
     for r0, r1 in itertools.pairwise(edges):
         if r1 <= r0:
