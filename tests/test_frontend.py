@@ -315,7 +315,14 @@ def test_poor_frames_while_lost_neither_recover_nor_report_a_pose() -> None:
         T = np.eye(4)
         T[0, 3] = x
         return lambda *a: tr._Tracked(
-            T, np.arange(found), np.zeros((found, 2)), np.zeros(found, np.int64), 100, z, z
+            T,
+            np.arange(found),
+            np.zeros((found, 2)),
+            np.zeros(found, np.int64),
+            100,
+            z,
+            z,
+            np.zeros((found, 2)),
         )
 
     img = textured_image(np.random.default_rng(3))
