@@ -1,7 +1,9 @@
 """Image pyramids and FAST corners per level, with a spatial index for radius queries.
 
 Coordinates: level-l pixels, centre of the top-left pixel at (0, 0); a level-0 pixel u maps
-to (u + 0.5) / 2^l - 0.5 at level l (cv2.pyrDown halves each side).
+to u / 2^l at level l: cv2.pyrDown centres its output pixel x on input pixel 2x (a 5-tap
+Gaussian about every even pixel), not on the pixel area 2x + 0.5 that a box resize would
+use (that convention put coarse-level measurements 0.5, 1.5 and 3.5 level-0 pixels off).
 """
 
 from __future__ import annotations
@@ -19,14 +21,14 @@ def to_level(uv0: np.ndarray, level: np.ndarray | int) -> np.ndarray:
     """Level-0 pixels (N, 2) to level-``level`` pixels."""
     s = np.power(2.0, np.asarray(level, dtype=np.float64))
     s = s[:, None] if np.ndim(s) else s
-    return (np.asarray(uv0, dtype=np.float64) + 0.5) / s - 0.5
+    return np.asarray(uv0, dtype=np.float64) / s
 
 
 def to_level0(uv: np.ndarray, level: np.ndarray | int) -> np.ndarray:
     """Level-``level`` pixels (N, 2) to level-0 pixels."""
     s = np.power(2.0, np.asarray(level, dtype=np.float64))
     s = s[:, None] if np.ndim(s) else s
-    return (np.asarray(uv, dtype=np.float64) + 0.5) * s - 0.5
+    return np.asarray(uv, dtype=np.float64) * s
 
 
 @dataclass

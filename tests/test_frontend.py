@@ -156,6 +156,23 @@ def test_patch_search_and_subpixel_refinement_find_a_known_shift() -> None:
     assert conv.mean() > 0.8 and np.median(err) < 0.1, np.median(err)
 
 
+def test_pyramid_coordinates_follow_cv2_pyrdown() -> None:
+    """A blob's centroid on every pyramid level is where ``to_level`` puts its level-0
+    centre, and back (the earlier pixel-area convention was 0.5, 1.5 and 3.5 level-0 pixels
+    off at levels 1-3: on a fast simulated turn that biased the map's scale by 10% in 6 s)."""
+    from vsplam.frontend.features import build_pyramid, to_level, to_level0
+
+    uv0 = np.array([[101.3, 67.8]])
+    yy, xx = np.mgrid[0:160, 0:200].astype(np.float64)
+    blob = 200.0 * np.exp(-((xx - uv0[0, 0]) ** 2 + (yy - uv0[0, 1]) ** 2) / (2 * 6.0**2))
+    for lvl, img in enumerate(build_pyramid(blob.astype(np.float32), 4)):
+        w = img / img.sum()
+        gy, gx = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
+        centroid = np.array([[(w * gx).sum(), (w * gy).sum()]])
+        np.testing.assert_allclose(to_level(uv0, lvl), centroid, atol=0.02)
+        np.testing.assert_allclose(to_level0(centroid, lvl), uv0, atol=0.02 * 2**lvl)
+
+
 def _render_frames(poses: np.ndarray) -> list[np.ndarray]:
     r = Renderer(demo_world(), DEFAULT_CAMERA)
     return [r.render(T).image for T in poses]
@@ -252,7 +269,7 @@ def test_config_round_trips_and_rejects_unknown_keys() -> None:
 def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
     """The real benchmark (about 50 s): every frame after initialisation tracked in one
     segment; ATE with bundle adjustment, measured 3.69 cm as a global shutter (fx = 525) and
-    3.29 cm with the Kinect's rolling shutter modelled (readout 0.8); issue 4's target is
+    3.31 cm with the Kinect's rolling shutter modelled (readout 0.8); issue 4's target is
     3 cm."""
     from vsplam.datasets.importers.sevenscenes import convert_7scenes
 
