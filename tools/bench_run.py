@@ -31,7 +31,9 @@ class RunBenchResult:
     ba_ms_per_keyframe: float
 
 
-def _default_log(tmp: Path) -> Path:
+def default_log(tmp: Path) -> Path:
+    """The benchmarks' log, written into ``tmp``: 7-Scenes redkitchen (fx = 525) when the
+    shared data is here, else the simulator's default drive."""
     if SEVEN_SCENES.is_dir():
         from vsplam.datasets.importers.sevenscenes import convert_7scenes
 
@@ -76,7 +78,7 @@ def run(log: Path | None = None) -> RunBenchResult:
 
     with tempfile.TemporaryDirectory(prefix="vsplam-bench-run-") as tmp:
         tmp = Path(tmp)
-        src = log or _default_log(tmp)
+        src = log or default_log(tmp)
         t0 = time.perf_counter()
         n = 0
         with LogReader(src) as r:

@@ -100,14 +100,14 @@ def run(
     rolling_shutter: float = 0.0,
 ) -> SfmBenchResult:
     from vsplam.frontend.config import FrontendConfig
-    from vsplam.tools.bench_run import _default_log
+    from vsplam.tools.bench_run import default_log
     from vsplam.tools.run import run_log
 
     if step < 1:
         raise InputError(None, f"step must be at least 1, got {step}")
     with tempfile.TemporaryDirectory(prefix="vsplam-bench-sfm-") as tmp:
         tmp = Path(tmp)
-        src = log or _default_log(tmp)
+        src = log or default_log(tmp)
         with LogReader(src) as reader:
             if topics.GT_POSE not in reader.topics():
                 raise InputError(src, f"log has no ground truth ({topics.GT_POSE})")
