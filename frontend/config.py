@@ -101,6 +101,13 @@ class MappingConfig:
     # depth cannot contain its match and gives a wrong one, at a wrong (too near) depth.
     max_depth_factor: float = 1000.0
     max_zssd_per_pixel: float = 500.0
+    # ... and at most this fraction of the template's own zero-mean energy (its SSD to a flat
+    # patch; for patches of equal contrast 0.3 is a correlation above about 0.85). Along an
+    # epipolar segment the true corner is often not among the FAST corners, and the best other
+    # corner passed the absolute threshold alone: on a fast simulated turn 11% of the new
+    # points' matches were more than 2 level pixels off (13-19% at levels 1-3), with this
+    # test 0.2%; the map's median error fell from 4.2 to 3.7 cm, on 7-Scenes from 4.6 to 4.4.
+    max_relative_zssd: float = 0.3
     # Lowest triangulation angle of a new point. 1 deg kept every point of a far wall out
     # of the map while a slow, turning robot's baseline was small (4-5 m away, 0.4 deg of
     # parallax): tracking then rested on a few tens of near points, drifted by 2 deg, and

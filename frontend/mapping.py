@@ -4,7 +4,8 @@
    a threshold, one per grid cell (non-maximum suppression), away from existing points;
 2. search along the epipolar line in the nearest keyframe, from the nearest depth the points
    in view allow (min / f) out to (in effect) infinity, at FAST corners near the segment;
-3. accept the lowest zero-mean SSD below a threshold, refine it to sub-pixel;
+3. accept the lowest zero-mean SSD below a threshold (absolute, as PTAM, and relative to the
+   template's own contrast), refine it to sub-pixel;
 4. triangulate; reject low-parallax points and points behind a camera or badly reprojected.
 
 With a rolling shutter the search runs on the images' raw positions; both measurements are
@@ -118,8 +119,13 @@ def new_points(
         if len(q) == 0:
             continue
         templates = integer_patches(level.image, level.corners[cand[idx]])
-        best, ssd = best_pairs(target.image, target.corners, q, c, zero_mean(templates))
-        best = best[ssd[best] < config.max_zssd_per_pixel * PATCH * PATCH]
+        zm = zero_mean(templates)
+        best, ssd = best_pairs(target.image, target.corners, q, c, zm)
+        energy = np.einsum("ij,ij->i", zm, zm)  # the template's own zero-mean SSD to a flat patch
+        best = best[
+            (ssd[best] < config.max_zssd_per_pixel * PATCH * PATCH)
+            & (ssd[best] < config.max_relative_zssd * energy[q[best]])
+        ]
         if len(best) == 0:
             continue
         rows = q[best]

@@ -402,3 +402,50 @@ def test_epipolar_depth_range_comes_from_established_points(monkeypatch) -> None
     m.found[old] = 3
     fe._map_new_points(k1, np.zeros((0, 2)), np.concatenate([old, young]))
     assert ranges[-1][0] < 0.6  # ... unless too few points in view are established
+
+
+def test_new_points_lie_on_the_rendered_surfaces() -> None:
+    """New points between two rendered keyframes of a fast turn (6 frames apart) have the
+    depth the renderer drew at their source pixels. Along the epipolar segment the true
+    corner is often missing from the FAST corners; the best other one passed the absolute
+    ZSSD threshold alone, and the relative test refuses it (measured over these three
+    pairs: 0 of 100 points more than 10% off in depth, 7 of 144 without the test)."""
+    import dataclasses
+
+    from vsplam.frontend.features import build_pyramid, detect_levels
+    from vsplam.frontend.mapping import new_points
+    from vsplam.frontend.mapstate import KeyframeData
+
+    cfg = FrontendConfig()
+    traj = pattern("circle", (4.0, 3.0), 1.5, 1.2).camera_trajectory(Mount())
+    renderer = Renderer(demo_world(), DEFAULT_CAMERA)
+
+    def keyframe(kid: int, index: int) -> tuple[KeyframeData, np.ndarray]:
+        T = traj.T_world_cam[index]
+        frame = renderer.render(T)
+        levels = detect_levels(build_pyramid(frame.image, 4), cfg.features, cfg.tracking.border)
+        sbi = np.zeros((30, 40), np.float32)
+        return KeyframeData(kid, int(traj.t_ns[index]), T, levels, sbi, 0), frame.depth
+
+    def depth_errors(relative: float) -> np.ndarray:
+        mapping = dataclasses.replace(cfg.mapping, max_relative_zssd=relative)
+        out = []
+        for a, b in ((20, 26), (40, 46), (100, 106)):
+            kf, depth = keyframe(1, a)
+            other, _ = keyframe(0, b)
+            seen = depth[depth > 0]
+            new = new_points(
+                DEFAULT_CAMERA, kf, other, np.zeros((0, 2)), (seen.min(), seen.max()), mapping
+            )
+            T_cw = invert_transform(kf.T_world_cam)
+            z = (new.xyz @ T_cw[:3, :3].T + T_cw[:3, 3])[:, 2]
+            uv = np.round(new.uv_src).astype(int)
+            out.append(np.abs(z / depth[uv[:, 1], uv[:, 0]] - 1.0))
+        return np.concatenate(out)
+
+    checked = depth_errors(cfg.mapping.max_relative_zssd)
+    unchecked = depth_errors(np.inf)
+    assert len(checked) >= 60
+    assert (checked > 0.1).mean() < 0.02, np.sort(checked)[-5:]
+    assert np.median(checked) < 0.03
+    assert (unchecked > 0.1).sum() > (checked > 0.1).sum()
