@@ -96,9 +96,11 @@ class CameraModel:
         return np.array(self.coeffs, dtype=np.float64)
 
     def scaled(self, factor: float) -> CameraModel:
-        """The same camera for an image resized by ``factor`` (e.g. 0.5 per pyramid level).
+        """The same camera for an image resized by ``factor`` with pixel areas kept aligned
+        (``cv2.resize``, INTER_AREA or INTER_LINEAR): u' = (u + 0.5) * factor - 0.5.
 
-        Pixel centres are kept aligned: u' = (u + 0.5) * factor - 0.5.
+        Not for ``cv2.pyrDown`` levels, which centre pixel x on pixel 2x (u' = u / 2 per
+        level; see ``vsplam.frontend.features.to_level``).
         """
         return replace(
             self,

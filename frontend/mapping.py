@@ -122,9 +122,13 @@ def new_points(
         zm = zero_mean(templates)
         best, ssd = best_pairs(target.image, target.corners, q, c, zm)
         energy = np.einsum("ij,ij->i", zm, zm)  # the template's own zero-mean SSD to a flat patch
+        relative = (
+            config.max_relative_zssd * energy[q[best]]
+            if np.isfinite(config.max_relative_zssd)
+            else np.inf  # off (inf * 0 would refuse a flat template)
+        )
         best = best[
-            (ssd[best] < config.max_zssd_per_pixel * PATCH * PATCH)
-            & (ssd[best] < config.max_relative_zssd * energy[q[best]])
+            (ssd[best] < config.max_zssd_per_pixel * PATCH * PATCH) & (ssd[best] < relative)
         ]
         if len(best) == 0:
             continue

@@ -173,16 +173,18 @@ def test_rolling_shutter_frames_rows_at_their_own_times(fast_turn) -> None:
 def test_rolling_shutter_model_removes_most_of_its_error(fast_turn) -> None:
     """Tracked as a global shutter, the rolling-shutter log has a clearly larger ATE than
     with the sensor's readout modelled, which comes back towards the global-shutter log's
-    (measured: 3.3 cm as global shutter, 1.9 cm with the model, 1.4 cm for the
-    global-shutter log; simulated runs scatter by about 20%, and with 61 bands of rows
-    instead of 13 the model gave 2.3 cm)."""
+    (measured: 2.8 cm as global shutter, 1.3 cm with the model, 1.1 cm for the
+    global-shutter log, a ratio of 1.2; simulated runs scatter by about 20%: with 61 bands
+    of rows instead of 13 the model gave 1.2 times the 13-band figure in an earlier
+    version)."""
     tmp = fast_turn["tmp"]
     as_global = _ate(fast_turn["rolling"], tmp / "rg.mcap", 0.0)
     modelled = _ate(fast_turn["rolling"], tmp / "rr.mcap", 1.0)
     reference = _ate(fast_turn["global"], tmp / "gg.mcap", 0.0)
     assert modelled < 0.8 * as_global
-    assert modelled < 1.6 * reference
-    # 4.0 cm when coarse-level measurements were off by the pyramid's pixel convention
+    assert modelled < 1.4 * reference
+    # 4.0 cm when coarse-level measurements were off by the pyramid's pixel convention, 1.4
+    # before the relative ZSSD test of new points
     assert reference < 0.02
 
 
