@@ -107,6 +107,23 @@ def _camera_from(cal_model: str, K, camera: CameraModel) -> CameraModel:
     return replace(camera, **fields)
 
 
+def pixel_sigma(config: BAConfig, errors: np.ndarray, levels: np.ndarray) -> float:
+    """The level-0 measurement noise (px) a bundle adjustment weighs its observations with and
+    sets its robust kernel by (its outlier gate keeps ``config.pixel_sigma``).
+
+    With ``config.estimate_sigma``: from the observations' reprojection errors at the start
+    (median of |e| / 2^level over 1.1774, the median radius of a unit 2-D Gaussian), within
+    [config.min_pixel_sigma, config.pixel_sigma]; else ``config.pixel_sigma``."""
+    if not config.estimate_sigma:
+        return config.pixel_sigma
+    e = np.asarray(errors, float) / 2.0 ** np.asarray(levels, float)
+    e = e[np.isfinite(e)]
+    if len(e) < 20:
+        return config.pixel_sigma
+    sigma = float(np.median(e)) / 1.1774
+    return float(np.clip(sigma, config.min_pixel_sigma, config.pixel_sigma))
+
+
 def bundle_adjust(
     snap: MapSnapshot,
     free_keyframes: np.ndarray,
@@ -149,6 +166,8 @@ def bundle_adjust(
     xyz = {int(p): snap.points.xyz_world[i] for p, i in zip(points, pidx, strict=True)}
     cal = calibration(snap.camera, with_distortion=refine_intrinsics == "all")
     meas = cal.measurement(snap.camera, obs.uv[rows])
+    initial_err = reprojection_errors(snap, rows, poses, xyz)
+    sigma0 = pixel_sigma(config, initial_err, obs.level[rows])  # weights and kernel
     noises = {}
     graph = gtsam.NonlinearFactorGraph()
     for r, (p, k, lv) in enumerate(
@@ -160,7 +179,7 @@ def bundle_adjust(
         )
     ):
         if lv not in noises:
-            noises[lv] = robust_noise(config, config.pixel_sigma * 2.0**lv)
+            noises[lv] = robust_noise(config, sigma0 * 2.0**lv)
         if refine_intrinsics == "none":
             graph.add(cal.factor(gtsam.Point2(meas[r]), noises[lv], X(k), L(p), cal.K))
         else:
@@ -179,7 +198,6 @@ def bundle_adjust(
         a, b = scale_pair
         d = float(np.linalg.norm(poses[b][:3, 3] - poses[a][:3, 3]))
         graph.add(distance_factor(X(a), X(b), d))
-    initial_err = reprojection_errors(snap, rows, poses, xyz)
     initial_cost = graph.error(values)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(iterations)
@@ -229,7 +247,7 @@ def bundle_adjust(
         else MapSnapshot(snap.t_ns, refined_camera, snap.keyframes, snap.points, snap.observations)
     )
     final_err = reprojection_errors(err_snap, rows, new_poses, new_xyz)
-    sig = config.pixel_sigma * 2.0 ** obs.level[rows]
+    sig = config.pixel_sigma * 2.0 ** obs.level[rows]  # the gate: not the estimate (see config)
     out = final_err > config.outlier_sigmas * sig
     free_sorted = sorted(free)
     return BAResult(

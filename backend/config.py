@@ -15,8 +15,18 @@ class BAConfig:
     """Attributes:
     kernel: robust loss on the whitened reprojection error.
     kernel_threshold: its parameter in sigmas (Huber 1.345, Tukey 4.685 are the classics;
-        here in units of the measurement sigma, which is 2^level pixels * pixel_sigma).
-    pixel_sigma: measurement noise at level 0, pixels.
+        here in units of the measurement sigma, which is 2^level pixels * the level-0 sigma).
+    pixel_sigma: measurement noise at level 0, pixels (the upper bound when it is estimated);
+        ``outlier_sigmas`` counts in this unit, so that the gate does not tighten itself.
+    estimate_sigma: weigh (and set the kernel by) the noise estimated from each BA's starting
+        residuals (median of |e| / 2^level over 1.1774, a 2-D Gaussian's median radius),
+        clipped to [min_pixel_sigma, pixel_sigma]. A fixed 1 px on exact simulated images
+        (real noise ~0.1 px) let a few gross observations pull the solution: on a fast
+        simulated circle BA was worse than none (ATE median of four starts 1.02 against
+        0.76 cm); estimated, 0.65 cm. 7-Scenes (noise ~0.5 px) is unchanged (3.73 / 3.40 cm
+        global / rolling shutter against 3.69 / 3.37). Gating with the estimate as well
+        ratcheted: each BA culled beyond 3 estimated sigmas and the next estimate, from the
+        survivors, was smaller (7-Scenes' final residuals fell to a median of 0.09 px).
     local_window: keyframes optimised in a local BA (the newest and its most covisible).
     local_iterations / global_iterations: Levenberg-Marquardt iteration caps.
     global_every: run a global BA after every this many keyframes (0: only at the end).
@@ -30,6 +40,8 @@ class BAConfig:
     kernel: str = "huber"
     kernel_threshold: float = 2.0
     pixel_sigma: float = 1.0
+    estimate_sigma: bool = True
+    min_pixel_sigma: float = 0.05
     local_window: int = 6
     local_iterations: int = 10
     global_iterations: int = 30

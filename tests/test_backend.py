@@ -270,3 +270,19 @@ def test_bal_files_read_write_and_solve(tmp_path) -> None:
     np.testing.assert_allclose(
         np.sort(back.reprojection_errors()), np.sort(bal.reprojection_errors()), atol=1e-6
     )
+
+
+def test_noise_is_estimated_from_the_residuals() -> None:
+    """Level-normalised Gaussian residuals of sigma 0.2 px give 0.2 px (the median radius of
+    a 2-D Gaussian is 1.1774 sigma), within the configured bounds; off, the fixed value."""
+    from vsplam.backend.ba import pixel_sigma
+
+    rng = np.random.default_rng(0)
+    levels = rng.integers(0, 4, 4000)
+    err = np.linalg.norm(rng.normal(0, 0.2, (4000, 2)), axis=1) * 2.0**levels
+    err[:40] = 50.0  # a few gross outliers do not move a median
+    assert pixel_sigma(BAConfig(), err, levels) == pytest.approx(0.2, rel=0.05)
+    assert pixel_sigma(BAConfig(min_pixel_sigma=0.5), err, levels) == 0.5
+    assert pixel_sigma(BAConfig(pixel_sigma=0.1), err, levels) == 0.1
+    assert pixel_sigma(BAConfig(estimate_sigma=False), err, levels) == 1.0
+    assert pixel_sigma(BAConfig(), err[:5], levels[:5]) == 1.0  # too few to estimate

@@ -112,8 +112,9 @@ def _robust_cost(e: np.ndarray, k: float) -> float:
 
 
 def compare(name: str, snap: MapSnapshot, iterations: int = 30, repeats: int = 3) -> Row:
-    cfg = BAConfig()
-    # The peer weighs every observation alike: so do we here (no per-level sigma).
+    # The peer weighs every observation alike with a fixed loss scale: so do we here (no
+    # per-level sigma, no noise estimated from the residuals).
+    cfg = BAConfig(estimate_sigma=False)
     o = snap.observations
     snap = MapSnapshot(
         snap.t_ns,
