@@ -268,8 +268,8 @@ def test_config_round_trips_and_rejects_unknown_keys() -> None:
 @pytest.mark.slow
 def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
     """The real benchmark (about 50 s): every frame after initialisation tracked in one
-    segment; ATE with bundle adjustment, measured 3.69 cm as a global shutter (fx = 525) and
-    3.37 cm with the Kinect's rolling shutter modelled (readout 0.8); issue 4's target is
+    segment; ATE with bundle adjustment, measured 3.73 cm as a global shutter (fx = 525) and
+    3.40 cm with the Kinect's rolling shutter modelled (readout 0.8); issue 4's target is
     3 cm."""
     from vsplam.datasets.importers.sevenscenes import convert_7scenes
 

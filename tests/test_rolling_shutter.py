@@ -172,20 +172,19 @@ def test_rolling_shutter_frames_rows_at_their_own_times(fast_turn) -> None:
 
 def test_rolling_shutter_model_removes_most_of_its_error(fast_turn) -> None:
     """Tracked as a global shutter, the rolling-shutter log has a clearly larger ATE than
-    with the sensor's readout modelled, which comes back towards the global-shutter log's
-    (measured: 2.8 cm as global shutter, 1.3 cm with the model, 1.1 cm for the
-    global-shutter log, a ratio of 1.2; simulated runs scatter by about 20%: with 61 bands
-    of rows instead of 13 the model gave 1.2 times the 13-band figure in an earlier
-    version)."""
+    with the sensor's readout modelled, which removes most of the excess over the
+    global-shutter log of the same drive (measured: 2.0 cm as global shutter, 1.1 cm with
+    the model, 0.55 cm for the global-shutter log: 62% of the excess removed; 73% and 86%
+    in earlier versions of the frontend, whose global-shutter runs were less accurate). The
+    first-order model and the simulator's 13 bands of rows leave the rest."""
     tmp = fast_turn["tmp"]
     as_global = _ate(fast_turn["rolling"], tmp / "rg.mcap", 0.0)
     modelled = _ate(fast_turn["rolling"], tmp / "rr.mcap", 1.0)
     reference = _ate(fast_turn["global"], tmp / "gg.mcap", 0.0)
     assert modelled < 0.8 * as_global
-    assert modelled < 1.4 * reference
-    # 4.0 cm when coarse-level measurements were off by the pyramid's pixel convention, 1.4
-    # before the relative ZSSD test of new points
-    assert reference < 0.02
+    assert (as_global - modelled) > 0.5 * (as_global - reference)
+    # 4.0 cm when coarse-level measurements were off by the pyramid's pixel convention
+    assert reference < 0.015
 
 
 def test_readouts_out_of_range_are_clear_errors() -> None:
