@@ -42,6 +42,7 @@ class BAResult:
     seconds: float
     camera: CameraModel | None = None  # refined intrinsics, if asked
     covariances: dict[int, np.ndarray] | None = None  # keyframe id -> (6, 6), if asked
+    sigma_px: float = 1.0  # the level-0 noise the observations were weighed with
 
 
 def reprojection_errors(
@@ -270,4 +271,5 @@ def bundle_adjust(
         time.perf_counter() - t0,
         refined_camera,
         covs,
+        sigma0,
     )

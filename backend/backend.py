@@ -105,12 +105,13 @@ class GtsamBackend:
             self.covariances = res.covariances
         self.results.append((kind, res))
         log.debug(
-            "%s BA: %d kf, %d obs, rms %.2f -> %.2f px, %.0f ms",
+            "%s BA: %d kf, %d obs, rms %.2f -> %.2f px, noise %.2f px, %.0f ms",
             kind,
             len(free),
             res.observations,
             res.initial_rms_px,
             res.final_rms_px,
+            res.sigma_px,
             res.seconds * 1e3,
         )
         if res.status == "failed":

@@ -23,7 +23,7 @@ class BAConfig:
         clipped to [min_pixel_sigma, pixel_sigma]. A fixed 1 px on exact simulated images
         (real noise ~0.1 px) let a few gross observations pull the solution: on a fast
         simulated circle BA was worse than none (ATE median of four starts 1.02 against
-        0.76 cm); estimated, 0.65 cm. 7-Scenes (noise ~0.5 px) is unchanged (3.73 / 3.40 cm
+        0.76 cm); estimated, 0.65 cm. 7-Scenes (estimated 0.36 px) is unchanged (3.73 / 3.40 cm
         global / rolling shutter against 3.69 / 3.37). Gating with the estimate as well
         ratcheted: each BA culled beyond 3 estimated sigmas and the next estimate, from the
         survivors, was smaller (7-Scenes' final residuals fell to a median of 0.09 px).
