@@ -6,11 +6,11 @@ Pixel quantities are level-0 pixels unless a name says otherwise.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from vsplam.datasets.errors import ConfigError
@@ -54,7 +54,7 @@ class TrackingConfig:
     rolling_shutter: float = 0.0
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.rolling_shutter) or abs(self.rolling_shutter) > 1.0:
+        if not math.isfinite(self.rolling_shutter) or abs(self.rolling_shutter) > 1.0:
             raise ConfigError(
                 f"frontend.tracking.rolling_shutter must be in [-1, 1] (fraction of the frame interval), got {self.rolling_shutter}"
             )

@@ -35,6 +35,9 @@ from vsplam.frontend.pose import PoseSolver
 log = logging.getLogger(__name__)
 
 QUALITIES = ("initializing", "good", "poor", "lost")
+# The epipolar depth range falls back to every point measured in the keyframe when fewer
+# than this many of them are established (see MappingConfig.depth_range_min_found).
+_MIN_ESTABLISHED_FOR_RANGE = 10
 
 
 @dataclass(frozen=True)
@@ -695,7 +698,7 @@ class Frontend:
         other = min(others, key=lambda k: np.linalg.norm(k.center - kf.center))
         if measured is not None:
             mature = measured[m.found[measured] >= self.config.mapping.depth_range_min_found]
-            measured = mature if len(mature) >= 10 else measured
+            measured = mature if len(mature) >= _MIN_ESTABLISHED_FOR_RANGE else measured
         stats = m.depth_stats(kf.T_world_cam, self.segment, measured)
         if stats is None:
             return
