@@ -98,6 +98,31 @@ def _add_parsers() -> argparse.ArgumentParser:
         "-o", "--output", type=Path, help="report folder (metrics.json, summary.md, plots)"
     )
     p.add_argument("--overwrite", action="store_true")
+    p = sub.add_parser(
+        "gtcheck",
+        help="check a log's ground truth against its own colour and depth images",
+        description="Fit the metric relative pose of (depth frame, depth frame + GAP) pairs by "
+        "direct photometric alignment on the raw depth, and compare the translations with the "
+        "ground truth's (and runs') per window of frames.",
+    )
+    p.add_argument("log", type=Path, help="log with /groundtruth/pose, images and /camera/depth")
+    p.add_argument("--run", type=Path, action="append", default=[], help="a vsplam run output")
+    p.add_argument("--gap", type=int, default=5, help="frames between the two images of a pair")
+    p.add_argument("--window", type=int, default=100, help="frames per summary window")
+    p.add_argument("--every", type=int, default=1, help="use every N-th depth image")
+    p.add_argument(
+        "--depth-offset",
+        default="0,0,0",
+        metavar="X,Y,Z",
+        help="colour camera centre in the depth camera frame, metres (7-Scenes: ~0.025,0,0)",
+    )
+    p.add_argument(
+        "--gt-is-depth",
+        action="store_true",
+        help="the ground truth is the depth camera's pose (7-Scenes): move it by the offset",
+    )
+    p.add_argument("-o", "--output", type=Path, help="write every pair's fit as JSON")
+    p.add_argument("--overwrite", action="store_true")
     p = sub.add_parser("compare", help="runs side by side (ATE, RPE, Q1-Q3, breaks)")
     p.add_argument("runs", type=Path, nargs="+")
     p.add_argument("--gt", type=Path, help="ground-truth log (default: each run's input)")
@@ -299,6 +324,36 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gtcheck(args: argparse.Namespace) -> int:
+    from vsplam.datasets.errors import InputError
+    from vsplam.tools.gtcheck import (
+        CheckConfig,
+        check_ground_truth,
+        format_gtcheck,
+        load_runs,
+        write_json,
+    )
+
+    try:
+        offset = tuple(float(v) for v in args.depth_offset.split(","))
+    except ValueError:
+        offset = ()
+    if len(offset) != 3:
+        raise InputError(None, f"--depth-offset wants X,Y,Z in metres, got {args.depth_offset!r}")
+    config = CheckConfig(
+        gap=args.gap,
+        window=args.window,
+        every=args.every,
+        depth_offset=offset,
+        gt_is_depth_camera=args.gt_is_depth,
+    )
+    res = check_ground_truth(args.log, runs=load_runs(args.run), config=config)
+    print(format_gtcheck(res))
+    if args.output:
+        print(write_json(res, args.output, args.overwrite))
+    return 0
+
+
 def _compare(args: argparse.Namespace) -> int:
     from vsplam.tools.evaluate import compare_runs
 
@@ -355,6 +410,7 @@ COMMANDS = {
     "run": _run,
     "eval": _eval,
     "compare": _compare,
+    "gtcheck": _gtcheck,
     "plan": _plan,
     "sheet": _sheet,
     "experiment": _experiment,

@@ -400,31 +400,20 @@ def depth_ground_truth(
     """A ground-truth point cloud (N, 3) fused from the log's depth images and GT poses
     (voxel-downsampled), or None if the log has no depth. Depth images are 16-bit PNG with
     the ``vsplam.depth`` scale (7-Scenes), or 32FC1 z-depth in metres (the simulator)."""
-    import cv2
-
-    from vsplam.datasets.log.access import read_camera
+    from vsplam.datasets.log.access import decode_depth, depth_scale_m, read_camera
     from vsplam.datasets.poses import interpolate_poses
 
     if reader.schema_of(topics.DEPTH) is None:
         return None
     cam_topic = topics.DEPTH_CALIBRATION if reader.schema_of(topics.DEPTH_CALIBRATION) else None
     cam = read_camera(reader, cam_topic)
-    scale = float(reader.metadata.get("vsplam.depth", {}).get("scale_m", 1.0))
+    scale = depth_scale_m(reader)
     vv, uu = np.mgrid[0 : cam.height : stride, 0 : cam.width : stride]
     uv = np.c_[uu.ravel(), vv.ravel()].astype(float)
     rays = np.c_[cam.unproject(uv), np.ones(len(uv))]
     clouds = []
     for m in reader.messages([topics.DEPTH]):
-        msg = m.message
-        if hasattr(msg, "format"):
-            d = (
-                cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED).astype(
-                    np.float64
-                )
-                * scale
-            )
-        else:
-            d = np.frombuffer(msg.data, "<f4").reshape(msg.height, msg.width).astype(np.float64)
+        d = decode_depth(m.message, scale)
         z = d[::stride, ::stride].ravel()
         T, inside = interpolate_poses(np.array([m.log_time_ns]), gt.t_ns, gt.T_world_cam)
         if len(inside) == 0:

@@ -170,6 +170,28 @@ def iter_images(
         yield image_frame(m.schema_name, m.log_time_ns, m.message)
 
 
+def depth_scale_m(reader: LogReader) -> float:
+    """Metres per unit of the log's 16-bit depth images (``vsplam.depth`` metadata; 1.0 when
+    absent, as for the simulator's 32FC1 metres)."""
+    return float(reader.metadata.get("vsplam.depth", {}).get("scale_m", 1.0))
+
+
+def decode_depth(msg: object, scale_m: float) -> np.ndarray:
+    """A depth message as (H, W) float64 z-depth in metres, 0 where there is no reading: a
+    16-bit PNG (CompressedImage, units of ``scale_m``) or a raw 32FC1 image in metres.
+
+    Raises ValueError if the bytes do not decode."""
+    if hasattr(msg, "format"):
+        img = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        if img is None or img.ndim != 2:
+            raise ValueError(f"depth image does not decode as a one-channel {msg.format}")
+        return img.astype(np.float64) * scale_m
+    if msg.encoding != "32FC1":
+        raise ValueError(f"unsupported raw depth encoding {msg.encoding!r} (want 32FC1)")
+    d = np.frombuffer(msg.data, "<f4").reshape(msg.height, msg.width).astype(np.float64)
+    return np.where(np.isfinite(d) & (d > 0), d, 0.0)
+
+
 def read_camera(reader: LogReader, topic: str | None = None) -> CameraModel:
     """The camera of a log: the first CameraCalibration (or ROS CameraInfo) message."""
     found = find_topic(reader, CALIBRATION_SCHEMAS, topic or topics.CALIBRATION)
