@@ -267,10 +267,10 @@ def test_config_round_trips_and_rejects_unknown_keys() -> None:
 
 @pytest.mark.slow
 def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
-    """The real benchmark (about 50 s): every frame after initialisation tracked in one
-    segment; ATE with bundle adjustment, measured 3.73 cm as a global shutter (fx = 525) and
-    3.40 cm with the Kinect's rolling shutter modelled (readout 0.8); issue 4's target is
-    3 cm."""
+    """The real benchmark (about 50 s, and 2 min for the check of the ground truth): every
+    frame after initialisation tracked in one segment; ATE with bundle adjustment, measured
+    3.73 cm as a global shutter (fx = 525) and 3.40 cm with the rolling shutter modelled
+    (readout 0.8); issue 4's target is 3 cm."""
     from vsplam.datasets.importers.sevenscenes import convert_7scenes
 
     src = shared("7scenes_redkitchen") / "data"
@@ -292,6 +292,24 @@ def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
         errors[readout] = ate(est, gt).rmse
     assert errors[0.0] < 0.042, errors
     assert errors[0.8] < 0.036, errors
+    # Why 3 cm is not the measure here: against the sequence's own colour and depth images
+    # (vsplam gtcheck) the ground truth's 5-frame translations are off by a median 8.9 mm and
+    # its local scale swings to 1.44 in frames 150-199; the global-shutter run's by 3.2 mm,
+    # within 1.02-1.10 everywhere.
+    from vsplam.tools.gtcheck import CheckConfig, check_ground_truth, load_runs
+
+    check = check_ground_truth(
+        str(log),
+        runs=load_runs([tmp_path / "o0.0.mcap"]),
+        config=CheckConfig(window=50, depth_offset=(0.025, 0.0, 0.0), gt_is_depth_camera=True),
+    )
+    assert check.overall.pairs >= 55
+    gt_err, run_err = check.overall.error_mm["gt"], check.overall.error_mm["o0.0.mcap"]
+    assert run_err < 0.5 * gt_err, (run_err, gt_err)
+    run_scales = [w.ratio["o0.0.mcap"] for w in check.windows if w.start >= 50]
+    gt_scales = [w.ratio["gt"] for w in check.windows]
+    assert max(run_scales) - min(run_scales) < 0.15, run_scales
+    assert max(gt_scales) - min(gt_scales) > 0.4, gt_scales
 
 
 def test_search_skips_points_without_a_finite_prediction() -> None:

@@ -20,7 +20,7 @@ from vsplam.datasets.sim.simulate import SimConfig, simulate
 from vsplam.datasets.sim.world import Obstacle, World, demo_world
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.tools.cli import main
-from vsplam.tools.gtcheck import CheckConfig, check_ground_truth
+from vsplam.tools.gtcheck import CheckConfig, check_ground_truth, textured_points
 
 SMALL = CameraModel(320, 240, 250.0, 250.0, 159.5, 119.5)
 
@@ -86,7 +86,13 @@ def test_cli_prints_windows_and_rejects_logs_without_depth(
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "3 frame pairs (gap 3)" in text and "local scale" in text and out.is_file()
-    assert [p["frame_a"] for p in json.loads(out.read_text())["pairs"]] == [0, 6, 12]
+
+    def no_nan(token: str) -> None:
+        raise AssertionError(f"not strict JSON: {token}")
+
+    doc = json.loads(out.read_text(), parse_constant=no_nan)
+    assert [p["frame_a"] for p in doc["pairs"]] == [0, 6, 12]
+    assert doc["overall"]["error_mm"]["gt"] < 3.0
     assert main(argv) == 2  # never overwrites without --overwrite
     assert "exists" in capsys.readouterr().err
     assert main(["gtcheck", str(depth_log), "--depth-offset", "1,2"]) == 2
@@ -118,11 +124,49 @@ def test_a_rolling_shutter_does_not_bias_the_fitted_lengths(tmp_path: Path) -> N
         log,
         config=SimConfig(render=render, write_depth=True, image_format="png"),
     )
-    res = check_ground_truth(str(log), config=CheckConfig(gap=3, every=4, length_starts=()))
+    res = check_ground_truth(str(log), config=CheckConfig(gap=3, every=6))
+    assert all(p.agree for p in res.pairs)  # from 0.75 and 1.25 of the true length too
     # frame 0's upper rows fall before the trajectory starts and are rendered at its first pose
     pairs = [p for p in res.pairs if p.frame_a > 0]
-    assert len(pairs) == 6
+    assert len(pairs) == 4
     fit = [float(np.linalg.norm(p.t_photo)) for p in pairs]
     ref = [float(np.linalg.norm(p.t_ref["gt"])) for p in pairs]
     np.testing.assert_allclose(fit, ref, rtol=0.01)
     assert abs(sum(fit) / sum(ref) - 1.0) < 0.005
+
+
+def test_depth_is_looked_up_through_an_offset_depth_camera() -> None:
+    """A tilted plane seen by a colour camera and by a depth camera 5 cm to its side, with
+    other intrinsics: every textured colour pixel gets the plane's point on its own ray."""
+    colour = CameraModel(320, 240, 260.0, 260.0, 160.0, 120.0)
+    depth_cam = CameraModel(200, 150, 150.0, 150.0, 100.0, 75.0)
+    b = np.array([0.05, -0.02, 0.01])  # colour centre in the depth frame
+    n, c = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0]), 1.5  # n.X = c (depth)
+    vv, uu = np.mgrid[0:150, 0:200]
+    rays = np.c_[depth_cam.unproject(np.c_[uu.ravel(), vv.ravel()]), np.ones(uu.size)]
+    depth = (c / (rays @ n)).reshape(150, 200)  # z of the plane along each depth ray
+    gray = (np.random.default_rng(0).random((240, 320)) * 255).astype(np.float32)
+    X, uv = textured_points(gray, depth, colour, depth_cam, CheckConfig(depth_offset=tuple(b)))
+    assert len(X) > 1000
+    np.testing.assert_allclose((X + b) @ n, c, atol=0.004)  # on the plane (nearest pixel)
+    back, _ = colour.project(X)
+    np.testing.assert_allclose(back, uv, atol=1e-9)  # on its own pixel's ray
+
+
+def test_a_distorted_camera_gives_the_true_motion(tmp_path: Path) -> None:
+    world = World(((0.0, 0.0, 8.0, 6.0),), 2.8, True, (), seed=4)
+    full = pattern("circle", (4.0, 3.0), 2.0, 0.5).camera_trajectory(Mount())
+    keep = full.t_ns <= full.t_ns[0] + 1_200_000_000
+    cam = CameraModel(320, 240, 250.0, 250.0, 159.5, 119.5, "plumb_bob", (-0.25, 0.06, 0, 0, 0))
+    log = tmp_path / "dist.mcap"
+    simulate(
+        world,
+        Trajectory(full.t_ns[keep], full.T_world_cam[keep]),
+        log,
+        camera=cam,
+        config=SimConfig(fps=10, write_depth=True, image_format="png"),
+    )
+    res = check_ground_truth(str(log), config=CheckConfig(gap=2, every=3, length_starts=(0.75,)))
+    assert len(res.pairs) == 4 and all(p.agree for p in res.pairs)
+    assert res.overall.error_mm["gt"] < 3.0
+    assert abs(res.overall.ratio["gt"] - 1.0) < 0.01

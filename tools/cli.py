@@ -326,6 +326,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _gtcheck(args: argparse.Namespace) -> int:
     from vsplam.datasets.errors import InputError
+    from vsplam.datasets.fileio import check_output
     from vsplam.tools.gtcheck import (
         CheckConfig,
         check_ground_truth,
@@ -347,6 +348,8 @@ def _gtcheck(args: argparse.Namespace) -> int:
         depth_offset=offset,
         gt_is_depth_camera=args.gt_is_depth,
     )
+    if args.output:  # refuse an existing output before minutes of fitting
+        check_output(args.output, args.overwrite)
     res = check_ground_truth(args.log, runs=load_runs(args.run), config=config)
     print(format_gtcheck(res))
     if args.output:

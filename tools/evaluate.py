@@ -413,7 +413,10 @@ def depth_ground_truth(
     rays = np.c_[cam.unproject(uv), np.ones(len(uv))]
     clouds = []
     for m in reader.messages([topics.DEPTH]):
-        d = decode_depth(m.message, scale)
+        try:
+            d = decode_depth(m.message, scale)
+        except ValueError as exc:
+            raise InputError(reader.path, f"depth image at t={m.log_time_ns} ns: {exc}") from None
         z = d[::stride, ::stride].ravel()
         T, inside = interpolate_poses(np.array([m.log_time_ns]), gt.t_ns, gt.T_world_cam)
         if len(inside) == 0:

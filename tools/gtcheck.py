@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,8 +65,9 @@ class CheckConfig:
             within 5x5 depth pixels (depth edges and their misregistration are skipped).
         blur_px: Gaussian blur sigmas of the coarse-to-fine stages (px).
         huber_grey: Huber threshold of the photometric residual, grey levels.
-        length_starts: besides the ground truth's and each run's relative pose, start from
-            the ground truth's with its translation scaled by these factors.
+        length_starts: besides the ground truth's relative pose, start from it with its
+            translation scaled by these factors (runs' poses are never starts: the fit is a
+            property of the log).
         agree_m: fits from different starts within this translation distance count as one
             optimum; pairs whose fits disagree are reported but left out of the summary.
     """
@@ -225,11 +227,15 @@ def _stack(gray: np.ndarray, config: CheckConfig) -> list[_Stage]:
 class _Photometric:
     """Residuals and Jacobian of warping points Q (N, 3), already in camera b by a starting
     pose, by the increment x = (rotation vector w, translation d, log gain, bias):
-    P = Exp(w) Q + d, r = exp(log gain) I_b(pi(P)) + bias - ref. The Jacobian is the
-    pinhole one (distortion left out: it only steers the steps; the costs are exact)."""
+    P = Exp(w) Q + d, r = exp(log gain) I_b(pi(P)) + bias - ref, for a pinhole ``cam`` (the
+    images are undistorted first). A point that leaves the image gets the constant residual
+    ``outside`` (and a zero Jacobian row), so that pushing points out does not lower the cost."""
 
-    def __init__(self, Q: np.ndarray, ref: np.ndarray, stage: _Stage, cam: CameraModel):
+    def __init__(
+        self, Q: np.ndarray, ref: np.ndarray, stage: _Stage, cam: CameraModel, outside: float
+    ):
         self.Q, self.ref, self.stage, self.cam = Q, ref, stage, cam
+        self.outside = outside  # the residual of a point that leaves the image
 
     def _at(self, x: np.ndarray):
         P = self.Q @ Rotation.from_rotvec(x[:3]).as_matrix().T + x[3:6]
@@ -241,7 +247,7 @@ class _Photometric:
     def residuals(self, x: np.ndarray) -> np.ndarray:
         _, uv, inside = self._at(x)
         val = _sample(self.stage.img, uv)
-        return np.where(inside, math.exp(x[6]) * val + x[7] - self.ref, 0.0)
+        return np.where(inside, math.exp(x[6]) * val + x[7] - self.ref, self.outside)
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         P, uv, inside = self._at(x)
@@ -279,7 +285,9 @@ def _refine(
     config: CheckConfig,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """One stage: scipy least_squares (Huber) from T; returns (T, gain and bias, cost)."""
-    prob = _Photometric(X @ T[:3, :3].T + T[:3, 3], _sample(sa.img, uv_a), sb, cam)
+    prob = _Photometric(
+        X @ T[:3, :3].T + T[:3, 3], _sample(sa.img, uv_a), sb, cam, config.huber_grey
+    )
     sol = least_squares(
         prob.residuals,
         np.r_[np.zeros(6), gain_bias],
@@ -394,25 +402,45 @@ def check_ground_truth(
             k = int(np.argmin(np.abs(t_img - m.log_time_ns)))
             if abs(t_img[k] - m.log_time_ns) <= half and k + config.gap < len(t_img):
                 try:
-                    depth_of[k] = decode_depth(m.message, scale)
+                    d = decode_depth(m.message, scale)
                 except ValueError as exc:
                     raise InputError(log, f"depth image at t={m.log_time_ns} ns: {exc}") from None
+                if d.shape != (depth_cam.height, depth_cam.width):
+                    raise InputError(
+                        log,
+                        f"depth image at t={m.log_time_ns} ns is {d.shape[1]}x{d.shape[0]}, "
+                        f"its calibration {depth_cam.width}x{depth_cam.height}",
+                    )
+                depth_of[k] = d
         needed = set(depth_of) | {k + config.gap for k in depth_of}
         gray = {}
+        maps = cam.undistort_maps() if cam.is_distorted else None
         for k, f in enumerate(iter_images(r)):
             if k in needed:
-                gray[k] = f.decode(gray=True).astype(np.float32)
+                try:
+                    img = f.decode(gray=True)
+                except ValueError as exc:
+                    raise InputError(log, str(exc)) from None
+                if maps is not None:  # the fit's Jacobian is the pinhole one
+                    img = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR)
+                gray[k] = img.astype(np.float32)
+    cam = cam.without_distortion()
     if not depth_of:
         raise InputError(log, "no depth image matches a colour image with a partner frame")
-    T_gt = _poses_at(gt, t_img)
-    if config.gt_is_depth_camera:
+    if config.gt_is_depth_camera:  # T_world_colour = T_world_depth T_depth_colour
         T_dc = np.eye(4)
         T_dc[:3, 3] = config.depth_offset
-        T_gt = {k: T @ T_dc for k, T in T_gt.items()}
+        gt = Trajectory(gt.t_ns, gt.T_world_cam @ T_dc)
+    T_gt = _poses_at(gt, t_img)
     scaled = {}
     run_scales = {}
     for name, segs in runs.items():
         scaled[name], run_scales[name] = _scaled_run(segs, gt, t_img)
+        if not scaled[name]:
+            warnings.warn(
+                f"{name}: no segment overlaps the ground truth in 3 frames; not compared",
+                stacklevel=2,
+            )
 
     pairs: list[PairFit] = []
     for a in sorted(depth_of):
@@ -427,8 +455,10 @@ def check_ground_truth(
         for name, poses in scaled.items():
             if a in poses and b in poses and poses[a][0] == poses[b][0]:
                 refs[name] = np.linalg.inv(poses[b][1]) @ poses[a][1]
-        starts = list(refs.values())
-        for f in config.length_starts:  # the fit must not inherit the starts' lengths
+        # Starts from the ground truth only, so the fit is the log's and not the runs'; it
+        # must not inherit the start's length either.
+        starts = [refs["gt"]]
+        for f in config.length_starts:
             T0 = refs["gt"].copy()
             T0[:3, 3] *= f
             starts.append(T0)
@@ -553,6 +583,17 @@ def load_runs(paths: list[str | Path]) -> dict[str, dict[str, Trajectory]]:
     return out
 
 
+def _finite(v):
+    """NaN and infinities as null (strict JSON)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    return v
+
+
 def write_json(c: GtCheck, path: str | Path, overwrite: bool = False) -> Path:
     """Every pair's fit and the windows as JSON (written atomically)."""
 
@@ -563,6 +604,7 @@ def write_json(c: GtCheck, path: str | Path, overwrite: bool = False) -> Path:
             "pairs": w.pairs,
             "ratio": w.ratio,
             "residual": w.residual,
+            "error_mm": w.error_mm,
         }
 
     doc = {
@@ -586,5 +628,5 @@ def write_json(c: GtCheck, path: str | Path, overwrite: bool = False) -> Path:
         ],
     }
     with atomic_path(path, overwrite) as tmp:
-        tmp.write_text(json.dumps(doc, indent=1, allow_nan=True))
+        tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False))
     return Path(path)
