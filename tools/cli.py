@@ -188,15 +188,11 @@ def _convert(args: argparse.Namespace) -> int:
 
 
 def _intrinsics(text: str | None) -> tuple[float, float, float, float] | None:
+    from vsplam.tools.options import comma_floats
+
     if text is None:
         return None
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 4:
-        raise VsplamError(f"--intrinsics wants fx,fy,cx,cy, got {text!r}")
-    return values  # type: ignore[return-value]
+    return comma_floats(text, "intrinsics", "fx,fy,cx,cy")  # type: ignore[return-value]
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -325,7 +321,6 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _gtcheck(args: argparse.Namespace) -> int:
-    from vsplam.datasets.errors import InputError
     from vsplam.datasets.fileio import check_output
     from vsplam.tools.gtcheck import (
         CheckConfig,
@@ -334,13 +329,9 @@ def _gtcheck(args: argparse.Namespace) -> int:
         load_runs,
         write_json,
     )
+    from vsplam.tools.options import comma_floats
 
-    try:
-        offset = tuple(float(v) for v in args.depth_offset.split(","))
-    except ValueError:
-        offset = ()
-    if len(offset) != 3:
-        raise InputError(None, f"--depth-offset wants X,Y,Z in metres, got {args.depth_offset!r}")
+    offset = comma_floats(args.depth_offset, "depth-offset", "X,Y,Z")
     config = CheckConfig(
         gap=args.gap,
         window=args.window,

@@ -34,6 +34,19 @@ def read_segments(reader: LogReader, topic: str) -> dict[str, Trajectory]:
     return {k: Trajectory(np.array(v[0]), np.stack(v[1])) for k, v in sorted(by.items()) if v[0]}
 
 
+def run_segments(reader: LogReader) -> dict[str, Trajectory]:
+    """A run output's estimated poses per segment: the poses re-solved after BA
+    (/slam/pose_refined) when the run has them, else the online ones."""
+    topic = (
+        topics.SLAM_POSE_REFINED if reader.schema_of(topics.SLAM_POSE_REFINED) else topics.SLAM_POSE
+    )
+    if reader.schema_of(topic) is None:
+        raise InputError(
+            reader.path, "no estimated poses (/slam/pose) in the log: is it a vsplam run output?"
+        )
+    return read_segments(reader, topic)
+
+
 @dataclass
 class EvalResult:
     run: Path
@@ -126,14 +139,7 @@ def evaluate(
         else:
             truth_cloud = depth_ground_truth(r, gt)
     with LogReader(run) as r:
-        topic = (
-            topics.SLAM_POSE_REFINED if r.schema_of(topics.SLAM_POSE_REFINED) else topics.SLAM_POSE
-        )
-        if r.schema_of(topic) is None:
-            raise InputError(
-                run, "no estimated poses (/slam/pose) in the log: is it a vsplam run output?"
-            )
-        segs = read_segments(r, topic)
+        segs = run_segments(r)
         stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
         tracks = [m.message for m in r.messages([topics.SLAM_FEATURE_TRACKS])]
         snap = read_map_snapshot(r)
@@ -317,12 +323,7 @@ def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> 
         with LogReader(r.gt) as g:
             gt = next(iter(read_segments(g, topics.GT_POSE).values()))
         with LogReader(r.run) as rr:
-            topic = (
-                topics.SLAM_POSE_REFINED
-                if rr.schema_of(topics.SLAM_POSE_REFINED)
-                else topics.SLAM_POSE
-            )
-            segs = read_segments(rr, topic)
+            segs = run_segments(rr)
         fig, ax = plt.subplots(figsize=(7, 6))
         ax.plot(gt.positions[:, 0], gt.positions[:, 1], "k-", lw=1, label="ground truth")
         for name, s in r.segments.items():

@@ -46,6 +46,7 @@ from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.metrics import umeyama
 from vsplam.datasets.poses import interpolate_poses
 from vsplam.datasets.trajectory import Trajectory
+from vsplam.tools.evaluate import read_segments, run_segments
 
 
 @dataclass(frozen=True)
@@ -368,14 +369,12 @@ def _scaled_run(run: dict[str, Trajectory], gt: Trajectory, t_ns: np.ndarray):
 
 
 def check_ground_truth(
-    log: str,
+    log: str | Path,
     runs: dict[str, dict[str, Trajectory]] | None = None,
     config: CheckConfig | None = None,
 ) -> GtCheck:
     """Fit every (depth frame, depth frame + gap) pair of ``log`` and compare the ground
     truth's translations (and each run's: name -> segments) with the fitted ones."""
-    from vsplam.tools.evaluate import read_segments
-
     config = config or CheckConfig()
     runs = runs or {}
     with LogReader(log) as r:
@@ -484,7 +483,7 @@ def check_ground_truth(
             "have at least 100 textured pixels with a depth reading",
         )
     windows, overall = _summaries(pairs, ["gt", *runs], config.window)
-    return GtCheck(log, config, pairs, windows, overall, run_scales)
+    return GtCheck(str(log), config, pairs, windows, overall, run_scales)
 
 
 def _summary(
@@ -564,22 +563,10 @@ def format_gtcheck(c: GtCheck) -> str:
 def load_runs(paths: list[str | Path]) -> dict[str, dict[str, Trajectory]]:
     """Runs to check beside the ground truth: file name -> segments (refined poses if the
     run has them, as ``vsplam eval`` uses)."""
-    from vsplam.tools.evaluate import read_segments
-
     out = {}
-    for path in paths:
-        path = Path(path)
+    for path in map(Path, paths):
         with LogReader(path) as r:
-            topic = (
-                topics.SLAM_POSE_REFINED
-                if r.schema_of(topics.SLAM_POSE_REFINED)
-                else topics.SLAM_POSE
-            )
-            if r.schema_of(topic) is None:
-                raise InputError(
-                    path, "no estimated poses (/slam/pose): is it a vsplam run output?"
-                )
-            out[path.name] = read_segments(r, topic)
+            out[path.name] = run_segments(r)
     return out
 
 

@@ -31,6 +31,7 @@ from vsplam.planning.map_inputs import (
 from vsplam.planning.timescale import Profile, time_scale
 from vsplam.planning.viewpoints import Viewpoint, find_viewpoints
 from vsplam.planning.world_inputs import clearance, median_depth, obstacle_circles
+from vsplam.tools.options import comma_floats
 
 log = logging.getLogger(__name__)
 
@@ -77,13 +78,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _pose(text: str, what: str) -> tuple[float, float, float]:
-    try:
-        v = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        v = ()
-    if len(v) != 3:
-        raise InputError(None, f"--{what} wants x,y,theta, got {text!r}")
-    return v  # type: ignore[return-value]
+    return comma_floats(text, what, "x,y,theta")  # type: ignore[return-value]
 
 
 def _is_run_log(spec: str) -> bool:

@@ -15,6 +15,7 @@ from vsplam.datasets.sim.robot import PATTERNS, Mount, path_from_plan_log, patte
 from vsplam.datasets.sim.simulate import SimConfig, SimReport, simulate
 from vsplam.datasets.sim.world import World, world_from_spec
 from vsplam.datasets.trajectory import Trajectory
+from vsplam.tools.options import comma_floats
 
 DEMO_OUTPUT = "vsplam-demo.mcap"
 
@@ -70,12 +71,7 @@ def _pattern_trajectory(
 ) -> Trajectory:
     x0, y0, x1, y1 = world.bounds()
     if args.center:
-        try:
-            center = tuple(float(v) for v in args.center.split(","))
-        except ValueError:
-            center = ()
-        if len(center) != 2:
-            raise InputError(None, f"--center wants x,y, got {args.center!r}")
+        center = comma_floats(args.center, "center", "x,y")
     else:
         center = ((x0 + x1) / 2, (y0 + y1) / 2)
     radius = args.radius or 0.3 * min(x1 - x0, y1 - y0)
