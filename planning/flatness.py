@@ -38,6 +38,7 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
+from vsplam.datasets.errors import InputError
 from vsplam.planning.dubins import DubinsPath, FreeSpace, skeletons
 
 log = logging.getLogger(__name__)
@@ -63,6 +64,9 @@ class PathConfig:
     max_words: int = 3  # Dubins words tried, shortest free ones first
     max_bisections: int = 2  # a failing piece is halved (along the Dubins path) this deep
     skeleton_tube_m: float = 0.15  # clearance of the Dubins skeleton inside the free space
+    # detour poses beside a circle blocking the direct Dubins path, this far (m) beyond its
+    # grown radius; 0 touches it: the least swerve, for a goal just past the obstacle
+    detours_m: tuple[float, ...] = (0.0, 0.3, 0.8)
     max_total_iterations: int = 1500  # IPOPT iterations per plan before giving up
     clearance_m: float = 0.1  # beyond the obstacle radius
     near_obstacle_m: float = 0.3  # with a free-space test: circles this near a piece's skeleton
@@ -254,7 +258,8 @@ def solve_segment(
     (:func:`_dubins_fit_guess`), or without one, with obstacles, from the QP guess bent to
     either side; the paper's soft objective (5) is the fallback, from the last guess. The
     info dict has the IPOPT status, the iterations of all attempts, the guesses and the
-    attempts made (``tried``: hard goal, guess index, status, iterations)."""
+    attempts made (``tried``: hard goal, guess index, status, iterations). The path keeps
+    out of each obstacle circle grown by :func:`end_clearance` at the collocation points."""
     sx, sy, s_th = start
     gx, gy, g_th = goal
     length = math.hypot(gx - sx, gy - sy)
@@ -264,7 +269,6 @@ def solve_segment(
     # Solve in units of the start-goal distance (coefficients of order one), scale back after.
     D = 1.0
     phi_u = phi * length
-    clearance = config.clearance_m / length
     th0 = _wrap(s_th - alpha)
     thf = _wrap(g_th - alpha)
     t0, tf = math.tan(th0), math.tan(thf)
@@ -281,10 +285,11 @@ def solve_segment(
     c, s = math.cos(alpha), math.sin(alpha)
     obs = []
     for ob in obstacles:  # obstacle centres in the piece frame (units of the chord)
+        margin = end_clearance(ob, start, goal, config.clearance_m)
         obs += [
             (c * (ob.x - sx) + s * (ob.y - sy)) / length,
             (-s * (ob.x - sx) + c * (ob.y - sy)) / length,
-            (ob.r / length + clearance) ** 2,
+            ((ob.r + margin) / length) ** 2,
         ]
     params = np.array([t0, tf, dz0, dx0, phi_u * (1.0 - config.phi_margin), c_f, *obs])
     # The paper's guess first. When it fails, the guess fitted to the Dubins skeleton of the
@@ -335,6 +340,23 @@ def solve_segment(
         "qp_b": b0,
         "pinv_a": a0,
     }
+
+
+def end_clearance(
+    obstacle: Obstacle2D,
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    clearance: float,
+) -> float:
+    """The clearance (m, beyond the circle's radius) a path from ``start`` to ``goal`` is
+    asked to keep from a circle: ``clearance``, or half the clearance of the nearer end
+    point where that is less (0 for an end point inside the circle). The end points are
+    fixed: a larger clearance would exclude them and make the path NLP infeasible."""
+    d = min(
+        math.hypot(start[0] - obstacle.x, start[1] - obstacle.y),
+        math.hypot(goal[0] - obstacle.x, goal[1] - obstacle.y),
+    )
+    return min(clearance, 0.5 * max(d - obstacle.r, 0.0))
 
 
 def _dubins_fit_guess(
@@ -563,12 +585,24 @@ def plan_path(
     that still fails (NLP, goal, (7), obstacles, free space) is halved along the skeleton, up
     to ``max_bisections`` deep; then (the chain abandoned there) the next chain is tried
     (up to ``max_words``), all within ``max_total_iterations`` IPOPT iterations. The result's ``stats`` say which
-    skeleton was used, how many pieces, bisections and re-solves, and the CPU time."""
+    skeleton was used, how many pieces, bisections and re-solves, and the CPU time.
+
+    The path keeps ``clearance_m`` beyond each circle, or half the clearance of the nearer
+    end point of a piece (or of the query, for the skeleton) where that is less
+    (:func:`end_clearance`). Raises InputError when start and goal are the same
+    pose (:func:`same_pose`)."""
     config = config or PathConfig()
     if not phi > 0:
         raise ValueError(f"the curvature bound phi must be positive, got {phi}")
+    if same_pose(start, goal):
+        x, y, th = start
+        raise InputError(
+            None, f"start and goal are the same pose ({x:.2f}, {y:.2f}, {th:.2f}): nothing to plan"
+        )
     t_start, cpu_start = time.perf_counter(), time.process_time()
-    grown = tuple((o.x, o.y, o.r + config.clearance_m) for o in obstacles)
+    grown = tuple(
+        (o.x, o.y, o.r + end_clearance(o, start, goal, config.clearance_m)) for o in obstacles
+    )
     chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown)
     best = None
     budget = config.max_total_iterations
@@ -597,6 +631,14 @@ def plan_path(
     )
 
 
+def same_pose(
+    a: tuple[float, float, float], b: tuple[float, float, float], tol: float = 1e-6
+) -> bool:
+    """Whether two poses (x, y, theta; metres, radians) coincide: positions within ``tol``
+    metres and headings within ``tol`` radians (modulo 2 pi)."""
+    return math.hypot(b[0] - a[0], b[1] - a[1]) <= tol and abs(_wrap(b[2] - a[2])) <= tol
+
+
 def _skeleton(
     start: tuple[float, float, float],
     goal: tuple[float, float, float],
@@ -607,26 +649,43 @@ def _skeleton(
 ) -> tuple[list[list[DubinsPath]], str, float]:
     """Dubins chains for the pieces, the test they pass (see :func:`skeletons`) and their
     curvature as a fraction of phi: the most slack (the first fraction) that gives a chain
-    with clearance; then, at the last fraction, one without; then, at the last fraction, one
-    out of the circles and in the free space with no tube through detour poses at more
-    distances (``DENSE_DETOURS_M``: tight rooms, where the default two miss the gap); else
-    the direct words."""
+    with clearance. Else, at the last fraction, chains without: the ones in the free space
+    alone, unless a shorter one out of the circles and in the free space passes through
+    detour poses at more distances (``DENSE_DETOURS_M``: tight rooms, where ``detours_m``
+    miss the gap); without the former, the best of the latter. Else the direct words."""
     fractions = config.dubins_curvature_fractions
     limit = config.max_words  # the planner tries no more chains than these
-    for k, f in enumerate(fractions):
+    for f in fractions:
         chains, test = skeletons(
-            start, goal, 1.0 / (f * phi), free_space, grown, config.skeleton_tube_m, limit=limit
+            start,
+            goal,
+            1.0 / (f * phi),
+            free_space,
+            grown,
+            config.skeleton_tube_m,
+            config.detours_m,
+            limit,
         )
-        if test in ("circles+tube", "tube") or (test == "free" and k == len(fractions) - 1):
+        if test in ("circles+tube", "tube"):
             return chains, test, f
     # a tight room: at the least slack, detour poses closer to and farther from the circles
-    chains, test = skeletons(
+    # (``test``, ``chains``: those of the last fraction, in the free space at best)
+    dense, dense_test = skeletons(
         start, goal, 1.0 / (fractions[-1] * phi), free_space, grown, 0.0, DENSE_DETOURS_M, limit
     )
-    if test != "none":
-        return chains, f"{test} (no tube, dense detours)", fractions[-1]
-    chains, test = skeletons(start, goal, 1.0 / (fractions[0] * phi), None, grown, limit=limit)
+    if test == "free" and (dense_test != "circles+tube" or _length(chains[0]) <= _length(dense[0])):
+        return chains, test, fractions[-1]
+    if dense_test != "none":
+        return dense, f"{dense_test} (no tube, dense detours)", fractions[-1]
+    chains, test = skeletons(
+        start, goal, 1.0 / (fractions[0] * phi), None, grown, 0.0, config.detours_m, limit
+    )
     return chains, test if test == "none" else "circles only", fractions[0]
+
+
+def _length(chain: list[DubinsPath]) -> float:
+    """Length (m) of a chain of Dubins paths."""
+    return sum(d.length for d in chain)
 
 
 DENSE_DETOURS_M = (0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3, 1.6)
@@ -719,7 +778,8 @@ def _solve_along(
     include the obstacles) the circles are constraints only where the Dubins skeleton
     clears them (an enclosing circle can close a gap the free space has) and the free-space
     test is the check; a piece is then solved without its circles first, and that solution
-    kept when it clears them by ``clearance_m`` (and passes the other checks)."""
+    kept when it clears them by the clearance the constraints would impose
+    (:func:`end_clearance`; and passes the other checks)."""
     todo = []
     for i, dub in enumerate(chain):
         cuts = split_dubins(dub, config.split_cone_deg)
@@ -755,7 +815,9 @@ def _solve_along(
             # kept if it clears them by the clearance the constraints would impose
             seg, info = solve_segment(a, b, phi, cfg, (), kappa0, kappa1, (dub, s0, s1))
             iterations += info["iterations"]
-            grown_near = tuple(replace(o, r=o.r + config.clearance_m) for o in near)
+            grown_near = tuple(
+                replace(o, r=o.r + end_clearance(o, a, b, config.clearance_m)) for o in near
+            )
             reason, _ = _piece_failure(seg, info, b, phi, config, grown_near, free_space)
         for _retry in range(config.violation_retries + 1 if reason else 0):
             seg, info = solve_segment(a, b, phi, cfg, near, kappa0, kappa1, (dub, s0, s1))

@@ -23,7 +23,7 @@ from vsplam.planning.limits import (
     v_max_from_depth,
 )
 from vsplam.planning.timescale import time_scale
-from vsplam.planning.world_inputs import median_depth
+from vsplam.planning.world_inputs import median_depth, obstacle_circles
 
 
 def test_limit_formulas() -> None:
@@ -210,6 +210,120 @@ def test_path_keeps_clear_of_an_obstacle() -> None:
     assert path.success
     s = path.sample()
     assert np.min(np.hypot(s["x"] - ob.x, s["y"] - ob.y)) > ob.r
+
+
+def test_a_goal_within_the_clearance_of_a_circle_is_reached() -> None:
+    """The goal 3 cm outside a circle, less than ``clearance_m``: near it the path keeps
+    half of those 3 cm (a clearance of ``clearance_m`` would exclude the goal itself)."""
+    from vsplam.planning.flatness import end_clearance
+
+    ob = Obstacle2D(1.3, 0.6, 0.64)  # the goal (1, 0) is 0.67 m from the centre
+    config = PathConfig()
+    half = 0.5 * (math.hypot(0.3, 0.6) - ob.r)
+    assert end_clearance(ob, (0, 0, 0), (1, 0, 0), config.clearance_m) == pytest.approx(half)
+    assert end_clearance(ob, (0, 0, 0), (0.5, 0, 0), config.clearance_m) == config.clearance_m
+    assert end_clearance(ob, (0, 0, 0), (1.3, 0.5, 0), config.clearance_m) == 0.0  # inside
+    path = plan_path((0, 0, 0), (1, 0, 0), 1.5, config, (ob,))
+    assert path.success, path.message
+    assert path.max_violation <= config.max_violation
+    s = path.sample()
+    assert np.min(np.hypot(s["x"] - ob.x, s["y"] - ob.y)) > ob.r
+    assert math.hypot(s["x"][-1] - 1.0, s["y"][-1]) <= config.goal_tolerance_m
+
+
+DEMO_START = (2.0, 2.0, 0.0)
+# Short drives from DEMO_START in the demo world, as `vsplam plan demo` asks for them (phi
+# 1.5 rad/m there). Straight ahead the box at (3.3, 2.6) is beside the line: the goal
+# (3, 2) lies 3 cm outside its circle (inflated by the robot radius), and a robot driving
+# straight on to (4, 2) would clip its corner, so that path swerves a little. Around them:
+# lateral offsets, heading changes, a goal behind the start.
+STRAIGHT_DRIVES = [(3.0, 2.0, 0.0), (4.0, 2.0, 0.0)]
+NEAR_DRIVES = [
+    (3.0, 1.95, 0.0),
+    (3.0, 1.9, 0.0),
+    (3.0, 2.0, 0.3),
+    (3.0, 2.0, -0.3),
+    (3.5, 1.9, 0.0),
+    (4.0, 1.9, 0.0),
+    (2.5, 2.0, 0.2),
+    (2.5, 2.1, 0.0),
+    (1.5, 2.0, 0.0),
+]
+
+
+def _plan_in_demo_world(goal: tuple[float, float, float]):
+    """plan_path as ``vsplam plan demo`` calls it: the obstacle circles and the free space
+    at the robot radius (0.25 m)."""
+    world = demo_world()
+
+    def free(xy: np.ndarray) -> np.ndarray:
+        return world.inside_free_space(xy, 0.25)
+
+    path = plan_path(DEMO_START, goal, 1.5, PathConfig(), obstacle_circles(world, 0.25), free)
+    return path, free
+
+
+def _pose_id(pose: tuple[float, float, float]) -> str:
+    return ",".join(f"{v:g}" for v in pose)
+
+
+@pytest.mark.parametrize("goal", STRAIGHT_DRIVES + NEAR_DRIVES, ids=_pose_id)
+def test_short_drives_in_the_demo_world_reach_the_goal(goal) -> None:
+    path, free = _plan_in_demo_world(goal)
+    config = PathConfig()
+    assert path.success, path.message
+    assert path.goal_error_m <= config.goal_tolerance_m
+    assert path.max_violation <= config.max_violation
+    s = path.sample(2000)
+    assert math.hypot(s["x"][-1] - goal[0], s["y"][-1] - goal[1]) <= config.goal_tolerance_m
+    assert math.remainder(s["theta"][-1] - goal[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-5)
+    assert np.abs(s["kappa"]).max() <= 1.5 * (1 + config.max_violation)
+    assert free(np.c_[s["x"], s["y"]]).all()
+
+
+@pytest.mark.parametrize("goal", STRAIGHT_DRIVES, ids=_pose_id)
+def test_straight_drives_in_the_demo_world_stay_near_the_line(goal) -> None:
+    """A drive along the start heading is (nearly) the straight line, and the same every
+    time."""
+    path, _ = _plan_in_demo_world(goal)
+    assert path.success, path.message
+    s = path.sample(2000)
+    length = float(np.sum(np.hypot(np.diff(s["x"]), np.diff(s["y"]))))
+    assert length <= 1.05 * math.dist(DEMO_START[:2], goal[:2])
+    assert np.abs(s["y"] - DEMO_START[1]).max() < 0.2
+    again, _ = _plan_in_demo_world(goal)
+    assert len(again.segments) == len(path.segments)
+    for a, b in zip(path.segments, again.segments, strict=True):
+        assert np.array_equal(a.a, b.a) and np.array_equal(a.b, b.b)
+
+
+def test_start_equal_to_goal_is_a_user_error() -> None:
+    from vsplam.datasets.errors import VsplamError
+
+    for goal in ((2.0, 2.0, 0.0), (2.0, 2.0, 2 * math.pi)):
+        with pytest.raises(VsplamError, match="start and goal are the same pose"):
+            plan_path((2.0, 2.0, 0.0), goal, 1.5)
+    # the same position with another heading is a turn: a path
+    assert plan_path((2.0, 2.0, 0.0), (2.0, 2.0, 3.0), 1.5).success
+
+
+def test_plan_cli_straight_drives_and_start_equal_to_goal(tmp_path: Path, capsys) -> None:
+    from vsplam.tools.cli import main
+
+    for k, goal in enumerate(("3,2,0", "4,2,0")):
+        out = tmp_path / f"plan{k}.mcap"
+        code = main(["plan", "demo", "--start", "2,2,0", "--goal", goal, "-o", str(out)])
+        assert code == 0, capsys.readouterr().err
+        assert out.exists()
+    capsys.readouterr()
+    out = tmp_path / "same.mcap"
+    code = main(["plan", "demo", "--start", "2,2,0", "--goal", "2,2,0", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.splitlines() == [
+        "vsplam: error: start and goal are the same pose (2.00, 2.00, 0.00): nothing to plan"
+    ]
+    assert not out.exists()
 
 
 def test_time_scaling_respects_the_limits() -> None:
