@@ -12,6 +12,7 @@ import numpy as np
 from vsplam.backend.config import BAConfig
 from vsplam.backend.graph import L, X, calibration, distance_factor, pose_prior, robust_noise
 from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.errors import CalibrationError
 from vsplam.datasets.mapdata import MapSnapshot
 from vsplam.datasets.poses import invert_transform
 
@@ -233,7 +234,10 @@ def bundle_adjust(
             "radtan": result.atCal3DS2,
             "fisheye": result.atCal3Fisheye,
         }[cal.model](K_KEY)
-        refined_camera = _camera_from(cal.model, K_new, snap.camera)
+        try:
+            refined_camera = _camera_from(cal.model, K_new, snap.camera)
+        except CalibrationError as exc:  # diverged (e.g. a focal length far off)
+            log.warning("refined intrinsics rejected, calibration kept: %s", exc)
     covs = None
     if covariance and status != "failed":
         try:

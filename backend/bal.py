@@ -10,6 +10,7 @@ centre with y down; one focal length and radial k1, k2 per camera.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,9 +41,19 @@ class BALProblem:
     obs_uv: np.ndarray  # (M, 2)
 
     def camera(self, c: int) -> CameraModel:
+        """Camera ``c`` in centred pixels. BAL states no image size; the model's nominal size
+        (the focal length, at least 2 px) only has to make the focal length plausible."""
         f = float(self.focal[c])
+        side = max(2, math.ceil(abs(f)))
         return CameraModel(
-            2, 2, f, f, 0.0, 0.0, "plumb_bob", (float(self.k1[c]), float(self.k2[c]), 0.0, 0.0, 0.0)
+            side,
+            side,
+            f,
+            f,
+            0.0,
+            0.0,
+            "plumb_bob",
+            (float(self.k1[c]), float(self.k2[c]), 0.0, 0.0, 0.0),
         )
 
     def reprojection_errors(self) -> np.ndarray:

@@ -21,6 +21,7 @@ import yaml
 
 from vsplam.datasets.camera import CameraModel, _distortion_name
 from vsplam.datasets.errors import CalibrationError, VsplamError
+from vsplam.datasets.textfile import read_text
 
 
 class _OpenCVLoader(yaml.SafeLoader):
@@ -37,10 +38,7 @@ _OpenCVLoader.add_constructor("tag:yaml.org,2002:opencv-matrix", _opencv_matrix)
 def read_yaml(path: str | Path) -> dict[str, Any]:
     """Parse a YAML file, tolerating OpenCV's ``%YAML:1.0`` header and matrix tags."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise CalibrationError(path, f"cannot read: {exc.strerror or exc}") from None
+    text = read_text(path, "calibration", CalibrationError)
     if text.startswith("%YAML"):  # OpenCV writes "%YAML:1.0" or "%YAML 1.2"; PyYAML reads 1.1
         text = text.split("\n", 1)[1] if "\n" in text else ""
     try:
@@ -68,7 +66,7 @@ def camera_from_mapping(d: dict[str, Any]) -> CameraModel:
             return CameraModel.from_dict(d)
         if "intrinsics" in d:  # EuRoC / Kalibr
             fu, fv, cu, cv = _matrix_values(d["intrinsics"], 4)
-            w, h = (int(x) for x in d["resolution"])
+            w, h = d["resolution"]
             coeffs = _matrix_values(d.get("distortion_coefficients", []))
             model = _distortion_name(d.get("distortion_model", "none"), coeffs)
             return CameraModel(w, h, fu, fv, cu, cv, model, tuple(coeffs))

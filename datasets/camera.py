@@ -21,12 +21,20 @@ from typing import Any
 import numpy as np
 
 from vsplam.datasets.errors import CalibrationError
+from vsplam.datasets.limits import MAX_IMAGE_PIXELS, limit, over_limit
 
 MIN_DEPTH = 1e-6
 """Points with z below this (metres, camera frame) are behind the camera and do not project."""
 
 DISTORTION_MODELS = {"none": 0, "plumb_bob": 5, "equidistant": 4}
 """Model name -> number of coefficients."""
+
+MAX_FOCAL_OVER_SIDE = 100.0
+"""A focal length above this many times the larger image side (a field of view below 0.6
+degrees) is taken for a broken calibration."""
+
+PRINCIPAL_POINT_MARGIN = 1.0
+"""The principal point may lie this many image widths (heights) outside the image."""
 
 _UNDISTORT_ITERS = 30
 _UNDISTORT_TOL = 1e-14
@@ -64,9 +72,18 @@ class CameraModel:
             raise CalibrationError(
                 None, f"{self.distortion} takes {n} coefficients, got {len(coeffs)}: {coeffs}"
             )
+        if not all(np.isfinite(coeffs)):
+            raise CalibrationError(None, f"distortion coefficients must be finite, got {coeffs}")
         object.__setattr__(self, "coeffs", (coeffs + (0.0,) * n)[:n])
+        for name in ("width", "height"):
+            object.__setattr__(self, name, _image_side(name, getattr(self, name)))
         for name in ("fx", "fy", "cx", "cy"):
-            value = float(getattr(self, name))
+            try:
+                value = float(getattr(self, name))
+            except (TypeError, ValueError):
+                raise CalibrationError(
+                    None, f"{name} must be a number, got {getattr(self, name)!r}"
+                ) from None
             if not np.isfinite(value):
                 raise CalibrationError(None, f"{name} is not finite")
             object.__setattr__(self, name, value)
@@ -74,12 +91,29 @@ class CameraModel:
             raise CalibrationError(
                 None, f"focal lengths must be positive, got {self.fx}, {self.fy}"
             )
-        if int(self.width) <= 0 or int(self.height) <= 0:
+        pixels = self.width * self.height  # the images' limit holds for the calibration too
+        if pixels > limit(MAX_IMAGE_PIXELS):
             raise CalibrationError(
-                None, f"image size must be positive, got {self.width}x{self.height}"
+                None,
+                over_limit(
+                    MAX_IMAGE_PIXELS, f"image is {self.width}x{self.height}", pixels, "pixels"
+                ),
             )
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "height", int(self.height))
+        side = max(self.width, self.height)
+        if max(self.fx, self.fy) > MAX_FOCAL_OVER_SIDE * side:
+            raise CalibrationError(
+                None,
+                f"focal length {max(self.fx, self.fy):.6g} px is implausible for a "
+                f"{self.width}x{self.height} image (at most {MAX_FOCAL_OVER_SIDE:g} x {side} px)",
+            )
+        for name, size in (("cx", self.width), ("cy", self.height)):
+            value = getattr(self, name)
+            if not -PRINCIPAL_POINT_MARGIN * size <= value <= (1 + PRINCIPAL_POINT_MARGIN) * size:
+                raise CalibrationError(
+                    None,
+                    f"{name} = {value:.6g} px is far outside the {self.width}x{self.height} image "
+                    f"(allowed: within {PRINCIPAL_POINT_MARGIN:g} image sizes of it)",
+                )
 
     # ------------------------------------------------------------------ basics
     @property
@@ -282,7 +316,7 @@ class CameraModel:
         D = () if D is None else tuple(np.asarray(D, dtype=np.float64).ravel())
         model = _distortion_name(distortion_model, D)
         return CameraModel(
-            int(width), int(height), K[0], K[4], K[2], K[5], model, D if model != "none" else ()
+            width, height, K[0], K[4], K[2], K[5], model, D if model != "none" else ()
         )
 
     @staticmethod
@@ -300,6 +334,22 @@ class CameraModel:
         """From a KITTI calib.txt projection matrix P (3, 4) of a rectified camera."""
         P = np.asarray(P, dtype=np.float64).reshape(3, 4)
         return CameraModel(width, height, P[0, 0], P[1, 1], P[0, 2], P[1, 2])
+
+
+def _image_side(name: str, value: Any) -> int:
+    """An image width or height: a positive integer (640, 640.0 or "640"; not 640.9, nan or
+    True)."""
+    if isinstance(value, str) and value.strip().isdigit():
+        value = int(value)
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
+        raise CalibrationError(None, f"image {name} must be an integer, got {value!r}")
+    if not isinstance(value, int | np.integer) and not (
+        np.isfinite(value) and float(value).is_integer()
+    ):
+        raise CalibrationError(None, f"image {name} must be an integer, got {value!r}")
+    if int(value) <= 0:
+        raise CalibrationError(None, f"image {name} must be positive, got {value!r}")
+    return int(value)
 
 
 def _distortion_name(name: str, coeffs: Any) -> str:

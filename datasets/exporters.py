@@ -111,8 +111,7 @@ def export_colmap(snap: MapSnapshot, folder: str | Path, overwrite: bool = False
     if len(snap.keyframes) == 0:
         raise InputError(None, "the map has no keyframes to export")
     rec = to_colmap(snap)
-    with atomic_path(folder, overwrite) as tmp:
-        tmp.mkdir()
+    with atomic_path(folder, overwrite, folder=True) as tmp:
         rec.write_text(str(tmp))
     return Path(folder)
 

@@ -169,8 +169,44 @@ def _plain(v: Any) -> Any:
     return v
 
 
+SIGNED_FIELDS = frozenset({"rolling_shutter"})
+"""Numeric config fields that may be negative; every other one is >= 0."""
+MAX_CONFIG_INT = 2**31 - 1
+MAX_CONFIG_FLOAT = 1e9
+"""Bounds on numeric config values (magnitude)."""
+
+
+def _value(default: Any, value: Any, where: str, name: str) -> Any:
+    """``value`` converted to the type of ``default`` and checked: numbers finite, integers
+    integral, both within the bounds above and non-negative unless ``name`` is signed."""
+    kind = type(default)
+    if kind in (int, float) and (isinstance(value, bool) or isinstance(value, str)):
+        raise ConfigError(f"{where}.{name}: expected {kind.__name__}, got {value!r}")
+    try:
+        out = kind(value)
+    except (TypeError, ValueError, OverflowError):
+        raise ConfigError(f"{where}.{name}: expected {kind.__name__}, got {value!r}") from None
+    if kind is float:
+        if not math.isfinite(out) or abs(out) > MAX_CONFIG_FLOAT:
+            raise ConfigError(
+                f"{where}.{name}: expected a finite number within {MAX_CONFIG_FLOAT:g}, "
+                f"got {value!r}"
+            )
+    elif kind is int:
+        if isinstance(value, float) and value != out:
+            raise ConfigError(f"{where}.{name}: expected an integer, got {value!r}")
+        if abs(out) > MAX_CONFIG_INT:
+            raise ConfigError(
+                f"{where}.{name}: expected an integer within {MAX_CONFIG_INT}, got {value!r}"
+            )
+    if kind in (int, float) and out < 0 and name not in SIGNED_FIELDS:
+        raise ConfigError(f"{where}.{name}: must be >= 0, got {value!r}")
+    return out
+
+
 def _build(cls: type, d: dict[str, Any], where: str) -> Any:
-    """A config dataclass from a dict; unknown keys are errors that list the valid ones."""
+    """A config dataclass from a dict; unknown keys are errors that list the valid ones, and
+    values are checked by :func:`_value` (tuples element by element)."""
     if not isinstance(d, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(d).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -183,12 +219,15 @@ def _build(cls: type, d: dict[str, Any], where: str) -> Any:
         if dataclasses.is_dataclass(default):
             kwargs[name] = _build(type(default), value, f"{where}.{name}")
         elif isinstance(default, tuple):
-            kwargs[name] = tuple(value)
+            if not isinstance(value, list | tuple) or (default and not value):
+                raise ConfigError(f"{where}.{name}: expected a list of numbers, got {value!r}")
+            kwargs[name] = tuple(
+                _value(default[0], v, where, name) if default else v for v in value
+            )
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{where}.{name}: expected true or false, got {value!r}")
+            kwargs[name] = value
         else:
-            try:
-                kwargs[name] = type(default)(value)
-            except (TypeError, ValueError):
-                raise ConfigError(
-                    f"{where}.{name}: expected {type(default).__name__}, got {value!r}"
-                ) from None
+            kwargs[name] = _value(default, value, where, name)
     return cls(**kwargs)

@@ -5,8 +5,9 @@ Corners of a reference frame are tracked frame to frame with pyramidal Lucas-Kan
 pycolmap's two-view estimator chooses between homography and essential matrix (LO-RANSAC)
 and gives the relative pose; the inliers are triangulated and the map is scaled to a median
 depth of 1. Pure rotations (pycolmap's "panoramic" configuration), too few inliers and too
-little triangulation angle are refused, and tracking goes on until an attempt succeeds (or
-the reference is replaced by a newer frame).
+little triangulation angle are refused, as is a pair pycolmap classifies without a relative
+pose; tracking goes on until an attempt succeeds (or the reference is replaced by a newer
+frame).
 """
 
 from __future__ import annotations
@@ -135,6 +136,10 @@ class Initializer:
             names.UNDEFINED,
         ):
             self.last_reason = f"degenerate two-view geometry ({config.name}, e.g. pure rotation)"
+            return None
+        if getattr(geom, "cam2_from_cam1", None) is None:
+            # pycolmap can classify a pair (e.g. PLANAR) without recovering a relative pose
+            self.last_reason = f"no relative pose from this pair ({config.name})"
             return None
         inl = (
             np.asarray(geom.inlier_matches)[:, 0] if len(geom.inlier_matches) else np.zeros(0, int)

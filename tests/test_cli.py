@@ -41,8 +41,8 @@ def test_info_reports_damage(tmp_path: Path, capsys) -> None:
     code, text, _ = run(capsys, "info", str(bad))
     assert code == 1 and "DAMAGE: truncated at byte" in text and "NOT indexed" in text
     good = tmp_path / "good.mcap"
-    code, text, _ = run(capsys, "recover", str(bad), "-o", str(good))
-    assert code == 0 and "messages recovered" in text
+    code, text, err = run(capsys, "recover", str(bad), "-o", str(good))
+    assert code == 1 and "messages recovered" in text and "messages kept" in err
     code, text, _ = run(capsys, "info", str(good))
     assert code == 0 and "damage: none" in text
 
@@ -197,7 +197,7 @@ def test_run_and_eval_on_the_demo(tmp_path: Path, capsys) -> None:
     code, _, err = run(capsys, "eval", str(out), "--gt", str(log), "--from", "60")
     assert code == 2 and "no ground truth at or after log time 60.000 s" in err
     code, _, err = run(capsys, "eval", str(out), "--gt", str(log), "--from", "nan")
-    assert code == 2 and "--from must be a finite time" in err
+    assert code == 2 and "argument --from: must be a number in [0, " in err
     code, _, err = run(capsys, "eval", str(out), "--gt", str(out))
     assert code == 2 and "no ground truth" in err
     code, text, err = run(

@@ -207,7 +207,8 @@ def test_failed_writer_leaves_no_final_file_and_a_readable_partial(tmp_path: Pat
             w.write(topics.GT_POSE, messages.pose_in_frame(i, np.eye(4), "world"), i)
         raise RuntimeError("boom")
     assert not path.exists()
-    partial = tmp_path / "out.mcap.partial"
+    (partial,) = tmp_path.glob("out.mcap.*.partial")
+    assert partial == w.partial_path
     with LogReader(partial) as r:
         assert r.indexed and len(list(r.messages())) == 5
 
@@ -220,7 +221,7 @@ def test_killed_writer_leaves_a_salvageable_partial(tmp_path: Path) -> None:
         w.write(topics.GT_POSE, messages.pose_in_frame(i * 10**8, np.eye(4), "world"), i * 10**8)
     w._file.flush()  # what the OS has when the process dies here (no close, no footer)
     with pytest.warns(UserWarning, match="recovered"):
-        r = LogReader(tmp_path / "out.mcap.partial")
+        r = LogReader(w.partial_path)
     got = list(r.messages())
     assert 0 < len(got) < 300 and [m.log_time_ns for m in got] == [
         i * 10**8 for i in range(len(got))

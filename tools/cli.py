@@ -4,15 +4,27 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
+import os
 import sys
 import warnings
 from pathlib import Path
 
 from vsplam.datasets import __version__
 from vsplam.datasets.errors import VsplamError
+from vsplam.tools.options import (
+    FRAME_RATE,
+    POSITIVE_INT,
+    READOUT,
+    OneLineParser,
+    between,
+    bounded_int,
+    floats,
+)
 
 EXIT_USER_ERROR = 2
+EXIT_BROKEN_PIPE = 128 + 13  # SIGPIPE
 
 
 def _add_convert(sub: argparse._SubParsersAction) -> None:
@@ -24,7 +36,7 @@ def _add_convert(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", type=Path, required=True, help="log to write (.mcap)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
     p.add_argument("--calibration", type=Path, help="calibration YAML (images, video, tum)")
-    p.add_argument("--fps", type=float, help="frame rate (images, video, 7scenes)")
+    p.add_argument("--fps", type=FRAME_RATE, help="frame rate (images, video, 7scenes)")
     p.add_argument("--recompress", choices=("png", "jpeg"), help="re-encode every image")
     p.add_argument("--rgb-list", type=Path, help="tum: image list (default SRC/rgb.txt)")
     p.add_argument(
@@ -34,6 +46,7 @@ def _add_convert(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", default="cam0", help="euroc: camera folder (cam0)")
     p.add_argument(
         "--intrinsics",
+        type=floats("fx,fy,cx,cy"),
         help="7scenes: fx,fy,cx,cy overriding camera-intrinsics.txt (e.g. 525,525,320,240)",
     )
     p.add_argument("--image-topic", help="ros2: image topic (default: the first one)")
@@ -44,7 +57,7 @@ def _add_convert(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_parsers() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="vsplam", description=__doc__)
+    parser = OneLineParser(prog="vsplam", description=__doc__)
     parser.add_argument("--version", action="version", version=f"vsplam {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -75,11 +88,11 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument("--covariance", action="store_true", help="write keyframe pose covariances")
     p.add_argument(
         "--rolling-shutter",
-        type=float,
+        type=READOUT,
         metavar="FRACTION",
         help="rolling-shutter readout, fraction of the frame interval (0: global shutter)",
     )
-    p.add_argument("--max-frames", type=int)
+    p.add_argument("--max-frames", type=POSITIVE_INT, help="stop after this many frames")
     p = sub.add_parser("eval", help="compare a run with ground truth (ATE/RPE, Q1-Q3, map)")
     p.add_argument("log", type=Path, help="output log of vsplam run")
     p.add_argument(
@@ -89,7 +102,7 @@ def _add_parsers() -> argparse.ArgumentParser:
     p.add_argument(
         "--from",
         dest="t_from",
-        type=float,
+        type=between(0, 1e9, "s"),
         metavar="SECONDS",
         help="evaluate only the frames from this many seconds after the first ground-truth "
         "pose on (e.g. after a warm-up drive)",
@@ -107,12 +120,15 @@ def _add_parsers() -> argparse.ArgumentParser:
     )
     p.add_argument("log", type=Path, help="log with /groundtruth/pose, images and /camera/depth")
     p.add_argument("--run", type=Path, action="append", default=[], help="a vsplam run output")
-    p.add_argument("--gap", type=int, default=5, help="frames between the two images of a pair")
-    p.add_argument("--window", type=int, default=100, help="frames per summary window")
-    p.add_argument("--every", type=int, default=1, help="use every N-th depth image")
+    p.add_argument(
+        "--gap", type=POSITIVE_INT, default=5, help="frames between the two images of a pair"
+    )
+    p.add_argument("--window", type=POSITIVE_INT, default=100, help="frames per summary window")
+    p.add_argument("--every", type=POSITIVE_INT, default=1, help="use every N-th depth image")
     p.add_argument(
         "--depth-offset",
-        default="0,0,0",
+        type=floats("X,Y,Z"),
+        default=(0.0, 0.0, 0.0),
         metavar="X,Y,Z",
         help="colour camera centre in the depth camera frame, metres (7-Scenes: ~0.025,0,0)",
     )
@@ -135,21 +151,21 @@ def _add_parsers() -> argparse.ArgumentParser:
     p = sub.add_parser("sheet", help="a PNG contact sheet of a log's images")
     p.add_argument("log", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True)
-    p.add_argument("--count", type=int, default=12, help="number of frames, evenly spaced")
+    p.add_argument("--count", type=POSITIVE_INT, default=12, help="number of frames, evenly spaced")
     p.add_argument("--overwrite", action="store_true")
     p = sub.add_parser("bench", help="benchmarks (figures and ratios against a peer)")
     p.add_argument("which", choices=("io", "sim", "run", "ba", "plan", "sfm"))
-    p.add_argument("--frames", type=int, default=300)
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--frames", type=bounded_int(1, 10_000), default=300)
+    p.add_argument("--repeats", type=bounded_int(1, 1000), default=5)
     p.add_argument(
         "--log",
         type=Path,
         help="bench run/sfm: the camera log (default: 7-Scenes if present, else the demo)",
     )
-    p.add_argument("--step", type=int, default=2, help="bench sfm: every STEP-th frame")
+    p.add_argument("--step", type=POSITIVE_INT, default=2, help="bench sfm: every STEP-th frame")
     p.add_argument("--refine-focal", action="store_true", help="bench sfm: refine the focal")
     p.add_argument(
-        "--rolling-shutter", type=float, default=0.0, help="bench sfm: readout for vsplam run"
+        "--rolling-shutter", type=READOUT, default=0.0, help="bench sfm: readout for vsplam run"
     )
     return parser
 
@@ -159,9 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _convert(args: argparse.Namespace) -> int:
+    from vsplam.datasets.fileio import check_output
     from vsplam.datasets.importers import importer
 
     fn = importer(args.kind)
+    check_output(args.output, args.overwrite, inputs=[args.src])
     common = {"overwrite": args.overwrite}
     if args.kind != "video":
         common["recompress"] = args.recompress
@@ -173,8 +191,8 @@ def _convert(args: argparse.Namespace) -> int:
         },
         "euroc": {"camera": args.camera},
         "kitti": {"poses": args.poses},
-        "7scenes": {"fps": args.fps or 30.0, "intrinsics": _intrinsics(args.intrinsics)},
-        "images": {"calibration": args.calibration, "fps": args.fps or 30.0},
+        "7scenes": {"fps": 30.0 if args.fps is None else args.fps, "intrinsics": args.intrinsics},
+        "images": {"calibration": args.calibration, "fps": 30.0 if args.fps is None else args.fps},
         "video": {
             "calibration": args.calibration,
             "fps": args.fps,
@@ -185,14 +203,6 @@ def _convert(args: argparse.Namespace) -> int:
     report = fn(args.src, args.output, **common, **kind_args)
     print(report.summary())
     return 0
-
-
-def _intrinsics(text: str | None) -> tuple[float, float, float, float] | None:
-    from vsplam.tools.options import comma_floats
-
-    if text is None:
-        return None
-    return comma_floats(text, "intrinsics", "fx,fy,cx,cy")  # type: ignore[return-value]
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -211,7 +221,14 @@ def _recover(args: argparse.Namespace) -> int:
     for d in rep.damage:
         print(f"damage: {d}")
     print(f"{rep.output}: {rep.messages} messages recovered from {rep.source}")
-    return 0
+    if rep.complete:
+        return 0
+    print(
+        f"vsplam: {len(rep.damage)} damaged part(s) of {rep.source} skipped; "
+        f"{rep.messages} messages kept",
+        file=sys.stderr,
+    )
+    return 1
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -311,8 +328,11 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    from vsplam.datasets.fileio import check_output
     from vsplam.tools.evaluate import evaluate, format_eval, write_report
 
+    if args.output:  # refuse an output that cannot be written before the work
+        check_output(args.output, args.overwrite, inputs=[args.log, args.gt], folder=True)
     res = evaluate(args.log, args.gt, args.align, from_start_s=args.t_from)
     print(format_eval(res))
     if args.output:
@@ -329,18 +349,16 @@ def _gtcheck(args: argparse.Namespace) -> int:
         load_runs,
         write_json,
     )
-    from vsplam.tools.options import comma_floats
 
-    offset = comma_floats(args.depth_offset, "depth-offset", "X,Y,Z")
     config = CheckConfig(
         gap=args.gap,
         window=args.window,
         every=args.every,
-        depth_offset=offset,
+        depth_offset=args.depth_offset,
         gt_is_depth_camera=args.gt_is_depth,
     )
     if args.output:  # refuse an existing output before minutes of fitting
-        check_output(args.output, args.overwrite)
+        check_output(args.output, args.overwrite, inputs=[args.log, *args.run])
     res = check_ground_truth(args.log, runs=load_runs(args.run), config=config)
     print(format_gtcheck(res))
     if args.output:
@@ -421,21 +439,91 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"vsplam: warning: {message}", file=sys.stderr)
 
 
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null after a broken pipe, so that the interpreter's final flush
+    does not fail again (as the Python documentation on SIGPIPE recommends)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is not a file (e.g. captured in-process)
+        pass
+
+
+_WRITE_ERRNOS = {errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+
+
+def _os_error_line(exc: OSError, args: argparse.Namespace) -> str | None:
+    """The one-line message for an OSError that names a file, or that a write to the
+    command's output raised (disk full, read-only filesystem); None for any other."""
+    output = getattr(args, "output", None)
+    output = Path(output) if output is not None else None
+    reason = exc.strerror or str(exc)
+    if exc.filename is None:
+        if exc.errno in _WRITE_ERRNOS and output is not None:
+            return f"{output}: cannot write ({reason})"
+        return None
+    path = Path(os.fsdecode(exc.filename))
+    if output is not None and exc.errno in (errno.EEXIST, errno.ENOTDIR):
+        blocker = next((p for p in output.parents if p.exists() and not p.is_dir()), None)
+        if blocker is not None:
+            return f"{output}: cannot write: {blocker} is a file, not a folder"
+    name = str(path) if exc.filename2 is None else f"{path} -> {os.fsdecode(exc.filename2)}"
+    if exc.errno in _WRITE_ERRNOS or (output is not None and _is_output(path, output)):
+        return f"{name}: cannot write ({reason})"
+    return f"{name}: {reason}"
+
+
+def _is_output(path: Path, output: Path) -> bool:
+    """Whether ``path`` is the output, one of its parents, a file inside it (a folder output)
+    or a temporary file next to it."""
+    path, output = path.absolute(), output.absolute()
+    return (
+        path == output
+        or path in output.parents
+        or path.is_relative_to(output)
+        or (path.parent == output.parent and output.name in path.name)
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Parse ``argv`` and run the command. Returns the exit code: 0 on success, 2 for a user
+    error (one line ``vsplam: error: ...`` on stderr: a bad option value, a bad input, an output
+    that cannot be written), 130 on Ctrl-C and 143 on SIGTERM (the partial outputs are
+    finished first), 141 when stdout is a pipe that was closed (``vsplam info LOG | head``)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a one-line usage error
+        return exc.code if isinstance(exc.code, int) else EXIT_USER_ERROR
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.WARNING,
         format="vsplam: %(levelname)s: %(message)s",
     )
     warnings.showwarning = _show_warning
+    from vsplam.tools.signals import EXIT_TERMINATED, Terminated, sigterm_as_interrupt
+
     try:
-        return run(args)
+        with sigterm_as_interrupt():
+            code = run(args)
+            sys.stdout.flush()
+        return code
     except VsplamError as exc:
         print(f"vsplam: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except Terminated:
+        print("vsplam: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("vsplam: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_BROKEN_PIPE
+    except OSError as exc:
+        line = _os_error_line(exc, args)
+        if line is None:
+            raise
+        print(f"vsplam: error: {line}", file=sys.stderr)
+        return EXIT_USER_ERROR
 
 
 if __name__ == "__main__":

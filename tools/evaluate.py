@@ -13,8 +13,7 @@ import numpy as np
 from vsplam.datasets.errors import InputError
 from vsplam.datasets.fileio import atomic_path
 from vsplam.datasets.log import topics
-from vsplam.datasets.log.access import read_map_snapshot
-from vsplam.datasets.log.messages import transform_from_pose_msg
+from vsplam.datasets.log.access import read_map_snapshot, valid_pose, warn_dropped_poses
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.metrics import MetricsError, ate, rpe, scale_drift
 from vsplam.datasets.trackstats import track_stats
@@ -24,13 +23,19 @@ from vsplam.datasets.trajectory import Trajectory
 def read_segments(reader: LogReader, topic: str) -> dict[str, Trajectory]:
     """Poses of a topic grouped by frame_id (one trajectory per map segment)."""
     by: dict[str, tuple[list[int], list[np.ndarray]]] = {}
+    dropped = 0
     for m in reader.messages([topic]):
         t = m.log_time_ns
         ts, Ts = by.setdefault(m.message.frame_id, ([], []))
         if ts and t <= ts[-1]:
             continue
+        T = valid_pose(m.message.pose)
+        if T is None:
+            dropped += 1
+            continue
         ts.append(t)
-        Ts.append(transform_from_pose_msg(m.message.pose))
+        Ts.append(T)
+    warn_dropped_poses(reader.path, topic, dropped)
     return {k: Trajectory(np.array(v[0]), np.stack(v[1])) for k, v in sorted(by.items()) if v[0]}
 
 
@@ -127,7 +132,8 @@ def evaluate(
         gts = read_segments(r, topics.GT_POSE)
         gt = next(iter(gts.values()))
         if from_start_s is not None:
-            t_from_ns = int(gt.t_ns[0]) + round(from_start_s * 1e9)
+            # past the end of any log (300 years) is as good as past this one's end
+            t_from_ns = int(gt.t_ns[0]) + round(min(from_start_s, 1e10) * 1e9)
         world = None
         truth_cloud = None
         if r.schema_of(topics.SIM_WORLD_DESCRIPTION):
@@ -312,8 +318,7 @@ def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    with atomic_path(folder, overwrite) as tmp:
-        tmp.mkdir()
+    with atomic_path(folder, overwrite, inputs=[r.run, r.gt], folder=True) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(_clean(r.to_json()), indent=2))
         (tmp / "summary.md").write_text(
             "# vsplam evaluation\n\n```\n"

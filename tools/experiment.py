@@ -47,7 +47,14 @@ import numpy as np
 import yaml
 
 from vsplam.datasets.errors import InputError, OutputExistsError, VsplamError
-from vsplam.datasets.fileio import atomic_path, write_text_atomic
+from vsplam.datasets.fileio import (
+    MARKER,
+    add_to_manifest,
+    atomic_path,
+    clear_vsplam_folder,
+    is_vsplam_folder,
+    write_text_atomic,
+)
 
 log = logging.getLogger(__name__)
 
@@ -443,7 +450,20 @@ def _config_text(config: ExperimentConfig) -> str:
     return yaml.safe_dump(d, sort_keys=True)
 
 
+TOP_LEVEL_OUTPUTS = (
+    "config.yaml",
+    "experiment.log",
+    "table1.md",
+    "results.json",
+    "index.md",
+    "fig_table1.png",
+)
+"""What an experiment writes directly in its folder, besides one ``world_NNN`` folder a world."""
+
+
 def _check_out(out: Path, config: ExperimentConfig, overwrite: bool, resume: bool) -> None:
+    """Make ``out`` the experiment's folder. ``overwrite`` removes only what vsplam wrote there
+    (listed in its marker file); a folder vsplam did not write is never cleared."""
     cfg_file = out / "config.yaml"
     text = _config_text(config)
     if out.exists() and not out.is_dir():
@@ -454,15 +474,20 @@ def _check_out(out: Path, config: ExperimentConfig, overwrite: bool, resume: boo
                 raise InputError(out, "--resume needs a folder written with the same configuration")
         elif not overwrite:
             raise OutputExistsError(out)
-        elif not cfg_file.is_file():
+        elif not is_vsplam_folder(out):
             raise InputError(
-                out, "--overwrite replaces only an experiment's folder (no config.yaml here)"
+                out,
+                f"--overwrite replaces only an experiment's folder (no {MARKER} of vsplam's "
+                "here); choose another -o",
             )
         else:
-            import shutil
-
-            shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+            clear_vsplam_folder(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise InputError(out, "cannot write: a parent of the output is a file") from None
+    worlds = (world_dir(out, i).name for i in range(config.worlds))
+    add_to_manifest(out, *TOP_LEVEL_OUTPUTS, *worlds)
     write_text_atomic(cfg_file, text, overwrite=True)
 
 

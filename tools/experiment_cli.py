@@ -6,7 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from vsplam.datasets.fileio import check_output, is_vsplam_folder
 from vsplam.tools.experiment import ExperimentConfig, format_table, run_experiment
+from vsplam.tools.options import NON_NEGATIVE_INT, bounded_int, scheduler_address
 
 DEMO_OUTPUT = Path("vsplam-demo")
 
@@ -14,18 +16,27 @@ DEMO_OUTPUT = Path("vsplam-demo")
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="the paper's experiments (Table I over many worlds)")
     p.add_argument("which", choices=("table1",))
-    p.add_argument("--worlds", type=int, default=ExperimentConfig.worlds)
-    p.add_argument("--seed", type=int, default=ExperimentConfig.seed)
+    p.add_argument("--worlds", type=bounded_int(1, 100_000), default=ExperimentConfig.worlds)
+    p.add_argument("--seed", type=NON_NEGATIVE_INT, default=ExperimentConfig.seed)
     p.add_argument("--kind", default=ExperimentConfig.kind, choices=("room", "corridor", "open"))
     p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")
     p.add_argument("-o", "--output", type=Path, required=True, help="report folder")
-    p.add_argument("-j", "--jobs", type=int, help="local worker processes (default: all cores)")
-    p.add_argument("--scheduler", help="tcp://HOST:PORT of a Dask scheduler (extra 'cluster')")
+    p.add_argument(
+        "-j",
+        "--jobs",
+        type=bounded_int(1, 1024),
+        help="local worker processes (default: all cores)",
+    )
+    p.add_argument(
+        "--scheduler",
+        type=scheduler_address,
+        help="tcp://HOST:PORT of a Dask scheduler (extra 'cluster')",
+    )
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--resume", action="store_true", help="keep the worlds already finished")
     p = sub.add_parser("demo", help="the whole system on one world, both planners (< 3 min)")
     p.add_argument("-o", "--output", type=Path, default=DEMO_OUTPUT, help="report folder")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=NON_NEGATIVE_INT, default=0)
     p.add_argument("--overwrite", action="store_true", help="replace an existing report folder")
 
 
@@ -63,8 +74,9 @@ def _exit_code(res) -> int:
 
 def run_demo(args: argparse.Namespace) -> int:
     out = args.output
-    if out == DEMO_OUTPUT and (out / "config.yaml").is_file() and not args.overwrite:
+    if out == DEMO_OUTPUT and is_vsplam_folder(out) and not args.overwrite:
         args.overwrite = True  # the default folder holds an earlier demo: refresh it
+    check_output(out, args.overwrite, folder=True)  # before the banner: an error is one line
     print(
         "vsplam demo: one random room, a start/goal pair, the constrained planner (C) and RRT (U);\n"
         "both paths rendered at 30 frames/s, tracked and mapped by vsplam, evaluated against\n"

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from vsplam.datasets import exporters
 from vsplam.datasets.errors import InputError
+from vsplam.datasets.fileio import check_output
 from vsplam.datasets.log import topics
 from vsplam.datasets.log.access import POSE_SCHEMAS, read_map_snapshot, read_trajectory
 from vsplam.datasets.log.messages import xyz_from_point_cloud_msg
@@ -20,8 +21,15 @@ def export_log(
     topic: str | None = None,
     overwrite: bool = False,
 ) -> Path:
-    """Export a log's trajectory (tum, kitti) or map (colmap, ply) to ``output``."""
+    """Export a log's trajectory (tum, kitti) or map (colmap, ply) to ``output``.
+
+    The output is checked before the log is read: it may not be the log itself, and
+    ``overwrite`` replaces a file with a file (a folder of vsplam's for colmap).
+    """
     with LogReader(log) as reader:
+        check_output(output, overwrite, inputs=[log], folder=fmt == "colmap")
+        if fmt == "kitti":
+            check_output(Path(output).with_suffix(".times.txt"), overwrite, inputs=[log])
         if fmt in ("tum", "kitti"):
             name = topic or next(
                 (

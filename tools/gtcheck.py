@@ -382,7 +382,9 @@ def check_ground_truth(
             raise InputError(log, f"no ground truth ({topics.GT_POSE}) in the log")
         if r.schema_of(topics.DEPTH) is None:
             raise InputError(log, f"no depth images ({topics.DEPTH}): nothing to check against")
-        gt = next(iter(read_segments(r, topics.GT_POSE).values()))
+        gt = next(iter(read_segments(r, topics.GT_POSE).values()), None)
+        if gt is None or len(gt) < 2:
+            raise InputError(log, f"fewer than two usable ground-truth poses on {topics.GT_POSE}")
         cam = read_camera(r)
         depth_cam = (
             read_camera(r, topics.DEPTH_CALIBRATION)

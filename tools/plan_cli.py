@@ -12,6 +12,7 @@ import numpy as np
 import yaml
 
 from vsplam.datasets.errors import InputError
+from vsplam.datasets.fileio import check_output
 from vsplam.datasets.log import messages, schemas, topics
 from vsplam.datasets.log.writer import LogWriter
 from vsplam.datasets.poses import make_transform
@@ -31,7 +32,7 @@ from vsplam.planning.map_inputs import (
 from vsplam.planning.timescale import Profile, time_scale
 from vsplam.planning.viewpoints import Viewpoint, find_viewpoints
 from vsplam.planning.world_inputs import clearance, median_depth, obstacle_circles
-from vsplam.tools.options import comma_floats
+from vsplam.tools.options import FRAME_RATE, between, comma_floats
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--camera-height",
-        type=float,
+        type=between(0, 100, "m", lo_open=True),
         help="camera height above the floor (m) for a run's map: sets the metric scale "
         "(default: from the run's input simulator log when it is there)",
     )
@@ -69,10 +70,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("-o", "--output", type=Path, required=True, help="plan log (.mcap)")
     p.add_argument("--plots", type=Path, help="folder for PNG plots (paper Fig. 2 and 3)")
-    p.add_argument("--robot-radius", type=float, default=0.25)
-    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--robot-radius", type=between(0, 100, "m"), default=0.25, help="m")
+    p.add_argument("--fps", type=FRAME_RATE, default=30.0)
     p.add_argument(
-        "--focal", type=float, help="focal length, px (default: the map's camera, or 500)"
+        "--focal",
+        type=between(0, 1e6, "px", lo_open=True),
+        help="focal length, px (default: the map's camera, or 500)",
     )
     p.add_argument("--overwrite", action="store_true")
 
@@ -389,12 +392,19 @@ def plot_grid(
 
 
 def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
+    inputs = [Path(args.map), *([args.gt] if getattr(args, "gt", None) else [])]
+    check_output(args.output, args.overwrite, inputs=inputs)
+    if args.plots:
+        check_output(args.plots, args.overwrite, inputs=inputs, folder=True)
     start = _pose(args.start, "start")
     goal = None if args.goal == "auto" else _pose(args.goal, "goal")
     if _is_run_log(args.map):
         return _plan_map(args, start, goal)
     if goal is None:
         raise InputError(None, "--goal auto needs a run's map (the output log of `vsplam run`)")
+    for option, value in (("--gt", args.gt), ("--camera-height", args.camera_height)):
+        if value is not None:
+            raise InputError(None, f"{option} applies to a run's map only, not to {args.map}")
     world = _world(args.map)
     robot = RobotLimits()
     budget = TrackerBudget(TrackingConfig().fine_radius, args.fps, args.focal or 500.0)
@@ -462,8 +472,7 @@ def _plots(folder: Path, path, prof: Profile, s, start, goal, phi, overwrite, ex
 
     from vsplam.datasets.fileio import atomic_path
 
-    with atomic_path(folder, overwrite) as tmp:
-        tmp.mkdir()
+    with atomic_path(folder, overwrite, folder=True) as tmp:
         fig, ax = plt.subplots(1, 2, figsize=(11, 4))
         ax[0].plot(s["x"], s["y"], "b-", label="heading-constrained")
         ax[0].plot(

@@ -21,10 +21,13 @@ from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 
 from vsplam.datasets.errors import InputError, VsplamError
+from vsplam.datasets.fileio import check_output
+from vsplam.datasets.imagesize import check_image_size, check_pixels
 from vsplam.datasets.log import messages, schemas, topics
-from vsplam.datasets.log.access import image_topic, iter_images, read_camera
+from vsplam.datasets.log.access import ImageFrame, image_topic, iter_images, read_camera
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.log.writer import LogWriter
+from vsplam.datasets.textfile import read_text
 from vsplam.frontend.config import FrontendConfig
 from vsplam.frontend.interface import KeyframeSink
 from vsplam.frontend.tracker import FrameResult, Frontend
@@ -123,6 +126,14 @@ def _write_map(w: LogWriter, frontend: Frontend, t: int) -> None:
     w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(snap), t)
 
 
+def _check_frame_size(frame: ImageFrame, source: str) -> None:
+    """An image over ``VSPLAM_MAX_IMAGE_PIXELS`` is an InputError before it is decoded."""
+    if frame.compressed:
+        check_image_size(frame.data, source)
+    else:
+        check_pixels(frame.width, frame.height, source)
+
+
 def load_configs(path: str | Path | None) -> tuple[FrontendConfig, object | None]:
     """Frontend and backend configs from a YAML file with ``frontend:`` / ``backend:``
     sections (unknown keys are errors); defaults without a file."""
@@ -134,10 +145,14 @@ def load_configs(path: str | Path | None) -> tuple[FrontendConfig, object | None
     from vsplam.datasets.errors import ConfigError
     from vsplam.frontend.config import _build
 
+    text = read_text(path, "config")
     try:
-        d = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc})") from None
+        d = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    d = {} if d is None else d
+    if not isinstance(d, dict):
+        raise ConfigError(f"{path}: a config is a YAML mapping with frontend: and/or backend:")
     unknown = set(d) - {"frontend", "backend"}
     if unknown:
         raise ConfigError(f"{path}: unknown sections {sorted(unknown)}; valid: backend, frontend")
@@ -158,8 +173,9 @@ def run_log(
 ) -> RunReport:
     """Run the frontend over every image of ``src`` and write the results to ``output``."""
     src, output = Path(src), Path(output)
-    if src.resolve() == output.resolve():
-        raise InputError(output, "output must differ from the input")
+    if not src.is_file():
+        LogReader(src)  # the reader's one-line error for a missing input
+    check_output(output, overwrite, inputs=[src])
     config = config or FrontendConfig()
     with LogReader(src) as reader:
         if backend is None:
@@ -178,12 +194,13 @@ def run_log(
             topics.METADATA_SOURCE: {"kind": "run", "input": str(src)},
         }
         start = time.perf_counter()
-        with LogWriter(output, overwrite=overwrite, metadata=meta) as writer:
+        with LogWriter(output, overwrite=overwrite, metadata=meta, inputs=[src]) as writer:
             writer.write(topics.CALIBRATION, messages.calibration_msg(camera, 0), 0)
             for i, frame in enumerate(iter_images(reader, topic)):
                 if max_frames is not None and i >= max_frames:
                     break
                 t0 = time.perf_counter()
+                _check_frame_size(frame, f"{src}: frame {i}")
                 try:
                     gray = frame.decode(gray=True)
                 except ValueError as exc:

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from vsplam.datasets.errors import InputError
-from vsplam.datasets.fileio import atomic_path
+from vsplam.datasets.fileio import atomic_path, check_output
 from vsplam.datasets.log.access import image_topic, iter_images
 from vsplam.datasets.log.reader import LogReader
 
@@ -23,6 +23,7 @@ def contact_sheet(
 ) -> Path:
     """Tile ``count`` evenly spaced frames (``width`` px wide each) with their times."""
     with LogReader(log) as reader:
+        check_output(output, overwrite, inputs=[log])
         n = reader.topics()[image_topic(reader)].message_count
         if n == 0:
             raise InputError(log, "log has no images")
@@ -52,7 +53,7 @@ def contact_sheet(
         row = tiles[r : r + cols]
         row += [np.zeros_like(tiles[0])] * (cols - len(row))
         rows.append(np.hstack(row))
-    with atomic_path(output, overwrite) as tmp:
+    with atomic_path(output, overwrite, inputs=[log]) as tmp:
         _, buf = cv2.imencode(".png", np.vstack(rows))
         tmp.write_bytes(buf.tobytes())
     return Path(output)

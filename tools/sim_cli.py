@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import numpy as np
 
 from vsplam.datasets.errors import InputError
+from vsplam.datasets.fileio import check_output
 from vsplam.datasets.importers.tum import read_tum_trajectory
 from vsplam.datasets.poses import interpolate_poses
 from vsplam.datasets.sim.render import RenderConfig
@@ -15,7 +17,14 @@ from vsplam.datasets.sim.robot import PATTERNS, Mount, path_from_plan_log, patte
 from vsplam.datasets.sim.simulate import SimConfig, SimReport, simulate
 from vsplam.datasets.sim.world import World, world_from_spec
 from vsplam.datasets.trajectory import Trajectory
-from vsplam.tools.options import comma_floats
+from vsplam.tools.options import (
+    FRACTION,
+    FRAME_RATE,
+    NON_NEGATIVE_INT,
+    READOUT,
+    between,
+    floats,
+)
 
 DEMO_OUTPUT = "vsplam-demo.mcap"
 
@@ -35,34 +44,67 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "-o", "--output", type=Path, help=f"log to write (default {DEMO_OUTPUT} with --demo)"
     )
     p.add_argument("--overwrite", action="store_true")
-    p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--speed", type=float, default=0.3, help="pattern speed, m/s")
-    p.add_argument("--center", help="pattern centre x,y (default: centre of the world)")
     p.add_argument(
-        "--radius", type=float, help="pattern size, m (default: 0.3 x the world's smaller side)"
+        "--fps",
+        type=FRAME_RATE,
+        default=30.0,
+        help="frame rate; duration x fps is at most the VSPLAM_MAX_SIM_FRAMES limit",
     )
-    p.add_argument("--duration", type=float, help="keep only the first DURATION seconds")
-    p.add_argument("--mount-height", type=float, default=Mount().height)
     p.add_argument(
-        "--mount-pitch", type=float, default=Mount().pitch, help="radians, down positive"
+        "--speed", type=between(0, 100, "m/s", lo_open=True), default=0.3, help="pattern speed, m/s"
+    )
+    p.add_argument(
+        "--center", type=floats("x,y"), help="pattern centre x,y (default: centre of the world)"
+    )
+    p.add_argument(
+        "--radius",
+        type=between(0, 1e6, "m", lo_open=True),
+        help="pattern size, m (default: 0.3 x the world's smaller side)",
+    )
+    p.add_argument(
+        "--duration",
+        type=between(0, 1e6, "s", lo_open=True),
+        help="keep only the first DURATION seconds",
+    )
+    p.add_argument(
+        "--mount-height", type=between(0, 1e3, "m", lo_open=True), default=Mount().height
+    )
+    p.add_argument(
+        "--mount-pitch",
+        type=between(-math.pi / 2, math.pi / 2, "rad"),
+        default=Mount().pitch,
+        help="radians, down positive",
     )
     p.add_argument("--image-format", choices=("jpeg", "png", "raw"), default="jpeg")
     p.add_argument("--depth", action="store_true", help="also write z-depth images")
     p.add_argument("--color", action="store_true")
-    p.add_argument("--noise", type=float, default=0.0, help="sensor noise sigma, grey levels")
-    p.add_argument("--vignetting", type=float, default=0.0)
     p.add_argument(
-        "--gain-sigma", type=float, default=0.0, help="exposure change per frame (log gain)"
+        "--noise",
+        type=between(0, 255, "grey levels"),
+        default=0.0,
+        help="sensor noise sigma, grey levels",
     )
-    p.add_argument("--exposure", type=float, default=0.0, help="exposure time for motion blur, s")
+    p.add_argument("--vignetting", type=FRACTION, default=0.0, help="strength in [0, 1]")
+    p.add_argument(
+        "--gain-sigma",
+        type=between(0, 10),
+        default=0.0,
+        help="exposure change per frame (log gain)",
+    )
+    p.add_argument(
+        "--exposure",
+        type=between(0, 10, "s"),
+        default=0.0,
+        help="exposure time for motion blur, s",
+    )
     p.add_argument(
         "--rolling-shutter",
-        type=float,
+        type=READOUT,
         default=0.0,
         metavar="FRACTION",
         help="rolling-shutter readout, fraction of the frame interval (0: global shutter)",
     )
-    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    p.add_argument("--seed", type=NON_NEGATIVE_INT, default=0, help="sensor noise seed")
     p.add_argument("--save-world", type=Path, help="also write the world description YAML here")
 
 
@@ -70,8 +112,8 @@ def _pattern_trajectory(
     world: World, name: str, args: argparse.Namespace, mount: Mount
 ) -> Trajectory:
     x0, y0, x1, y1 = world.bounds()
-    if args.center:
-        center = comma_floats(args.center, "center", "x,y")
+    if args.center is not None:
+        center = args.center
     else:
         center = ((x0 + x1) / 2, (y0 + y1) / 2)
     radius = args.radius or 0.3 * min(x1 - x0, y1 - y0)
@@ -88,7 +130,10 @@ def trajectory_from_spec(
         raise InputError(path, f"trajectory not found (a file, or one of {', '.join(PATTERNS)})")
     if path.suffix == ".mcap":
         return path_from_plan_log(path).camera_trajectory(mount)
-    return read_tum_trajectory(path)
+    traj = read_tum_trajectory(path)
+    if len(traj) < 2:
+        raise InputError(path, f"a trajectory needs at least two poses, the file has {len(traj)}")
+    return traj
 
 
 def truncate(traj: Trajectory, duration_s: float) -> Trajectory:
@@ -120,6 +165,10 @@ def run_sim(args: argparse.Namespace) -> SimReport:
             args.duration,
             args.output,
         )
+    inputs = [Path(world_spec), Path(traj_spec)]
+    check_output(output, args.overwrite, inputs=inputs)
+    if args.save_world:
+        check_output(args.save_world, args.overwrite, inputs=[*inputs, output])
     world = world_from_spec(world_spec)
     if args.save_world:
         from vsplam.datasets.fileio import write_text_atomic

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -13,6 +12,7 @@ import numpy as np
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import InputError, OutputExistsError
+from vsplam.datasets.imagesize import check_image_size
 from vsplam.datasets.log import messages, topics
 from vsplam.datasets.log.writer import LogWriter
 from vsplam.datasets.trajectory import Trajectory
@@ -59,39 +59,18 @@ class ImportReport:
         return f"{self.output}: " + ", ".join(parts)
 
 
-def image_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) from a PNG or JPEG header without decoding; None if unknown."""
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
-        return struct.unpack(">II", data[16:24])
-    if data[:2] == b"\xff\xd8":
-        i = 2
-        while i + 9 < len(data):
-            if data[i] != 0xFF:
-                return None
-            marker = data[i + 1]
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                i += 2
-                continue
-            (seg_len,) = struct.unpack(">H", data[i + 2 : i + 4])
-            if marker in (
-                0xC0,
-                0xC1,
-                0xC2,
-                0xC3,
-                0xC5,
-                0xC6,
-                0xC7,
-                0xC9,
-                0xCA,
-                0xCB,
-                0xCD,
-                0xCE,
-                0xCF,
-            ):
-                h, w = struct.unpack(">HH", data[i + 5 : i + 9])
-                return w, h
-            i += 2 + seg_len
-    return None
+MIN_QUATERNION_NORM = 1e-6
+"""Quaternions shorter than this cannot be normalised to a rotation."""
+
+
+def check_pose_values(path: Path, lineno: int, xyz, quat) -> None:
+    """Raise InputError naming ``path`` and ``lineno`` if a position or quaternion read from
+    that line has a non-finite value, or the quaternion has (near) zero norm."""
+    values = np.concatenate([np.asarray(xyz, np.float64), np.asarray(quat, np.float64)])
+    if not np.all(np.isfinite(values)):
+        raise InputError(path, f"line {lineno}: non-finite pose value (NaN or inf)")
+    if np.linalg.norm(quat) < MIN_QUATERNION_NORM:
+        raise InputError(path, f"line {lineno}: quaternion has zero norm (not a rotation)")
 
 
 def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int = 95) -> bytes:
@@ -105,7 +84,8 @@ def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int = 95) -> bytes:
 
 
 def load_frame(frame: SourceFrame, recompress: str | None) -> tuple[bytes, str, tuple[int, int]]:
-    """Bytes, format and (width, height) of a frame, checked to decode.
+    """Bytes, format and (width, height) of a frame, checked to decode (and, before that, its
+    header against ``VSPLAM_MAX_IMAGE_PIXELS``).
 
     Files in PNG/JPEG/WebP pass through byte for byte unless ``recompress`` names a format;
     other formats (PGM, TIFF, ...) are stored as PNG.
@@ -128,6 +108,7 @@ def load_frame(frame: SourceFrame, recompress: str | None) -> tuple[bytes, str, 
         except OSError as exc:
             raise InputError(frame.path, f"cannot read image ({exc.strerror})") from None
         fmt = _PASS_THROUGH.get(frame.path.suffix.lower(), "")
+    check_image_size(data, str(frame.path or frame.name))
     pixels = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if pixels is None:
         raise InputError(frame.path or frame.name, "unreadable image (does not decode)")

@@ -16,33 +16,48 @@ import numpy as np
 from vsplam.datasets.calibration import euroc_sensor
 from vsplam.datasets.errors import InputError
 from vsplam.datasets.importers import require_dir
-from vsplam.datasets.importers.common import ImportReport, SourceFrame, write_sequence
+from vsplam.datasets.importers.common import (
+    ImportReport,
+    SourceFrame,
+    check_pose_values,
+    write_sequence,
+)
 from vsplam.datasets.poses import quat_xyzw_from_wxyz, transform_from_xyz_quat_xyzw
+from vsplam.datasets.textfile import read_text
 from vsplam.datasets.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 
 
-def _csv_rows(path: Path, min_cols: int) -> list[list[str]]:
+def _csv_rows(path: Path, min_cols: int) -> list[tuple[int, list[str]]]:
+    """(line number, columns) of each data line of a EuRoC CSV file."""
     rows = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(read_text(path, "CSV file").splitlines(), 1):
         if not line.strip() or line.startswith("#"):
             continue
         parts = [p.strip() for p in line.split(",")]
         if len(parts) < min_cols:
             raise InputError(path, f"line {lineno}: expected at least {min_cols} columns")
-        rows.append(parts)
+        rows.append((lineno, parts))
     return rows
 
 
 def read_euroc_groundtruth(path: Path, T_B_S: np.ndarray) -> Trajectory:
-    """Camera poses T_world_cam from a state_groundtruth_estimate0/data.csv."""
+    """Camera poses T_world_cam from a state_groundtruth_estimate0/data.csv.
+
+    A line with a non-numeric or non-finite value, or a quaternion of (near) zero norm, is
+    an InputError naming the file and line (the pose would otherwise be interpolated into
+    the ground truth of the images around it)."""
     rows = _csv_rows(path, 8)
-    try:
-        t = np.array([int(r[0]) for r in rows], dtype=np.int64)
-        vals = np.array([[float(v) for v in r[1:8]] for r in rows])
-    except ValueError:
-        raise InputError(path, "non-numeric ground-truth values") from None
+    t = np.zeros(len(rows), dtype=np.int64)
+    vals = np.zeros((len(rows), 7))
+    for i, (lineno, r) in enumerate(rows):
+        try:
+            t[i] = int(r[0])
+            vals[i] = [float(v) for v in r[1:8]]
+        except (ValueError, OverflowError):
+            raise InputError(path, f"line {lineno}: non-numeric ground-truth values") from None
+        check_pose_values(path, lineno, vals[i, :3], vals[i, 3:7])
     keep = np.concatenate([[True], np.diff(t) > 0]) if len(t) else np.zeros(0, bool)
     q = quat_xyzw_from_wxyz(vals[keep, 3:7])
     q /= np.linalg.norm(q, axis=1, keepdims=True)
@@ -67,11 +82,11 @@ def convert_euroc(
     if not csv.is_file():
         raise InputError(csv, "image list not found")
     frames = []
-    for r in _csv_rows(csv, 2):
+    for lineno, r in _csv_rows(csv, 2):
         try:
             t_ns = int(r[0])
         except ValueError:
-            raise InputError(csv, f"bad timestamp {r[0]!r}") from None
+            raise InputError(csv, f"line {lineno}: bad timestamp {r[0]!r}") from None
         path = cam_dir / "data" / r[1]
         if not path.is_file():
             raise InputError(path, "image listed in data.csv not found")

@@ -9,6 +9,7 @@ import cv2
 
 from vsplam.datasets.calibration import load_calibration
 from vsplam.datasets.errors import InputError
+from vsplam.datasets.imagesize import check_pixels
 from vsplam.datasets.importers import require_dir
 from vsplam.datasets.importers.common import (
     IMAGE_SUFFIXES,
@@ -60,6 +61,9 @@ def _video_frames(path: Path, fmt: str, quality: int, fps: float | None) -> Iter
     if not cap.isOpened():
         raise InputError(path, "OpenCV cannot open the video")
     try:
+        check_pixels(
+            int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)), path
+        )
         rate = fps or cap.get(cv2.CAP_PROP_FPS) or 30.0
         index = 0
         while True:

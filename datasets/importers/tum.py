@@ -20,8 +20,14 @@ from vsplam.datasets.calibration import load_calibration
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import CalibrationError, InputError
 from vsplam.datasets.importers import require_dir
-from vsplam.datasets.importers.common import ImportReport, SourceFrame, write_sequence
+from vsplam.datasets.importers.common import (
+    ImportReport,
+    SourceFrame,
+    check_pose_values,
+    write_sequence,
+)
 from vsplam.datasets.poses import transform_from_xyz_quat_xyzw
+from vsplam.datasets.textfile import read_text
 from vsplam.datasets.trajectory import Trajectory
 
 # TUM's published colour intrinsics (and plumb_bob distortion) per Freiburg camera.
@@ -61,7 +67,7 @@ def seconds_to_ns(text: str) -> int:
 def read_list(path: Path) -> list[tuple[int, str]]:
     """(t_ns, filename) rows of an rgb.txt-style list."""
     rows = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(read_text(path, "image list").splitlines(), 1):
         if not line.strip() or line.startswith("#"):
             continue
         parts = line.split()
@@ -73,12 +79,17 @@ def read_list(path: Path) -> list[tuple[int, str]]:
 
 
 def read_tum_trajectory(path: str | Path) -> Trajectory:
-    """A TUM trajectory file (``t tx ty tz qx qy qz qw``); duplicate times keep the first."""
+    """A TUM trajectory file (``t tx ty tz qx qy qz qw``); duplicate times keep the first.
+
+    Quaternions are normalised (TUM prints them to 4 digits). A line with a non-finite value
+    or a quaternion of (near) zero norm is an InputError naming the file and line: such a pose
+    is not a measurement, and interpolating the ground truth across it would invent one.
+    """
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "trajectory file not found")
     ts, xyz, quat = [], [], []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(read_text(path, "trajectory file").splitlines(), 1):
         if not line.strip() or line.startswith("#"):
             continue
         parts = line.split()
@@ -89,6 +100,7 @@ def read_tum_trajectory(path: str | Path) -> Trajectory:
             raise InputError(path, f"line {lineno}: expected 't tx ty tz qx qy qz qw'") from None
         if len(vals) != 7:
             raise InputError(path, f"line {lineno}: expected 8 values, got {len(parts)}")
+        check_pose_values(path, lineno, vals[:3], vals[3:])
         if ts and t <= ts[-1]:
             continue
         ts.append(t)
@@ -103,7 +115,7 @@ def read_tum_trajectory(path: str | Path) -> Trajectory:
 
 def _freiburg_camera(src: Path, rgb_list: Path) -> CameraModel:
     header = "\n".join(
-        line for line in rgb_list.read_text().splitlines()[:5] if line.startswith("#")
+        line for line in read_text(rgb_list, "image list").splitlines()[:5] if line.startswith("#")
     )
     for text in (src.name, header):
         m = re.search(r"freiburg([123])", text)
@@ -147,6 +159,8 @@ def convert_tum(
         frames.append(SourceFrame(t_ns, path))
     gt_path = Path(groundtruth) if groundtruth else src / "groundtruth.txt"
     gt = read_tum_trajectory(gt_path) if (groundtruth or gt_path.is_file()) else None
+    if gt is not None and len(gt) == 0:
+        raise InputError(gt_path, "the ground-truth file has no poses")
     return write_sequence(
         output,
         camera,

@@ -6,14 +6,18 @@ log (Foxglove schemas) and a ROS 2 bag (sensor_msgs, geometry_msgs).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import CalibrationError, LogError, VsplamError
+from vsplam.datasets.imagesize import check_image_size, check_pixels
 from vsplam.datasets.log import topics
 from vsplam.datasets.log.messages import (
     RAW_ENCODING_BYTES,
@@ -61,6 +65,7 @@ class ImageFrame:
         16-bit images are scaled to 8 bits. Raises ValueError if the bytes do not decode.
         """
         if self.compressed:
+            check_image_size(self.data, f"image at t={self.t_ns} ns")
             flag = cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR
             img = cv2.imdecode(np.frombuffer(self.data, np.uint8), flag)
             if img is None:
@@ -70,6 +75,7 @@ class ImageFrame:
 
 
 def _decode_raw(frame: ImageFrame, gray: bool) -> np.ndarray:
+    check_pixels(frame.width, frame.height, f"image at t={frame.t_ns} ns")
     enc = frame.format
     if enc not in RAW_ENCODING_CHANNELS:
         raise ValueError(f"unsupported raw image encoding {enc!r}")
@@ -182,6 +188,7 @@ def decode_depth(msg: object, scale_m: float) -> np.ndarray:
 
     Raises ValueError if the bytes do not decode."""
     if hasattr(msg, "format"):
+        check_image_size(msg.data, "depth image")
         img = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None or img.ndim != 2:
             raise ValueError(f"depth image does not decode as a one-channel {msg.format}")
@@ -205,20 +212,46 @@ def read_camera(reader: LogReader, topic: str | None = None) -> CameraModel:
     raise CalibrationError(reader.path, f"calibration topic {found} has no messages")
 
 
+def valid_pose(pose: Any) -> np.ndarray | None:
+    """The 4x4 transform of a Pose message, or None when its position is not finite or its
+    quaternion is not finite or has zero norm (a pose no one can use)."""
+    xyz = np.array([pose.position.x, pose.position.y, pose.position.z])
+    q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w])
+    if not (np.isfinite(xyz).all() and np.isfinite(q).all()) or np.linalg.norm(q) < 1e-9:
+        return None
+    return transform_from_pose_msg(pose)
+
+
+def warn_dropped_poses(path: Path, topic: str, dropped: int) -> None:
+    """The one warning for poses :func:`valid_pose` refused on a topic."""
+    if dropped:
+        warnings.warn(
+            f"{path}: {topic}: {dropped} poses with non-finite values or a zero quaternion dropped",
+            stacklevel=3,
+        )
+
+
 def read_trajectory(reader: LogReader, topic: str) -> Trajectory:
     """Poses on a PoseInFrame or PoseStamped topic as a Trajectory (header times).
 
-    Repeated or backward timestamps are dropped (first one wins).
+    Repeated or backward timestamps are dropped (first one wins); so are unusable poses
+    (:func:`valid_pose`), with a warning that counts them.
     """
     if reader.schema_of(topic) not in POSE_SCHEMAS:
         raise LogError(reader.path, f"no pose topic {topic}")
     ts, Ts = [], []
+    dropped = 0
     for m in reader.messages([topic]):
         t = header_time_ns(m.message, m.log_time_ns)
         if ts and t <= ts[-1]:
             continue
+        T = valid_pose(m.message.pose)
+        if T is None:
+            dropped += 1
+            continue
         ts.append(t)
-        Ts.append(transform_from_pose_msg(m.message.pose))
+        Ts.append(T)
+    warn_dropped_poses(reader.path, topic, dropped)
     if not ts:
         return Trajectory.empty()
     return Trajectory(np.array(ts), np.stack(Ts))

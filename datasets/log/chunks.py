@@ -12,6 +12,8 @@ that the result equals ``mcap.stream_reader.breakup_chunk`` on every chunk kind.
 from __future__ import annotations
 
 import io
+import json
+import os
 import struct
 import zlib
 from dataclasses import dataclass
@@ -46,16 +48,52 @@ class RawMessage:
     data: memoryview
 
 
+MAX_CHUNK_ENV = "VSPLAM_MAX_CHUNK_MB"
+"""Environment variable that sets the largest uncompressed chunk a reader accepts, in MiB."""
+DEFAULT_MAX_CHUNK_MB = 512
+
+
+def max_chunk_bytes() -> int:
+    """The largest uncompressed chunk size accepted (``VSPLAM_MAX_CHUNK_MB``, default 512 MiB).
+
+    A chunk declaring more is damage (or a log written with huge chunks: raise the limit).
+    """
+    text = os.environ.get(MAX_CHUNK_ENV, "")
+    try:
+        mb = float(text) if text else DEFAULT_MAX_CHUNK_MB
+    except ValueError:
+        mb = DEFAULT_MAX_CHUNK_MB
+    if not mb > 0 or mb != mb:
+        mb = DEFAULT_MAX_CHUNK_MB
+    return int(min(mb, 2**40) * 2**20)
+
+
+METADATA_CRC_KEY = "vsplam.crc32"
+"""Metadata key holding the CRC32 (8 hex digits) of the record's name and other entries."""
+
+
+def metadata_crc(name: str, entries: dict[str, str]) -> int:
+    """CRC32 of a metadata record's name and entries (in key order), as vsplam writes and checks
+    it; the entry holding the CRC itself is not part of it."""
+    items = sorted((str(k), str(v)) for k, v in entries.items() if k != METADATA_CRC_KEY)
+    return zlib.crc32(json.dumps([name, items], ensure_ascii=False).encode("utf-8"))
+
+
 def _decompress(compression: str, payload: memoryview, size: int) -> memoryview:
+    """Decompress a chunk's records; memory follows the real output, not the declared size."""
     if compression == "":
         return payload
     if compression == "zstd":
         import zstandard
 
-        return memoryview(zstandard.ZstdDecompressor().decompress(payload, max_output_size=size))
+        out = zstandard.ZstdDecompressor().decompressobj().decompress(payload)
+        return memoryview(out)
     if compression == "lz4":
         import lz4.frame
 
+        # lz4 expands at most 255-fold: a larger declared size is a damaged header
+        if size > 256 * len(payload) + 1024:
+            raise ChunkError(f"declares {size} bytes from {len(payload)} lz4 bytes")
         return memoryview(lz4.frame.decompress(payload))
     raise ChunkError(f"unsupported chunk compression {compression!r}")
 
@@ -77,8 +115,16 @@ def parse_chunk(
         p += clen
         (rlen,) = _U64.unpack_from(buf, p)
         p += 8
-        if p + rlen > 9 + length:
-            raise ChunkError("chunk records extend past the chunk")
+        if p + rlen != 9 + length:
+            raise ChunkError(f"chunk length {length} does not match its records ({rlen} bytes)")
+        limit = max_chunk_bytes()
+        if size > limit:
+            raise ChunkError(
+                f"chunk declares {size} uncompressed bytes, over the limit of {limit >> 20} MiB "
+                f"(set {MAX_CHUNK_ENV} to raise it)"
+            )
+        if compression == "" and size != rlen:
+            raise ChunkError(f"uncompressed chunk declares {size} bytes but holds {rlen}")
         data = _decompress(compression, buf[p : p + rlen], size)
     except (struct.error, UnicodeDecodeError) as exc:
         raise ChunkError(f"malformed chunk header ({exc})") from None

@@ -3,7 +3,14 @@
 Indexed iteration uses the file's summary (chunk indexes) when it is present and its CRC
 matches. Otherwise (a recorder that crashed, a cut download) the data section is scanned
 record by record: every complete, CRC-valid chunk is used, and a :class:`LogDamageWarning`
-says how many messages were recovered and at which byte the damage starts.
+says how many messages were recovered and at which byte the damage starts. Where the framing
+is damaged (a record header that is garbage, or a length that runs past the file), the scan
+resynchronises at the next record that proves itself (a chunk whose CRC matches, a metadata
+record whose vsplam CRC matches) and reports the skipped byte range.
+
+Metadata records written by vsplam carry a CRC (see :mod:`vsplam.datasets.log.writer`); one
+that fails it raises :class:`~vsplam.datasets.errors.LogCorruptError` at open (or, with
+``skip_corrupt=True``, is left out of :attr:`LogReader.metadata` and listed as damage).
 
 A chunk whose CRC does not match, or that cannot be decompressed, is never decoded: reading
 it raises :class:`~vsplam.datasets.errors.LogCorruptError` with the file and byte offset
@@ -20,6 +27,7 @@ import io
 import json
 import logging
 import mmap
+import os
 import struct
 import warnings
 from collections.abc import Callable, Iterable, Iterator
@@ -45,9 +53,12 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
 from vsplam.datasets.errors import LogCorruptError, LogError
 from vsplam.datasets.log.chunks import (
+    METADATA_CRC_KEY,
     ChunkError,
     RawMessage,
     crc32,
+    max_chunk_bytes,
+    metadata_crc,
     parse_chunk,
     parse_message_record,
 )
@@ -57,6 +68,8 @@ log = logging.getLogger(__name__)
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEADER = struct.Struct("<BQ")
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
+_CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
+_COMPRESSIONS = (b"", b"zstd", b"lz4")
 
 
 class LogDamageWarning(UserWarning):
@@ -70,9 +83,10 @@ class Damage:
     Attributes:
         kind: ``truncated`` (the file ends inside a record or before its summary),
             ``corrupt`` (a chunk failed its CRC or decompression), ``framing`` (a record
-            header is garbage; nothing after it can be trusted), ``summary`` (the summary
-            section failed its CRC; the data section was scanned instead), ``data_crc``
-            (the data section CRC does not match).
+            header is garbage and no valid record follows it), ``skipped`` (a damaged byte
+            range the scan resynchronised after), ``metadata`` (a metadata record failed its
+            CRC), ``summary`` (the summary section failed its CRC; the data section was
+            scanned instead), ``data_crc`` (the data section CRC does not match).
         offset: byte offset where the damage starts.
         detail: human-readable description.
     """
@@ -180,24 +194,31 @@ class LogReader:
             self._file = open(self.path, "rb")
         except OSError as exc:
             raise LogError(self.path, f"cannot open ({exc.strerror})") from None
-        self.size = self.path.stat().st_size
-        if self._file.read(len(MAGIC)) != MAGIC:
+        try:
+            self.size = os.fstat(self._file.fileno()).st_size
+            if self._file.read(len(MAGIC)) != MAGIC:
+                raise LogError(self.path, "not an MCAP file (bad magic bytes)")
+            # Chunks are read through a read-only memory map: message payloads are views into
+            # it, with no copy between the page cache and the decoder.
+            self._map = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
+        except BaseException:
             self._file.close()
-            raise LogError(self.path, "not an MCAP file (bad magic bytes)")
-        # Chunks are read through a read-only memory map: message payloads are views into
-        # it, with no copy between the page cache and the decoder.
-        self._map = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
+            raise
         self._view = memoryview(self._map)
         self._factories = _decoder_factories()
         self._decoders: dict[int, Callable[[bytes], Any] | None] = {}
         self._summary_damage: Damage | None = None
-        index = self._read_summary()
-        self.indexed = index is not None
-        if index is None:
-            self._scan()
-            self._warn_scan()
-        else:
-            self._index = index
+        try:
+            index = self._read_summary()
+            self.indexed = index is not None
+            if index is None:
+                self._scan()
+                self._warn_scan()
+            else:
+                self._index = index
+        except BaseException:
+            self.close()
+            raise
 
     # ------------------------------------------------------------------ public
     @property
@@ -449,7 +470,7 @@ class LogReader:
                 elif isinstance(rec, MetadataIndex):
                     meta = self._read_at(rec.offset + 9, rec.length - 9)
                     m = Metadata.read(ReadDataStream(io.BytesIO(meta)))
-                    idx.metadata[m.name] = dict(m.metadata)
+                    self._accept_metadata(idx, rec.offset, m)
         except (McapError, ValueError, struct.error, EOFError) as exc:
             self._summary_damage = Damage("summary", summary_start, f"unreadable summary: {exc}")
             return None
@@ -468,9 +489,9 @@ class LogReader:
         if self._summary_damage is not None:
             idx.damage.append(self._summary_damage)
         pos = len(MAGIC)
-        self._file.seek(pos)
+        resync_from = pos  # where to search from if the record at ``pos`` is garbage
         while True:
-            header = self._file.read(9)
+            header = self._read_at(pos, 9)
             if len(header) < 9:
                 if header or pos < self.size:
                     idx.damage.append(Damage("truncated", pos, "file ends inside a record header"))
@@ -481,10 +502,17 @@ class LogReader:
             if opcode == 0 or opcode > 0x7F or pos + 9 + length > self.size:
                 kind = "truncated" if 0 < opcode <= 0x7F else "framing"
                 what = "file ends inside a record" if kind == "truncated" else "invalid record"
+                what = f"{what} (opcode {opcode:#x}, length {length})"
+                start = max(resync_from, len(MAGIC))
+                nxt = self._resync(start + 1)
+                if nxt is None:
+                    idx.damage.append(Damage(kind, pos, what))
+                    break
                 idx.damage.append(
-                    Damage(kind, pos, f"{what} (opcode {opcode:#x}, length {length})")
+                    Damage("skipped", start, f"{what} at byte {pos}: bytes {start}-{nxt} skipped")
                 )
-                break
+                pos = resync_from = nxt
+                continue
             if opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 if self._summary_damage is None:
                     end = pos + 9 + length
@@ -493,22 +521,90 @@ class LogReader:
                     )
                 break
             if opcode == Opcode.CHUNK:
-                self._scan_chunk(idx, pos, 9 + length)
-                self._file.seek(pos + 9 + length)
+                intact = self._scan_chunk(idx, pos, 9 + length)
             else:
-                body = self._file.read(length)
-                self._scan_record(idx, pos, opcode, body)
+                body = bytes(self._read_at(pos + 9, length))
+                intact = self._scan_record(idx, pos, opcode, body)
+            # after a damaged record its length is not trusted either: a search for the next
+            # valid record starts just after its start
+            resync_from = pos + 9 + length if intact else pos
             pos += 9 + length
 
-    def _scan_chunk(self, idx: _Index, pos: int, length: int) -> None:
+    def _resync(self, start: int) -> int | None:
+        """Offset of the first record at or after ``start`` that proves itself intact: a chunk
+        whose CRC matches, or a metadata record whose vsplam CRC matches; None if there is none."""
+        finds = {op: self._map.find(bytes([op]), start) for op in (Opcode.CHUNK, Opcode.METADATA)}
+        while True:
+            live = {op: q for op, q in finds.items() if q >= 0}
+            if not live:
+                return None
+            op, q = min(live.items(), key=lambda item: item[1])
+            if self._proves_intact(op, q):
+                return q
+            finds[op] = self._map.find(bytes([op]), q + 1)
+
+    def _proves_intact(self, opcode: int, pos: int) -> bool:
+        header = self._read_at(pos, 9)
+        if len(header) < 9:
+            return False
+        _, length = _RECORD_HEADER.unpack(header)
+        if pos + 9 + length > self.size:
+            return False
+        if opcode == Opcode.CHUNK:
+            fixed = self._read_at(pos + 9, _CHUNK_FIXED.size)
+            if len(fixed) < _CHUNK_FIXED.size:
+                return False
+            _, _, size, crc, clen = _CHUNK_FIXED.unpack(fixed)
+            head = pos + 9 + _CHUNK_FIXED.size
+            if crc == 0 or clen > 4 or size > max_chunk_bytes():
+                return False
+            if bytes(self._read_at(head, clen)) not in _COMPRESSIONS:
+                return False
+            rlen = self._read_at(head + clen, 8)
+            if (
+                len(rlen) < 8
+                or struct.unpack("<Q", rlen)[0] != length - _CHUNK_FIXED.size - clen - 8
+            ):
+                return False
+            try:
+                parse_chunk(self._read_at(pos, 9 + length), validate_crc=True)
+            except ChunkError:
+                return False
+            return True
+        try:
+            body = bytes(self._read_at(pos + 9, length))
+            rec = Metadata.read(ReadDataStream(io.BytesIO(body)))
+        except (McapError, ValueError, struct.error, EOFError, UnicodeDecodeError):
+            return False
+        entries = dict(rec.metadata)
+        stored = entries.pop(METADATA_CRC_KEY, None)
+        return stored == f"{metadata_crc(rec.name, entries):08x}"
+
+    def _accept_metadata(self, idx: _Index, offset: int, rec: Metadata) -> None:
+        """Keep a metadata record if its vsplam CRC (when it has one) matches."""
+        entries = dict(rec.metadata)
+        stored = entries.pop(METADATA_CRC_KEY, None)
+        if stored is not None and stored != f"{metadata_crc(rec.name, entries):08x}":
+            problem = f"metadata record {rec.name!r} fails its CRC"
+            idx.damage.append(Damage("metadata", offset, problem))
+            if not self.skip_corrupt:
+                raise LogCorruptError(self.path, offset, problem)
+            return
+        idx.metadata[rec.name] = entries
+
+    def _scan_chunk(self, idx: _Index, pos: int, length: int) -> bool:
+        """Index one chunk found by the scan; False when it is damaged."""
         info = _ChunkInfo(pos, length, 0, 0, None)
         saved, self.skip_corrupt = self.skip_corrupt, True
+        damaged = len(self._index.damage)
         try:
             records = self._chunk_records(info)
         finally:
             self.skip_corrupt = saved
+        if len(self._index.damage) > damaged:
+            return False
         if not records:
-            return
+            return True
         times, cids = [], set()
         for rec in records:
             if isinstance(rec, RawMessage):
@@ -523,8 +619,10 @@ class LogReader:
         if times:
             info.start_ns, info.end_ns, info.channel_ids = min(times), max(times), frozenset(cids)
             idx.chunks.append(info)
+        return True
 
-    def _scan_record(self, idx: _Index, pos: int, opcode: int, body: bytes) -> None:
+    def _scan_record(self, idx: _Index, pos: int, opcode: int, body: bytes) -> bool:
+        """Index one top-level record found by the scan; False when it is unreadable."""
         stream = ReadDataStream(io.BytesIO(body))
         try:
             if opcode == Opcode.SCHEMA:
@@ -535,7 +633,7 @@ class LogReader:
                 idx.channels.setdefault(rec.id, rec)
             elif opcode == Opcode.METADATA:
                 rec = Metadata.read(stream)
-                idx.metadata[rec.name] = dict(rec.metadata)
+                self._accept_metadata(idx, pos, rec)
             elif opcode == Opcode.MESSAGE:
                 rec = Message.read(stream, len(body))
                 idx.chunks.append(
@@ -549,6 +647,8 @@ class LogReader:
                 Header.read(stream)
         except (McapError, ValueError, struct.error, EOFError, UnicodeDecodeError) as exc:
             idx.damage.append(Damage("corrupt", pos, f"unreadable record {opcode:#x}: {exc}"))
+            return False
+        return True
 
     def _warn_scan(self) -> None:
         idx = self._index

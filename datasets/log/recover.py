@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vsplam.datasets.errors import InputError
+from vsplam.datasets.fileio import check_output
 from vsplam.datasets.log import topics
 from vsplam.datasets.log.reader import Damage, LogDamageWarning, LogReader
 from vsplam.datasets.log.writer import LogWriter
@@ -14,21 +15,29 @@ from vsplam.datasets.log.writer import LogWriter
 
 @dataclass(frozen=True)
 class RecoverReport:
+    """What :func:`recover_log` kept: ``messages`` copied to ``output``, ``damage`` skipped."""
+
     source: Path
     output: Path
     messages: int
     damage: tuple[Damage, ...]
 
+    @property
+    def complete(self) -> bool:
+        """Whether the source had no damage (everything was kept)."""
+        return not self.damage
+
 
 def recover_log(src: str | Path, dst: str | Path, *, overwrite: bool = False) -> RecoverReport:
     """Copy every readable message of ``src`` (in log-time order) to a new log ``dst``.
 
-    Corrupt chunks are skipped (and reported), a truncated tail is dropped; schemas, channels
-    and metadata are kept. ``src`` is only read.
+    Corrupt chunks and damaged byte ranges are skipped (and reported), a truncated tail is
+    dropped; schemas, channels and metadata that pass their CRCs are kept. ``src`` is only
+    read (it may be a writer's ``.partial`` file; ``dst`` may not be ``src``). A source with
+    nothing readable is an :class:`InputError` and writes nothing.
     """
     src, dst = Path(src), Path(dst)
-    if src.resolve() == dst.resolve():
-        raise InputError(dst, "output must differ from the input")
+    check_output(dst, overwrite, inputs=[src])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LogDamageWarning)
         reader = LogReader(src, skip_corrupt=True)
@@ -41,7 +50,7 @@ def recover_log(src: str | Path, dst: str | Path, *, overwrite: bool = False) ->
             "damage": "; ".join(str(d) for d in damage) or "none",
         }
         count = 0
-        with LogWriter(dst, overwrite=overwrite, metadata=meta) as writer:
+        with LogWriter(dst, overwrite=overwrite, metadata=meta, inputs=[src]) as writer:
             registered: set[str] = set()
             for m in reader.messages(decode=False):
                 if m.topic not in registered:
@@ -49,4 +58,8 @@ def recover_log(src: str | Path, dst: str | Path, *, overwrite: bool = False) ->
                     registered.add(m.topic)
                 writer.write_raw(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
                 count += 1
+            if count == 0:  # the writer leaves no file for a log without messages
+                what = f"{damage[0]}" if damage else "the log holds no messages"
+                more = f" and {len(damage) - 1} more damaged parts" if len(damage) > 1 else ""
+                raise InputError(src, f"nothing to recover ({what}{more})")
     return RecoverReport(src, dst, count, tuple(damage))

@@ -11,16 +11,22 @@ log time. A class buffer is written out when it exceeds its chunk size or spans 
 ``max_chunk_span_ns`` of log time, so a crash loses at most that much. Chunk boundaries depend
 only on the messages, never on the wall clock, so the same input gives the same bytes.
 
-The file is written to ``<output>.partial`` and renamed to ``<output>`` only by a successful
-:meth:`LogWriter.close`. If the block using the writer raises, the partial file is finished as
-a valid indexed MCAP (everything written so far) and left under the ``.partial`` name; a hard
-crash leaves a truncated ``.partial`` that :mod:`vsplam.datasets.log.recover` salvages.
+The file is written to ``<output>.<pid>.partial``, a name created exclusively for this writer
+(an existing file is never opened, whatever its name), and becomes ``<output>`` only by a
+successful :meth:`LogWriter.close`, by the no-clobber rules of :mod:`vsplam.datasets.fileio`.
+If the block using the writer raises, the partial file is finished as a valid indexed MCAP
+(everything written so far) and kept under its partial name; a hard crash leaves a truncated
+partial file that :mod:`vsplam.datasets.log.recover` salvages.
+
+Every metadata record carries a CRC32 of its name and entries (key :data:`METADATA_CRC_KEY`),
+which :class:`~vsplam.datasets.log.reader.LogReader` verifies.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,8 +36,10 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from vsplam.datasets import __version__
-from vsplam.datasets.errors import OutputExistsError
+from vsplam.datasets.errors import InputError
+from vsplam.datasets.fileio import check_output, commit_file
 from vsplam.datasets.log import topics
+from vsplam.datasets.log.chunks import METADATA_CRC_KEY, metadata_crc
 
 log = logging.getLogger(__name__)
 
@@ -75,9 +83,11 @@ class LogWriter:
 
     Args:
         path: final output path (``.mcap``).
-        overwrite: replace an existing file at ``path`` (default: refuse).
+        overwrite: replace an existing file at ``path`` (default: refuse); a folder or an
+            input is never replaced.
         metadata: extra metadata records {name: {key: value}} written at the start.
         config: chunking parameters.
+        inputs: the files the writing command reads; ``path`` may not be one of them.
     """
 
     def __init__(
@@ -87,14 +97,12 @@ class LogWriter:
         overwrite: bool = False,
         metadata: dict[str, dict[str, str]] | None = None,
         config: WriterConfig | None = None,
+        inputs: Iterable[str | Path] = (),
     ):
-        self.path = Path(path)
-        if self.path.exists() and not overwrite:
-            raise OutputExistsError(self.path)
-        self.partial_path = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
+        self.path = check_output(path, overwrite, inputs=inputs)
+        self.overwrite = overwrite
         self.config = config or WriterConfig()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.partial_path, "wb")
+        self.partial_path, self._file = _create_partial(self.path)
         self._mcap = Writer(self._file, chunk_size=2**62, enable_data_crcs=True)
         if not hasattr(self._mcap, "_Writer__compression"):  # pragma: no cover - mcap changed
             raise RuntimeError("installed mcap Writer does not allow per-chunk compression")
@@ -113,7 +121,10 @@ class LogWriter:
     # ------------------------------------------------------------------ public
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A metadata record (string keys and values), written at once."""
-        self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        entries = {str(k): str(v) for k, v in data.items()}
+        entries.pop(METADATA_CRC_KEY, None)
+        entries[METADATA_CRC_KEY] = f"{metadata_crc(name, entries):08x}"
+        self._mcap.add_metadata(name, entries)
 
     def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int | None = None):
         """Write a protobuf message (Foxglove or project schema) on ``topic``."""
@@ -188,13 +199,16 @@ class LogWriter:
         if self._closed:
             return self.path
         self._finish()
-        os.replace(self.partial_path, self.path)
-        return self.path
+        return commit_file(self.partial_path, self.path, self.overwrite)
 
-    def abort(self) -> Path:
-        """Finish what was written as a valid log under the ``.partial`` name and keep it."""
+    def abort(self) -> Path | None:
+        """Finish what was written as a valid log under the partial name and keep it; a log
+        that holds no message yet is removed (nothing was done). Returns the kept path."""
         if not self._closed:
             self._finish()
+        if self.message_count == 0:
+            self.partial_path.unlink(missing_ok=True)
+            return None
         log.warning("incomplete log kept at %s", self.partial_path)
         return self.partial_path
 
@@ -229,3 +243,18 @@ class LogWriter:
         os.fsync(self._file.fileno())
         self._file.close()
         self._closed = True
+
+
+def _create_partial(path: Path) -> tuple[Path, Any]:
+    """Create ``<path>.<pid>.partial`` exclusively (``-1``, ``-2``, ... after the pid when a file
+    of that name exists) and return its path and open binary file."""
+    for k in range(1000):
+        tag = str(os.getpid()) if k == 0 else f"{os.getpid()}-{k}"
+        partial = path.with_name(f"{path.name}.{tag}{PARTIAL_SUFFIX}")
+        try:
+            return partial, open(partial, "xb")
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise InputError(path, f"cannot write ({exc.strerror})") from None
+    raise InputError(path, "cannot create a partial file: 1000 leftovers of this process id")

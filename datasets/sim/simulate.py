@@ -19,6 +19,7 @@ from foxglove_schemas_protobuf.TriangleListPrimitive_pb2 import TriangleListPrim
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import InputError
+from vsplam.datasets.limits import MAX_SIM_FRAMES, limit, over_limit
 from vsplam.datasets.log import messages, schemas, topics
 from vsplam.datasets.log.writer import LogWriter
 from vsplam.datasets.poses import interpolate_poses
@@ -56,8 +57,8 @@ class SimConfig:
             raise InputError(
                 None, f"image format must be one of {IMAGE_FORMATS}, got {self.image_format!r}"
             )
-        if self.fps <= 0:
-            raise InputError(None, f"frame rate must be positive, got {self.fps}")
+        if not (math.isfinite(self.fps) and 0 < self.fps <= 1e9):
+            raise InputError(None, f"frame rate must be in (0, 1e9] frames/s, got {self.fps}")
         r = self.render
         if not (math.isfinite(r.rolling_shutter) and abs(r.rolling_shutter) <= 1.0):
             raise InputError(
@@ -110,9 +111,34 @@ def check_trajectory(world: World, traj: Trajectory, clearance: float = 0.05) ->
     )
 
 
+def frame_count(traj: Trajectory, fps: float) -> int:
+    """Frames every 1/fps from the first pose to the last, both included."""
+    return math.floor((traj.t_ns[-1] - traj.t_ns[0]) * 1e-9 * fps + 1e-9) + 1
+
+
+def check_frame_count(traj: Trajectory, fps: float) -> int:
+    """The frame count, or an InputError when it is over ``VSPLAM_MAX_SIM_FRAMES``
+    (:mod:`vsplam.datasets.limits`)."""
+    n = frame_count(traj, fps)
+    if n > limit(MAX_SIM_FRAMES):
+        duration = (traj.t_ns[-1] - traj.t_ns[0]) * 1e-9
+        raise InputError(
+            None,
+            over_limit(
+                MAX_SIM_FRAMES,
+                f"{duration:.6g} s at {fps:g} frames/s is too long a recording",
+                n,
+                "frames",
+                "use a lower --fps or a shorter --duration",
+            ),
+        )
+    return n
+
+
 def frame_times(traj: Trajectory, fps: float) -> np.ndarray:
-    """Frame times every 1/fps from the first pose to the last (ns)."""
-    n = math.floor((traj.t_ns[-1] - traj.t_ns[0]) * 1e-9 * fps + 1e-9) + 1
+    """Frame times every 1/fps from the first pose to the last (ns); at most
+    ``VSPLAM_MAX_SIM_FRAMES`` of them (an InputError otherwise, before any allocation)."""
+    n = check_frame_count(traj, fps)
     return traj.t_ns[0] + np.round(np.arange(n) * 1e9 / fps).astype(np.int64)
 
 

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from vsplam.datasets.errors import InputError
+from vsplam.datasets.imagesize import check_image_size
 
 MIN_CELL_TEXELS = 2
 MAX_CELL_TEXELS = 256
@@ -62,10 +63,16 @@ def photo_texture(
     path: str | Path, width: int, height: int, x0: int = 0, y0: int = 0
 ) -> np.ndarray:
     """Texels [x0, x0 + width) x [y0, y0 + height) of a greyscale image file repeated over
-    the plane (pixel (0, 0) of the image at texel (0, 0))."""
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    the plane (pixel (0, 0) of the image at texel (0, 0)). The image's header is checked
+    against ``VSPLAM_MAX_IMAGE_PIXELS`` before it is decoded."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise InputError(path, f"texture image cannot be read ({exc.strerror})") from None
+    check_image_size(data, path)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
     if img is None:
-        raise InputError(path, "texture image cannot be read")
+        raise InputError(path, "texture image cannot be read (does not decode)")
     rows = np.arange(y0, y0 + height) % img.shape[0]
     cols = np.arange(x0, x0 + width) % img.shape[1]
     return np.ascontiguousarray(img[np.ix_(rows, cols)])

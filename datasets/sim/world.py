@@ -11,6 +11,7 @@ follow from it deterministically, so the YAML description is small and round-tri
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -19,8 +20,14 @@ import numpy as np
 import yaml
 
 from vsplam.datasets.errors import InputError
+from vsplam.datasets.limits import MAX_WORLD_TEXELS, limit, over_limit
+from vsplam.datasets.textfile import read_text
 
 FORMAT = "vsplam.world/1"
+MAX_COORDINATE_M = 1e9
+"""Coordinates and lengths of a world description are at most this large (metres)."""
+MIN_TEXEL_M = 1e-9
+"""Texel sizes (``texel_size``, ``photo_scale``) are at least this large (metres)."""
 WORLD_KINDS = ("room", "corridor", "open")
 
 
@@ -317,10 +324,14 @@ class World:
                 ),
             )
             world.check()
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise InputError(
                 source, f"invalid world description ({type(exc).__name__}: {exc})"
             ) from None
+        except InputError as exc:
+            if exc.path is None and source is not None:
+                raise InputError(source, exc.problem) from None
+            raise
         return world
 
     def to_yaml(self) -> str:
@@ -341,21 +352,81 @@ class World:
         path = Path(path)
         if not path.is_file():
             raise InputError(path, "world file not found")
-        return World.from_yaml(path.read_text(), path)
+        return World.from_yaml(read_text(path, "world description"), path)
 
     def check(self) -> World:
+        """Raise ValueError for a malformed world (a non-finite number, an empty room, ...) and
+        InputError when its textures would exceed ``VSPLAM_MAX_WORLD_TEXELS``
+        (:mod:`vsplam.datasets.limits`); returns the world."""
         if not self.rooms:
             raise ValueError("a world needs at least one room")
         for r in self.rooms:
+            if len(r) != 4 or not all(_number(x) for x in r):
+                raise ValueError(
+                    f"room {r} is not 4 numbers (xmin, ymin, xmax, ymax) within "
+                    f"{MAX_COORDINATE_M:g} m"
+                )
             if r[2] <= r[0] or r[3] <= r[1]:
                 raise ValueError(f"room {r} is empty")
-        if self.wall_height <= 0 or self.texel_size <= 0:
-            raise ValueError("wall height and texel size must be positive")
+        if not all(_number(x) for x in (self.wall_height, self.texel_size)):
+            raise ValueError(
+                f"wall height and texel size must be numbers within {MAX_COORDINATE_M:g} m"
+            )
+        if self.wall_height <= 0 or self.texel_size < MIN_TEXEL_M:
+            raise ValueError(
+                f"wall height must be positive and texel size at least {MIN_TEXEL_M:g} m"
+            )
         for o in self.obstacles:
             if o.kind not in ("box", "pillar"):
                 raise ValueError(f"obstacle kind must be box or pillar, got {o.kind!r}")
+            numbers = (*o.center, *o.size, o.yaw, o.height)
+            if len(o.center) != 2 or len(o.size) != 2 or not all(map(_number, numbers)):
+                raise ValueError(
+                    f"obstacle {o} must have a center (x, y), size (l, w), yaw and height "
+                    f"within {MAX_COORDINATE_M:g}"
+                )
+            if min(o.size) <= 0 or o.height <= 0:
+                raise ValueError(f"obstacle {o} must have a positive size and height")
+        for s in self.extra_surfaces:
+            vectors = (s.origin, s.u, s.v)
+            if any(len(x) != 3 for x in vectors) or not all(
+                _number(float(c)) for x in vectors for c in x
+            ):
+                raise ValueError(
+                    f"surface {s.name!r}: origin, u and v must be 3 numbers within "
+                    f"{MAX_COORDINATE_M:g} m"
+                )
+            if not (_number(s.photo_scale) and s.photo_scale >= MIN_TEXEL_M):
+                raise ValueError(
+                    f"surface {s.name!r}: photo_scale must be at least {MIN_TEXEL_M:g} m"
+                )
+            if float(np.linalg.norm(s.u)) == 0 or float(np.linalg.norm(s.v)) == 0:
+                raise ValueError(f"surface {s.name!r}: u and v must not be zero")
         _union_outline(self.rooms)
+        texels = self.texel_count()
+        if texels > limit(MAX_WORLD_TEXELS):
+            raise InputError(
+                None,
+                over_limit(
+                    MAX_WORLD_TEXELS,
+                    f"the world's textures at texel_size {self.texel_size:g} m are too large",
+                    texels,
+                    "texels",
+                    "use a larger texel_size or a smaller world",
+                ),
+            )
         return self
+
+    def texel_count(self) -> float:
+        """Texels of every surface's texture at level 0 (area / texel size^2, each surface
+        rounded up to whole texels as the renderer tiles it)."""
+        total = 0.0
+        for s in self.surfaces():
+            texel = s.photo_scale if s.photo else self.texel_size
+            lu, lv = s.size
+            with np.errstate(over="ignore"):
+                total += float(np.ceil(lu / texel - 1e-9) * np.ceil(lv / texel - 1e-9))
+        return total
 
     # -------------------------------------------------------------- random
     @staticmethod
@@ -393,6 +464,11 @@ class World:
 
     def with_obstacles(self, obstacles: tuple[Obstacle, ...]) -> World:
         return replace(self, obstacles=obstacles)
+
+
+def _number(x: float) -> bool:
+    """Whether ``x`` is a finite number within MAX_COORDINATE_M of zero."""
+    return math.isfinite(x) and abs(x) <= MAX_COORDINATE_M
 
 
 def _random_obstacles(
