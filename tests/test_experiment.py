@@ -176,6 +176,7 @@ def test_stage_one_is_deterministic(tmp_path: Path) -> None:
     assert math.dist(a["start"][:2], a["goal"][:2]) >= cfg.min_distance_m
 
 
+@pytest.mark.slow
 def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """``vsplam demo``: both planners, rendered, run and evaluated; the table printed, the
     report and every log written; a resumed run reuses the finished world."""

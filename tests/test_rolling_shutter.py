@@ -157,6 +157,7 @@ def _ate(src, out, readout: float) -> float:
     return ate(est, gt).rmse
 
 
+@pytest.mark.slow
 def test_rolling_shutter_frames_rows_at_their_own_times(fast_turn) -> None:
     """The middle rows of a rolling-shutter frame are those of the global-shutter frame at
     the same time; the top and bottom rows are not."""
@@ -170,6 +171,7 @@ def test_rolling_shutter_frames_rows_at_their_own_times(fast_turn) -> None:
     assert d[:40].mean() > 4 * d[225:255].mean() and d[-40:].mean() > 4 * d[225:255].mean()
 
 
+@pytest.mark.slow
 def test_rolling_shutter_model_removes_most_of_its_error(fast_turn) -> None:
     """Tracked as a global shutter, the rolling-shutter log has a clearly larger ATE than
     with the sensor's readout modelled, which removes most of the excess over the
