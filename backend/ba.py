@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 import logging
 import time
 from dataclasses import dataclass
@@ -9,8 +10,16 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from vsplam.backend.config import BAConfig
-from vsplam.backend.graph import L, X, calibration, distance_factor, pose_prior, robust_noise
+from vsplam.backend.config import INTRINSICS, BAConfig, Intrinsics, Ordering
+from vsplam.backend.graph import (
+    CalModel,
+    L,
+    X,
+    calibration,
+    distance_factor,
+    pose_prior,
+    robust_noise,
+)
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import CalibrationError
 from vsplam.datasets.mapdata import MapSnapshot
@@ -19,16 +28,24 @@ from vsplam.datasets.poses import invert_transform
 log = logging.getLogger(__name__)
 
 
+class BAStatus(enum.StrEnum):
+    """How a bundle adjustment ended."""
+
+    CONVERGED = "converged"
+    MAX_ITERATIONS = "max_iterations"  # stopped at the iteration cap
+    FAILED = "failed"  # the solver gave up; the inputs are returned unchanged
+
+
 @dataclass(frozen=True)
 class BAResult:
     """Outcome of one bundle adjustment.
 
-    ``status``: converged | max_iterations | failed (then the inputs are returned unchanged).
+    ``status``: see :class:`BAStatus` (failed: the inputs are returned unchanged).
     Costs are GTSAM's graph error (0.5 * sum of robust whitened squared errors); RMS values
     are plain reprojection errors in pixels over the adjusted observations.
     """
 
-    status: str
+    status: BAStatus
     iterations: int
     initial_cost: float
     final_cost: float
@@ -67,44 +84,49 @@ def reprojection_errors(
     return err
 
 
-INTRINSICS = ("none", "focal", "focal_pp", "all")
 K_KEY = gtsam.symbol("k", 0)
 _GENERAL = {
-    "pinhole": gtsam.GeneralSFMFactor2Cal3_S2,
-    "undistorted": gtsam.GeneralSFMFactor2Cal3_S2,
-    "radtan": gtsam.GeneralSFMFactor2Cal3DS2,
-    "fisheye": gtsam.GeneralSFMFactor2Cal3Fisheye,
+    CalModel.PINHOLE: gtsam.GeneralSFMFactor2Cal3_S2,
+    CalModel.UNDISTORTED: gtsam.GeneralSFMFactor2Cal3_S2,
+    CalModel.RADTAN: gtsam.GeneralSFMFactor2Cal3DS2,
+    CalModel.FISHEYE: gtsam.GeneralSFMFactor2Cal3Fisheye,
 }
 _PRIOR = {
-    "pinhole": gtsam.PriorFactorCal3_S2,
-    "undistorted": gtsam.PriorFactorCal3_S2,
-    "radtan": gtsam.PriorFactorCal3DS2,
-    "fisheye": gtsam.PriorFactorCal3Fisheye,
+    CalModel.PINHOLE: gtsam.PriorFactorCal3_S2,
+    CalModel.UNDISTORTED: gtsam.PriorFactorCal3_S2,
+    CalModel.RADTAN: gtsam.PriorFactorCal3DS2,
+    CalModel.FISHEYE: gtsam.PriorFactorCal3Fisheye,
+}
+_AT_CAL = {
+    CalModel.PINHOLE: gtsam.Values.atCal3_S2,
+    CalModel.UNDISTORTED: gtsam.Values.atCal3_S2,
+    CalModel.RADTAN: gtsam.Values.atCal3DS2,
+    CalModel.FISHEYE: gtsam.Values.atCal3Fisheye,
 }
 
 
-def _intrinsics_prior(cal, what: str) -> gtsam.NonlinearFactor:
+def _intrinsics_prior(cal, what: Intrinsics) -> gtsam.NonlinearFactor:
     """Which calibration parameters may move: (fx, fy, s, u0, v0, distortion...)."""
     n = cal.K.dim()
     loose, tight = 1e4, 1e-6
     sig = np.full(n, tight)
     sig[:2] = loose  # focal lengths
-    if what in ("focal_pp", "all"):
+    if what in (Intrinsics.FOCAL_PP, Intrinsics.ALL):
         sig[3:5] = loose
-    if what == "all":
+    if what == Intrinsics.ALL:
         sig[5:] = 1.0
     return _PRIOR[cal.model](K_KEY, cal.K, gtsam.noiseModel.Diagonal.Sigmas(sig))
 
 
-def _camera_from(cal_model: str, K, camera: CameraModel) -> CameraModel:
+def _camera_from(cal_model: CalModel, K, camera: CameraModel) -> CameraModel:
     from dataclasses import replace
 
     v = np.asarray(K.vector()).ravel()
     fields = {"fx": v[0], "fy": v[1], "cx": v[3], "cy": v[4]}
-    if cal_model == "radtan":
+    if cal_model == CalModel.RADTAN:
         fields["distortion"] = "plumb_bob"
         fields["coeffs"] = (v[5], v[6], v[7], v[8], 0.0)
-    elif cal_model == "fisheye":
+    elif cal_model == CalModel.FISHEYE:
         fields["coeffs"] = tuple(v[5:9])
     return replace(camera, **fields)
 
@@ -133,7 +155,7 @@ def bundle_adjust(
     config: BAConfig,
     iterations: int,
     scale_pair: tuple[int, int] | None = None,
-    refine_intrinsics: str = "none",
+    refine_intrinsics: Intrinsics | str = Intrinsics.NONE,
     covariance: bool = False,
 ) -> BAResult:
     """Adjust the free keyframes and every point they see (twice or more) in ``snap``.
@@ -144,10 +166,13 @@ def bundle_adjust(
     variable (focal lengths; with the principal point; or all, distortion included);
     ``covariance`` returns the marginal covariances of the free keyframe poses.
     """
-    if refine_intrinsics not in INTRINSICS:
+    try:
+        intrinsics = Intrinsics(refine_intrinsics)
+    except ValueError:
         raise ValueError(
             f"refine_intrinsics must be one of {INTRINSICS}, got {refine_intrinsics!r}"
-        )
+        ) from None
+    refine = intrinsics != Intrinsics.NONE
     t0 = time.perf_counter()
     obs = snap.observations
     free, fixed = set(map(int, free_keyframes)), set(map(int, fixed_keyframes))
@@ -166,7 +191,7 @@ def bundle_adjust(
     poses = {k: snap.keyframes.T_world_cam[kf_index[k]] for k in used}
     pidx = snap.point_index(points)
     xyz = {int(p): snap.points.xyz_world[i] for p, i in zip(points, pidx, strict=True)}
-    cal = calibration(snap.camera, with_distortion=refine_intrinsics == "all")
+    cal = calibration(snap.camera, with_distortion=intrinsics == Intrinsics.ALL)
     meas = cal.measurement(snap.camera, obs.uv[rows])
     initial_err = reprojection_errors(snap, rows, poses, xyz)
     sigma0 = pixel_sigma(config, initial_err, obs.level[rows])  # weights and kernel
@@ -182,14 +207,14 @@ def bundle_adjust(
     ):
         if lv not in noises:
             noises[lv] = robust_noise(config, sigma0 * 2.0**lv)
-        if refine_intrinsics == "none":
+        if not refine:
             graph.add(cal.factor(gtsam.Point2(meas[r]), noises[lv], X(k), L(p), cal.K))
         else:
             graph.add(_GENERAL[cal.model](gtsam.Point2(meas[r]), noises[lv], X(k), L(p), K_KEY))
     values = gtsam.Values()
-    if refine_intrinsics != "none":
+    if refine:
         values.insert(K_KEY, cal.K)
-        graph.add(_intrinsics_prior(cal, refine_intrinsics))
+        graph.add(_intrinsics_prior(cal, intrinsics))
     for k, T in poses.items():
         values.insert(X(k), gtsam.Pose3(T))
         if k in fixed:
@@ -204,42 +229,37 @@ def bundle_adjust(
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(iterations)
     params.setRelativeErrorTol(config.relative_tolerance)
-    if config.ordering == "SCHUR":
+    if config.ordering == Ordering.SCHUR:
         ordering = gtsam.Ordering()
         for p in sorted(xyz):
             ordering.push_back(L(p))
         for k in sorted(poses):
             ordering.push_back(X(k))
-        if refine_intrinsics != "none":
+        if refine:
             ordering.push_back(K_KEY)
         params.setOrdering(ordering)
     else:
-        params.setOrderingType(config.ordering)
-    status = "converged"
+        params.setOrderingType(str(config.ordering))
+    status = BAStatus.CONVERGED
     try:
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
         result = optimizer.optimize()
         its = optimizer.iterations()
         if its >= iterations:
-            status = "max_iterations"
+            status = BAStatus.MAX_ITERATIONS
     except RuntimeError as exc:  # an indeterminate system (e.g. an unconstrained point)
         log.warning("bundle adjustment failed: %s", exc)
-        result, its, status = values, 0, "failed"
+        result, its, status = values, 0, BAStatus.FAILED
     new_poses = {k: result.atPose3(X(k)).matrix() for k in poses}
     refined_camera = None
-    if refine_intrinsics != "none" and status != "failed":
-        K_new = {
-            "pinhole": result.atCal3_S2,
-            "undistorted": result.atCal3_S2,
-            "radtan": result.atCal3DS2,
-            "fisheye": result.atCal3Fisheye,
-        }[cal.model](K_KEY)
+    if refine and status != BAStatus.FAILED:
+        K_new = _AT_CAL[cal.model](result, K_KEY)
         try:
             refined_camera = _camera_from(cal.model, K_new, snap.camera)
         except CalibrationError as exc:  # diverged (e.g. a focal length far off)
             log.warning("refined intrinsics rejected, calibration kept: %s", exc)
     covs = None
-    if covariance and status != "failed":
+    if covariance and status != BAStatus.FAILED:
         try:
             marginals = gtsam.Marginals(graph, result)
             covs = {k: np.asarray(marginals.marginalCovariance(X(k))) for k in sorted(free)}

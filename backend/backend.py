@@ -3,14 +3,15 @@ every new keyframe and a global one periodically and at the end of a run."""
 
 from __future__ import annotations
 
+import enum
 import logging
 
 import numpy as np
 
-from vsplam.backend.ba import BAResult, bundle_adjust
-from vsplam.backend.config import BAConfig
+from vsplam.backend.ba import BAResult, BAStatus, bundle_adjust
+from vsplam.backend.config import BAConfig, Intrinsics
 from vsplam.datasets.mapdata import MapSnapshot
-from vsplam.frontend.interface import MapUpdate
+from vsplam.frontend.interface import FinalUpdate, MapUpdate
 
 log = logging.getLogger(__name__)
 
@@ -25,28 +26,37 @@ def covisible(snap: MapSnapshot, keyframe: int) -> list[int]:
     return ids[order].tolist()
 
 
+class BAKind(enum.StrEnum):
+    """Which keyframes a bundle adjustment frees."""
+
+    LOCAL = "local"  # the newest keyframe and its most covisible ones
+    GLOBAL = "global"  # every keyframe but the first
+
+
 class GtsamBackend:
     """Local and global bundle adjustment. ``results`` keeps every BAResult of the run."""
 
     def __init__(self, config: BAConfig | None = None):
         self.config = config or BAConfig()
-        self.results: list[tuple[str, BAResult]] = []
+        self.results: list[tuple[BAKind, BAResult]] = []
         self._keyframes = 0
-        self.refined_camera = None
-        self.covariances: dict[int, np.ndarray] | None = None
 
     def on_keyframe(self, snapshot: MapSnapshot, keyframe_id: int) -> MapUpdate | None:
         self._keyframes += 1
         c = self.config
         if c.global_every and self._keyframes % c.global_every == 0:
-            return self._global(snapshot)
+            res = self._global(snapshot)
+            return None if res is None else res[0]
         return self._local(snapshot, keyframe_id)
 
-    def on_finish(self, snapshot: MapSnapshot) -> MapUpdate | None:
-        if len(snapshot.keyframes) < 2:
-            return None
+    def on_finish(self, snapshot: MapSnapshot) -> FinalUpdate:
+        """The final global BA, with the configured intrinsics and covariances."""
         c = self.config
-        return self._global(snapshot, c.refine_intrinsics, c.covariance)
+        res = self._global(snapshot, c.refine_intrinsics, c.covariance)
+        if res is None:  # fewer than two keyframes
+            return FinalUpdate()
+        update, ba = res
+        return FinalUpdate(update, ba.camera, ba.covariances)
 
     # -------------------------------------------------------------------------
     def _local(self, snap: MapSnapshot, kid: int) -> MapUpdate | None:
@@ -67,16 +77,19 @@ class GtsamBackend:
             scale_pair = (oldest, min(free))
         elif len(fixed) == 1:
             scale_pair = (fixed[0], min(free, key=lambda k: abs(k - fixed[0])))
-        return self._run("local", snap, free, fixed, c.local_iterations, scale_pair)
+        return self._run(BAKind.LOCAL, snap, free, fixed, c.local_iterations, scale_pair)[0]
 
     def _global(
-        self, snap: MapSnapshot, intrinsics: str = "none", covariance: bool = False
-    ) -> MapUpdate | None:
+        self,
+        snap: MapSnapshot,
+        intrinsics: Intrinsics = Intrinsics.NONE,
+        covariance: bool = False,
+    ) -> tuple[MapUpdate | None, BAResult] | None:
         order = sorted(snap.keyframes.ids.tolist())
         if len(order) < 2:
             return None
         return self._run(
-            "global",
+            BAKind.GLOBAL,
             snap,
             order[1:],
             order[:1],
@@ -87,8 +100,17 @@ class GtsamBackend:
         )
 
     def _run(
-        self, kind, snap, free, fixed, iterations, scale_pair, intrinsics="none", covariance=False
-    ) -> MapUpdate | None:
+        self,
+        kind: BAKind,
+        snap: MapSnapshot,
+        free: list[int],
+        fixed: list[int],
+        iterations: int,
+        scale_pair: tuple[int, int] | None,
+        intrinsics: Intrinsics = Intrinsics.NONE,
+        covariance: bool = False,
+    ) -> tuple[MapUpdate | None, BAResult]:
+        """The BA and the map's update from it (None if it failed)."""
         res = bundle_adjust(
             snap,
             np.array(free),
@@ -99,10 +121,6 @@ class GtsamBackend:
             intrinsics,
             covariance,
         )
-        if res.camera is not None:
-            self.refined_camera = res.camera
-        if res.covariances is not None:
-            self.covariances = res.covariances
         self.results.append((kind, res))
         log.debug(
             "%s BA: %d kf, %d obs, rms %.2f -> %.2f px, noise %.2f px, %.0f ms",
@@ -114,9 +132,9 @@ class GtsamBackend:
             res.sigma_px,
             res.seconds * 1e3,
         )
-        if res.status == "failed":
-            return None
-        return self._update(snap, res)
+        if res.status == BAStatus.FAILED:
+            return None, res
+        return self._update(snap, res), res
 
     def _update(self, snap: MapSnapshot, res: BAResult) -> MapUpdate:
         obs = snap.observations

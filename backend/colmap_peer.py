@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import pycolmap
 
-from vsplam.backend.config import BAConfig
+from vsplam.backend.config import BAConfig, Kernel
 from vsplam.datasets.exporters import to_colmap
 from vsplam.datasets.mapdata import MapSnapshot
 from vsplam.datasets.poses import invert_transform
@@ -41,9 +41,9 @@ def colmap_bundle_adjust(
     options.print_summary = False
     ceres = options.ceres
     ceres.loss_function_type = {
-        "huber": pycolmap.LossFunctionType.HUBER,
-        "cauchy": pycolmap.LossFunctionType.CAUCHY,
-        "none": pycolmap.LossFunctionType.TRIVIAL,
+        Kernel.HUBER: pycolmap.LossFunctionType.HUBER,
+        Kernel.CAUCHY: pycolmap.LossFunctionType.CAUCHY,
+        Kernel.NONE: pycolmap.LossFunctionType.TRIVIAL,
     }.get(config.kernel, pycolmap.LossFunctionType.TRIVIAL)
     ceres.loss_function_scale = config.kernel_threshold * config.pixel_sigma
     ceres.solver_options.max_num_iterations = iterations

@@ -2,12 +2,41 @@
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 from vsplam.datasets.errors import ConfigError
 
-KERNELS = ("huber", "tukey", "cauchy", "none")
-ORDERINGS = ("SCHUR", "COLAMD", "METIS")
+
+class Kernel(enum.StrEnum):
+    """Robust loss on the whitened reprojection error."""
+
+    HUBER = "huber"
+    TUKEY = "tukey"
+    CAUCHY = "cauchy"
+    NONE = "none"
+
+
+class Ordering(enum.StrEnum):
+    """Elimination ordering of the Levenberg-Marquardt solver."""
+
+    SCHUR = "SCHUR"
+    COLAMD = "COLAMD"
+    METIS = "METIS"
+
+
+class Intrinsics(enum.StrEnum):
+    """Which calibration parameters a bundle adjustment refines."""
+
+    NONE = "none"
+    FOCAL = "focal"
+    FOCAL_PP = "focal_pp"  # focal lengths and principal point
+    ALL = "all"  # and the distortion
+
+
+KERNELS = tuple(k.value for k in Kernel)
+ORDERINGS = tuple(o.value for o in Ordering)
+INTRINSICS = tuple(i.value for i in Intrinsics)
 
 
 @dataclass(frozen=True)
@@ -20,24 +49,28 @@ class BAConfig:
         ``outlier_sigmas`` counts in this unit, so that the gate does not tighten itself.
     estimate_sigma: weigh (and set the kernel by) the noise estimated from each BA's starting
         residuals (median of |e| / 2^level over 1.1774, a 2-D Gaussian's median radius),
-        clipped to [min_pixel_sigma, pixel_sigma]. A fixed 1 px on exact simulated images
-        (real noise ~0.1 px) let a few gross observations pull the solution: on a fast
-        simulated circle BA was worse than none (ATE median of four starts 1.02 against
-        0.76 cm); estimated, 0.65 cm. 7-Scenes (estimated 0.36 px) is unchanged (3.73 / 3.40 cm
-        global / rolling shutter against 3.69 / 3.37). Gating with the estimate as well
-        ratcheted: each BA culled beyond 3 estimated sigmas and the next estimate, from the
-        survivors, was smaller (7-Scenes' final residuals fell to a median of 0.09 px).
+        clipped to [min_pixel_sigma, pixel_sigma]. A fixed sigma far above the real noise
+        (1 px on images whose noise is 0.1 px) makes the kernel accept gross observations at
+        full weight, and they pull the solution. The outlier gate keeps ``pixel_sigma``:
+        gating with the estimate would ratchet, each BA culling beyond 3 estimated sigmas
+        and the next estimate, from the survivors, coming out smaller.
+    min_pixel_sigma: the lower bound of the estimated noise, pixels.
     local_window: keyframes optimised in a local BA (the newest and its most covisible).
     local_iterations / global_iterations: Levenberg-Marquardt iteration caps.
     global_every: run a global BA after every this many keyframes (0: only at the end).
     outlier_sigmas: after BA, remove observations whose error exceeds this many sigmas.
     min_observations: cull points seen by fewer keyframes after outlier removal.
     ordering: elimination ordering. SCHUR eliminates every point before any pose (what a
-        Schur-complement solver does); on the 40-keyframe / 3000-point benchmark it took
-        0.56 s against 0.93 s for COLAMD and 0.73 s for METIS (same iterations and cost).
+        Schur-complement solver does): the fastest of the three on maps, whose points far
+        outnumber their keyframes.
+    relative_tolerance: stop when an iteration lowers the cost by less than this fraction.
+    refine_intrinsics: which calibration parameters the final global BA refines.
+    covariance: compute the marginal covariances of the keyframe poses in the final BA.
+
+    String fields take their enum's values (``kernel="huber"``) and hold the enum member.
     """
 
-    kernel: str = "huber"
+    kernel: Kernel = Kernel.HUBER
     kernel_threshold: float = 2.0
     pixel_sigma: float = 1.0
     estimate_sigma: bool = True
@@ -48,17 +81,27 @@ class BAConfig:
     global_every: int = 10
     outlier_sigmas: float = 3.0
     min_observations: int = 2
-    ordering: str = "SCHUR"  # points first, then poses; measured fastest (bench ba)
-    relative_tolerance: float = 1e-3  # stop when an iteration lowers the cost by less (relative)
-    refine_intrinsics: str = "none"  # in the final global BA: none | focal | focal_pp | all
-    covariance: bool = False  # marginal covariances of the keyframe poses after the final BA
+    ordering: Ordering = Ordering.SCHUR
+    relative_tolerance: float = 1e-3
+    refine_intrinsics: Intrinsics = Intrinsics.NONE
+    covariance: bool = False
 
     def __post_init__(self) -> None:
-        if self.kernel not in KERNELS:
-            raise ConfigError(f"backend.kernel must be one of {KERNELS}, got {self.kernel!r}")
-        if self.refine_intrinsics not in ("none", "focal", "focal_pp", "all"):
-            raise ConfigError(
-                f"backend.refine_intrinsics must be none, focal, focal_pp or all, got {self.refine_intrinsics!r}"
-            )
-        if self.ordering not in ORDERINGS:
-            raise ConfigError(f"backend.ordering must be one of {ORDERINGS}, got {self.ordering!r}")
+        _set_enum(self, "kernel", Kernel, f"backend.kernel must be one of {KERNELS}")
+        _set_enum(
+            self,
+            "refine_intrinsics",
+            Intrinsics,
+            "backend.refine_intrinsics must be none, focal, focal_pp or all",
+        )
+        _set_enum(self, "ordering", Ordering, f"backend.ordering must be one of {ORDERINGS}")
+
+
+def _set_enum(config: BAConfig, name: str, kind: type[enum.StrEnum], message: str) -> None:
+    """Field ``name`` of a frozen config as a member of ``kind``; a ConfigError otherwise."""
+    value = getattr(config, name)
+    try:
+        member = kind(value)
+    except ValueError:
+        raise ConfigError(f"{message}, got {value!r}") from None
+    object.__setattr__(config, name, member)

@@ -11,27 +11,37 @@ starts from a zero-coefficient Cal3DS2 (Cal3Fisheye if equidistant).
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
 
-from vsplam.backend.config import BAConfig
+from vsplam.backend.config import BAConfig, Kernel
 from vsplam.datasets.camera import CameraModel
 
 FIXED_SIGMA = 1e-8
 
 
+class CalModel(enum.StrEnum):
+    """The GTSAM calibration a camera's projection factors use."""
+
+    PINHOLE = "pinhole"  # Cal3_S2, no distortion
+    RADTAN = "radtan"  # Cal3DS2
+    FISHEYE = "fisheye"  # Cal3Fisheye
+    UNDISTORTED = "undistorted"  # Cal3_S2 on undistorted measurements
+
+
 @dataclass(frozen=True)
 class Calibration:
-    model: str  # "pinhole" | "radtan" | "fisheye" | "undistorted"
+    model: CalModel
     K: object
     factor: type
 
     def measurement(self, camera: CameraModel, uv: np.ndarray) -> np.ndarray:
         """Measurements in the form the factor expects (undistorted pixels if needed)."""
-        if self.model != "undistorted":
+        if self.model != CalModel.UNDISTORTED:
             return uv
         xy = camera.unproject(uv)
         return np.c_[camera.fx * xy[:, 0] + camera.cx, camera.fy * xy[:, 1] + camera.cy]
@@ -47,34 +57,36 @@ def calibration(camera: CameraModel, with_distortion: bool = False) -> Calibrati
     k = camera.coeffs if camera.is_distorted else (0.0,) * (4 if fisheye else 5)
     if distorted and fisheye:
         return Calibration(
-            "fisheye",
+            CalModel.FISHEYE,
             gtsam.Cal3Fisheye(fx, fy, 0.0, cx, cy, *k),
             gtsam.GenericProjectionFactorCal3Fisheye,
         )
     if distorted:  # plumb_bob (or none, to be refined from zero)
         if k[4] == 0.0:
             return Calibration(
-                "radtan",
+                CalModel.RADTAN,
                 gtsam.Cal3DS2(fx, fy, 0.0, cx, cy, *k[:4]),
                 gtsam.GenericProjectionFactorCal3DS2,
             )
         return Calibration(
-            "undistorted", gtsam.Cal3_S2(fx, fy, 0.0, cx, cy), gtsam.GenericProjectionFactorCal3_S2
+            CalModel.UNDISTORTED,
+            gtsam.Cal3_S2(fx, fy, 0.0, cx, cy),
+            gtsam.GenericProjectionFactorCal3_S2,
         )
     return Calibration(
-        "pinhole", gtsam.Cal3_S2(fx, fy, 0.0, cx, cy), gtsam.GenericProjectionFactorCal3_S2
+        CalModel.PINHOLE, gtsam.Cal3_S2(fx, fy, 0.0, cx, cy), gtsam.GenericProjectionFactorCal3_S2
     )
 
 
 def robust_noise(config: BAConfig, sigma: float) -> gtsam.noiseModel.Base:
     base = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
     k = config.kernel_threshold
-    if config.kernel == "none":
+    if config.kernel == Kernel.NONE:
         return base
     est = {
-        "huber": gtsam.noiseModel.mEstimator.Huber,
-        "tukey": gtsam.noiseModel.mEstimator.Tukey,
-        "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
+        Kernel.HUBER: gtsam.noiseModel.mEstimator.Huber,
+        Kernel.TUKEY: gtsam.noiseModel.mEstimator.Tukey,
+        Kernel.CAUCHY: gtsam.noiseModel.mEstimator.Cauchy,
     }[config.kernel].Create(k)
     return gtsam.noiseModel.Robust.Create(est, base)
 
@@ -104,4 +116,13 @@ def pose_prior(key: int, T: np.ndarray) -> gtsam.PriorFactorPose3:
     )
 
 
-__all__ = ["Calibration", "L", "X", "calibration", "distance_factor", "pose_prior", "robust_noise"]
+__all__ = [
+    "CalModel",
+    "Calibration",
+    "L",
+    "X",
+    "calibration",
+    "distance_factor",
+    "pose_prior",
+    "robust_noise",
+]

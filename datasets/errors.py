@@ -48,5 +48,20 @@ class OutputExistsError(InputError):
         super().__init__(path, "output exists; remove it or pass --overwrite")
 
 
+class PlanningError(VsplamError):
+    """No admissible path exists for a query (an outcome of planning, not a bad input).
+
+    The message reads ``"<source>: <problem>"`` when the map has a source file.
+    """
+
+    def __init__(self, problem: str, source: str | Path | None = None):
+        self.problem = problem
+        self.source = source
+        super().__init__(problem if source is None else f"{source}: {problem}")
+
+    def __reduce__(self):
+        return (type(self), (self.problem, self.source))
+
+
 class ConfigError(VsplamError):
     """A configuration is invalid (unknown key, wrong type, out of range)."""

@@ -19,39 +19,75 @@ from vsplam.datasets.errors import ConfigError
 @dataclass(frozen=True)
 class FeatureConfig:
     levels: int = 4
-    fast_thresholds: tuple[int, ...] = (10, 15, 15, 10)  # PTAM's per-level FAST-10 thresholds
+    """Pyramid levels (level l is the image downsampled 2^l times)."""
+    fast_thresholds: tuple[int, ...] = (10, 15, 15, 10)
+    """FAST-10 threshold per level (PTAM's); the last one serves any further level."""
     max_corners_per_level: int = 3000
+    """Corners kept per level (the strongest FAST responses)."""
 
 
 @dataclass(frozen=True)
 class TrackingConfig:
-    patch_size: int = 8
-    max_zssd_per_pixel: float = 500.0  # PTAM: accept a match below 64 * 500
-    coarse_levels: tuple[int, ...] = (3, 2)  # PTAM's coarse stage: the top two levels
+    max_zssd_per_pixel: float = 500.0
+    """A match is accepted below this zero-mean SSD per patch pixel (PTAM: 64 * 500)."""
+    coarse_levels: tuple[int, ...] = (3, 2)
+    """Pyramid levels of the coarse stage (PTAM's: the top two)."""
     coarse_min_points: int = 20
+    """Fewest coarse-stage candidates for the coarse stage to run (half of them must be
+    found for its pose to be used)."""
     coarse_max_points: int = 60
-    coarse_radius: float = 30.0  # search radius of the coarse stage (level-0 pixels at level 0)
-    coarse_speed_px: float = 8.0  # use the coarse stage when predicted image motion exceeds this
+    """Most points searched in the coarse stage (spread over the candidates)."""
+    coarse_radius: float = 30.0
+    """Search radius of the coarse stage (level-0 pixels, scaled down with the level)."""
+    coarse_speed_px: float = 8.0
+    """The coarse stage runs when the predicted image motion exceeds this (pixels)."""
     fine_max_points: int = 1000
+    """Most points searched in the fine stage (spread over the visible ones)."""
     fine_radius: float = 10.0
-    min_search_radius_level: float = 2.5  # pixels at the search level
+    """Search radius of the fine stage (level-0 pixels, scaled down with the level)."""
+    min_search_radius_level: float = 2.5
+    """Smallest search radius, in pixels of the search level."""
     subpixel_iterations: int = 6
-    pose_loss_scale_px: float = 2.0  # Cauchy scale of the robust pose refinement
+    """Iterations of the sub-pixel (inverse-compositional) alignment of a match."""
+    subpixel_max_shift: float = 3.0
+    """A match whose sub-pixel alignment moves it this far or farther from its FAST corner
+    (search-level pixels) is dropped."""
+    min_depth: float = 0.01
+    """A map point closer to the camera than this depth (map units) is not searched."""
+    min_warp_determinant: float = 1e-6
+    """A point whose patch warp (source keyframe to current image) has a smaller
+    |determinant| (its patch seen edge-on or shrunk to nothing) is not searched."""
+    pose_loss_scale_px: float = 2.0
+    """Cauchy scale of the robust pose refinement: the level-0 measurement sigma."""
     pose_iterations: int = 15
-    motion_decay: float = 0.9  # PTAM's decaying constant-velocity model
-    quality_good: float = 0.3  # fraction found above which tracking is good
-    quality_lost: float = 0.13  # below which it is lost
+    """Iterations of the robust pose refinement."""
+    inlier_sigmas: float = 3.0
+    """After the pose refinement a match is an inlier within this many sigmas of its level
+    (sigma: ``pose_loss_scale_px`` * 2^level)."""
+    motion_decay: float = 0.9
+    """PTAM's decaying constant-velocity model: the predicted motion is this times the last."""
+    quality_good: float = 0.3
+    """Tracking is good when at least this fraction of the searched points is found."""
+    quality_lost: float = 0.13
+    """Tracking is lost when less than this fraction is found."""
     min_found_for_pose: int = 10
-    poor_fine_passes: int = 1  # extra fine searches from the refined pose when tracking is poor
-    # The trajectory after BA: re-solve every tracked frame's pose from its matches against
-    # the final map (motion-only BA) instead of only re-anchoring it to its keyframe.
+    """Fewest found points for a pose (fewer: the frame is lost)."""
+    poor_fine_passes: int = 1
+    """Extra fine searches from the refined pose when tracking is poor."""
+    cull_min_attempts: int = 20
+    """PTAM's culling: a point searched for more than this many times ..."""
+    cull_min_found_fraction: float = 0.2
+    """... and found in less than this fraction of them is deleted."""
     refine_trajectory: bool = True
+    """The trajectory after BA re-solves every tracked frame's pose from its matches against
+    the final map (motion-only BA), rather than only re-anchoring it to its keyframe."""
     border: int = 6
-    # Rolling shutter: the fraction of the frame interval that reading the rows top to
-    # bottom takes (0: global shutter, negative: bottom to top). A property of the sensor;
-    # with it the frontend searches where a moving camera's rows put a point and gives
-    # pose, triangulation and BA first-order global-shutter positions (rolling_shutter.py).
+    """Corners and searched points stay this many pixels inside the image."""
     rolling_shutter: float = 0.0
+    """Rolling shutter: the fraction of the frame interval that reading the rows top to
+    bottom takes (0: global shutter, negative: bottom to top). A property of the sensor;
+    with it the frontend searches where a moving camera's rows put a point and gives pose,
+    triangulation and BA first-order global-shutter positions (rolling_shutter.py)."""
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.rolling_shutter) or abs(self.rolling_shutter) > 1.0:
@@ -63,67 +99,97 @@ class TrackingConfig:
 @dataclass(frozen=True)
 class InitConfig:
     max_corners: int = 1200
+    """Most corners tracked from the reference frame."""
     min_corner_distance: int = 8
+    """Smallest distance between two reference corners (pixels)."""
     min_tracks: int = 80
-    min_parallax_px: float = 25.0  # median image motion before a two-view attempt
-    min_triangulation_deg: float = 2.0  # median angle of a valid initial map
+    """With fewer surviving tracks the initialisation restarts from a new reference frame."""
+    min_parallax_px: float = 25.0
+    """Median image motion of the tracks before a two-view attempt."""
+    min_triangulation_deg: float = 2.0
+    """Median triangulation angle of a valid initial map."""
     min_point_angle_deg: float = 0.8
+    """Smallest triangulation angle of an initial point."""
     max_reprojection_px: float = 2.0
+    """Largest reprojection error of an initial point."""
     min_inliers: int = 60
-    max_frames: int = 90  # restart from the current frame after this many failed frames
+    """Fewest two-view inliers (and well-triangulated points) of a valid initial map."""
+    max_frames: int = 90
+    """After this many frames without success the current frame becomes the reference."""
     ransac_max_error_px: float = 2.0
+    """RANSAC inlier threshold of the two-view geometry."""
 
 
 @dataclass(frozen=True)
 class KeyframeConfig:
-    min_frames_between: int = 5  # the paper's n
-    min_distance_over_depth: float = 0.1  # distance to the nearest keyframe / mean scene depth
-    max_frames_between: int = 60  # add one anyway (if tracking is good) after this many frames
+    min_frames_between: int = 5
+    """Fewest frames between two keyframes (the paper's n)."""
+    min_distance_over_depth: float = 0.1
+    """A keyframe is added when its distance to the nearest keyframe, over the median depth
+    of the points it measures, exceeds this."""
+    max_frames_between: int = 60
+    """After this many frames a keyframe is added anyway (if tracking is good)."""
 
 
 @dataclass(frozen=True)
 class MappingConfig:
-    shi_tomasi_min: float = 0.001  # min-eigenvalue score (cv2.cornerMinEigenVal units, 3x3 block)
+    shi_tomasi_min: float = 0.001
+    """Lowest Shi-Tomasi score of a candidate (cv2.cornerMinEigenVal units, 3x3 block)."""
     max_candidates_per_level: int = 250
+    """Most candidates per level (one per grid cell, the best scored first)."""
     min_distance_to_existing_px: float = 10.0
-    epipolar_band_px: float = 2.0  # distance of a corner to the epipolar segment (level px)
-    depth_range_factor: float = 2.0  # search depths from min / f of the points in view ...
-    # ... that have been found in at least this many frames. A new point at a wrong depth
-    # must not set the next keyframe's range: a robot nearing a wall (90-130 points in view,
-    # 3-5 cm keyframe baselines) took epipolar matches at half the nearest depth, the next
-    # keyframe's range started at those points and searched nearer still, and the map's
-    # scale fell 20-fold in 10 frames (simulated world 10, 130 cm ATE). Points found in
-    # fewer frames count only when fewer than 10 points in view are older.
+    """Candidates keep this distance times 2^level / 2 (level 0: half of it) from the points
+    already measured in the keyframe (level-0 pixels)."""
+    epipolar_band_px: float = 2.0
+    """Largest distance of a corner to the epipolar segment (level pixels)."""
+    depth_range_factor: float = 2.0
+    """The epipolar search starts at the nearest depth of the established points in view
+    divided by this factor ..."""
     depth_range_min_found: int = 10
-    # ... out to this many times their max depth (in effect to infinity: beyond the depths
-    # in view, where a turn towards a far wall puts every new point; min_parallax_deg
-    # rejects what is too far to triangulate). A segment that stops short of a point's true
-    # depth cannot contain its match and gives a wrong one, at a wrong (too near) depth.
+    """... the established points being those found in at least this many frames. A young
+    point at a wrong depth must not set the next keyframe's range: its range would start
+    nearer still, and the map's scale would collapse within a few keyframes."""
+    depth_range_min_established: int = 10
+    """With fewer established points in view, every point in view sets the range."""
     max_depth_factor: float = 1000.0
+    """The search ends at this many times the farthest depth in view: in effect at infinity,
+    since a turn towards a far wall puts new points beyond every depth in view, and a
+    segment that stops short of a point's true depth gives a wrong match at a wrong (too
+    near) depth (min_parallax_deg rejects what is too far to triangulate)."""
     max_zssd_per_pixel: float = 500.0
-    # ... and at most this fraction of the template's own zero-mean energy (its SSD to a flat
-    # patch; for patches of equal contrast 0.3 is a correlation above about 0.85). Along an
-    # epipolar segment the true corner is often not among the FAST corners, and the best other
-    # corner passed the absolute threshold alone: on a fast simulated turn 11% of the new
-    # points' matches were more than 2 level pixels off (13-19% at levels 1-3), with this
-    # test 0.2%; the map's median error fell from 4.2 to 3.7 cm, on 7-Scenes from 4.6 to 4.4.
+    """A match is accepted below this zero-mean SSD per patch pixel ..."""
     max_relative_zssd: float = 0.3
-    # Lowest triangulation angle of a new point. 1 deg kept every point of a far wall out
-    # of the map while a slow, turning robot's baseline was small (4-5 m away, 0.4 deg of
-    # parallax): tracking then rested on a few tens of near points, drifted by 2 deg, and
-    # the first keyframe whose (wrong) parallax passed 1 deg put the far wall at a fraction
-    # of its depth. Far points with a small angle have uncertain depth but pin rotation.
+    """... and below this fraction of the template's own zero-mean energy (its SSD to a flat
+    patch; for patches of equal contrast 0.3 is a correlation above about 0.85). Along an
+    epipolar segment the true corner is often missing from the FAST corners, and the best
+    other corner can pass the absolute threshold alone."""
+    subpixel_iterations: int = 6
+    """Iterations of the sub-pixel alignment of a match."""
+    subpixel_max_shift: float = 3.0
+    """A match whose sub-pixel alignment moves it this far or farther from its FAST corner
+    (level pixels) is dropped."""
     min_parallax_deg: float = 0.5
+    """Lowest triangulation angle of a new point. Far points with a small angle have
+    uncertain depth but pin rotation: with a higher threshold a slow, turning camera keeps a
+    far wall out of the map and tracks on a few near points, which lets rotation drift."""
     max_reprojection_px: float = 2.5
+    """Largest reprojection error of a new point (level-0 pixels at level 0, scaled with
+    the level)."""
 
 
 @dataclass(frozen=True)
 class RelocConfig:
-    sbi_size: tuple[int, int] = (40, 30)  # PTAM's small blurry image
+    sbi_size: tuple[int, int] = (40, 30)
+    """Size of PTAM's small blurry image (width, height)."""
     sbi_blur_sigma: float = 2.5
-    lost_frames_before_reloc: int = 2
-    max_reloc_frames: int = 60  # after this many failed frames, start a new map segment
+    """Gaussian blur of the small blurry image (its pixels)."""
+    search_radius_factor: float = 2.0
+    """A relocalisation attempt searches its coarse stage within this many times
+    ``tracking.coarse_radius``."""
+    max_reloc_frames: int = 60
+    """After this many frames without recovery a new map segment starts."""
     good_frames_to_recover: int = 2
+    """Consecutive good frames that end the lost state."""
 
 
 @dataclass(frozen=True)
@@ -134,7 +200,8 @@ class FrontendConfig:
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     mapping: MappingConfig = field(default_factory=MappingConfig)
     reloc: RelocConfig = field(default_factory=RelocConfig)
-    seed: int = 0  # seeds every RANSAC
+    seed: int = 0
+    """Seeds every RANSAC."""
 
     def with_rolling_shutter(self, readout: float) -> FrontendConfig:
         """This config with the camera's rolling-shutter readout (``tracking.rolling_shutter``)."""
@@ -178,8 +245,9 @@ MAX_CONFIG_FLOAT = 1e9
 
 def _value(default: Any, value: Any, where: str, name: str) -> Any:
     """``value`` converted to the type of ``default`` and checked: numbers finite, integers
-    integral, both within the bounds above and non-negative unless ``name`` is signed."""
-    kind = type(default)
+    integral, both within the bounds above and non-negative unless ``name`` is signed.
+    A string field (an enum's too) takes any value as a string: its class checks it."""
+    kind = str if isinstance(default, str) else type(default)
     if kind in (int, float) and (isinstance(value, bool) or isinstance(value, str)):
         raise ConfigError(f"{where}.{name}: expected {kind.__name__}, got {value!r}")
     try:

@@ -2,7 +2,9 @@
 
 On every new keyframe the frontend hands the backend an immutable
 :class:`~vsplam.datasets.mapdata.MapSnapshot` and gets back a :class:`MapUpdate` (or None),
-which it applies in one step: the tracker never sees a half-updated map.
+which it applies in one step: the tracker never sees a half-updated map. At the end of a
+run the backend's final refinement comes back as a :class:`FinalUpdate`: the map's update
+and what only the final refinement estimates (the calibration, pose covariances).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.mapdata import MapSnapshot
 
 
@@ -34,13 +37,29 @@ class MapUpdate:
     removed_observations: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
 
 
+@dataclass(frozen=True)
+class FinalUpdate:
+    """The outcome of a backend's final refinement.
+
+    Attributes:
+        map: the map's update (None: the map is unchanged).
+        camera: the refined calibration the map now belongs to (None: not refined).
+        covariances: keyframe id -> (6, 6) marginal covariance of its pose, in GTSAM's
+            tangent order (rotation, translation) (None: not computed).
+    """
+
+    map: MapUpdate | None = None
+    camera: CameraModel | None = None
+    covariances: dict[int, np.ndarray] | None = None
+
+
 class KeyframeSink(Protocol):
     """What a backend implements to refine the frontend's map."""
 
     def on_keyframe(self, snapshot: MapSnapshot, keyframe_id: int) -> MapUpdate | None:
         """Called after keyframe ``keyframe_id`` and its new points were added."""
 
-    def on_finish(self, snapshot: MapSnapshot) -> MapUpdate | None:
+    def on_finish(self, snapshot: MapSnapshot) -> FinalUpdate:
         """Called once at the end of a run (e.g. for a global bundle adjustment)."""
 
 
@@ -50,5 +69,5 @@ class NoBackend:
     def on_keyframe(self, snapshot: MapSnapshot, keyframe_id: int) -> MapUpdate | None:
         return None
 
-    def on_finish(self, snapshot: MapSnapshot) -> MapUpdate | None:
-        return None
+    def on_finish(self, snapshot: MapSnapshot) -> FinalUpdate:
+        return FinalUpdate()

@@ -133,7 +133,13 @@ def new_points(
         if len(best) == 0:
             continue
         rows = q[best]
-        pos, conv = refine_subpixel(target.image, target.corners[c[best]], templates[rows], 6)
+        pos, conv = refine_subpixel(
+            target.image,
+            target.corners[c[best]],
+            templates[rows],
+            config.subpixel_iterations,
+            config.subpixel_max_shift,
+        )
         rows, pos = rows[conv], pos[conv]
         if len(rows) == 0:
             continue

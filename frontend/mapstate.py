@@ -6,6 +6,7 @@ patches, and observations. Mutable, owned by the frontend; others see it only th
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -14,6 +15,14 @@ from vsplam.datasets.mapdata import Keyframes, MapPoints, MapSnapshot, Observati
 from vsplam.datasets.poses import invert_transform
 from vsplam.frontend.features import Level
 from vsplam.frontend.interface import MapUpdate
+
+
+class DepthStats(NamedTuple):
+    """Depths of map points in front of a camera: 2nd, 50th and 98th percentiles."""
+
+    near: float
+    median: float
+    far: float
 
 
 @dataclass
@@ -152,8 +161,8 @@ class MapState:
         segment: int,
         ids: np.ndarray | None = None,
         min_points: int = 10,
-    ) -> tuple[float, float, float] | None:
-        """(min, median, max) depth (2nd / 50th / 98th percentiles) in front of a camera.
+    ) -> DepthStats | None:
+        """Depths (2nd / 50th / 98th percentiles) of the points in front of a camera.
 
         With ``ids`` (the map points measured in that camera's image), of those points, as
         PTAM does: the whole segment's points in front of the camera also include points
@@ -216,6 +225,6 @@ class MapState:
             self._removed_obs.add((int(p), int(k)))
 
 
-def _depth_percentiles(z: np.ndarray) -> tuple[float, float, float]:
+def _depth_percentiles(z: np.ndarray) -> DepthStats:
     lo, mid, hi = np.percentile(z, (2, 50, 98))
-    return float(lo), float(mid), float(hi)
+    return DepthStats(float(lo), float(mid), float(hi))

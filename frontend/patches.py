@@ -15,6 +15,11 @@ from vsplam.frontend.features import Level
 PATCH = 8
 _O = np.arange(PATCH, dtype=np.float64) - PATCH // 2  # -4 .. 3
 OFFSETS = np.stack(np.meshgrid(_O, _O, indexing="xy"), axis=-1).reshape(-1, 2)  # (64, 2) x, y
+MIN_HESSIAN_DET = 1e-6
+"""A template whose gradient Hessian has a smaller determinant (a flat patch, or a single
+edge) cannot be aligned in 2-D: sub-pixel refinement does not converge for it."""
+CONVERGED_STEP_PX = 0.01
+"""Sub-pixel refinement stops when every point's last step is below this (pixels)."""
 
 
 def sample(image: np.ndarray, centers: np.ndarray, A: np.ndarray | None = None) -> np.ndarray:
@@ -111,7 +116,7 @@ def refine_subpixel(
         -2,
     )
     det = H[:, 0, 0] * H[:, 1, 1] - H[:, 0, 1] ** 2
-    ok = det > 1e-6
+    ok = det > MIN_HESSIAN_DET
     Hinv = np.zeros_like(H)
     Hinv[ok, 0, 0], Hinv[ok, 1, 1] = H[ok, 1, 1] / det[ok], H[ok, 0, 0] / det[ok]
     Hinv[ok, 0, 1] = Hinv[ok, 1, 0] = -H[ok, 0, 1] / det[ok]
@@ -125,7 +130,7 @@ def refine_subpixel(
         b = np.stack([(gx * e).sum(1), (gy * e).sum(1)], -1)
         step = np.einsum("nij,nj->ni", Hinv, b)
         pos = pos - step
-        if np.all(np.abs(step) < 0.01):
+        if np.all(np.abs(step) < CONVERGED_STEP_PX):
             break
     final = zero_mean(sample(image, pos)) - zero_mean(templates)
     residual = np.einsum("ij,ij->i", final, final)

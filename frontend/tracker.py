@@ -7,6 +7,7 @@ points, relocalise when lost, and start a new map segment when relocalisation ke
 
 from __future__ import annotations
 
+import enum
 import logging
 import time
 from dataclasses import dataclass, field
@@ -26,7 +27,7 @@ from vsplam.frontend.geometry import (
     triangulate,
 )
 from vsplam.frontend.initializer import Initializer
-from vsplam.frontend.interface import KeyframeSink, NoBackend
+from vsplam.frontend.interface import FinalUpdate, KeyframeSink, NoBackend
 from vsplam.frontend.mapping import new_points
 from vsplam.frontend.mapstate import MapState
 from vsplam.frontend.patches import PATCH, best_matches, refine_subpixel, sample, zero_mean
@@ -34,10 +35,32 @@ from vsplam.frontend.pose import PoseSolver
 
 log = logging.getLogger(__name__)
 
-QUALITIES = ("initializing", "good", "poor", "lost")
-# The epipolar depth range falls back to every point measured in the keyframe when fewer
-# than this many of them are established (see MappingConfig.depth_range_min_found).
-_MIN_ESTABLISHED_FOR_RANGE = 10
+
+class TrackingState(enum.StrEnum):
+    """What the frontend does with the next frame."""
+
+    INITIALIZING = "initializing"
+    TRACKING = "tracking"
+    LOST = "lost"
+
+
+class TrackingQuality(enum.StrEnum):
+    """How well a frame was tracked (/slam/tracking's ``quality``)."""
+
+    INITIALIZING = "initializing"
+    GOOD = "good"
+    POOR = "poor"
+    LOST = "lost"
+
+
+class TrackingEvent(enum.StrEnum):
+    """What happened at a frame (/slam/tracking's ``events``)."""
+
+    INITIALIZED = "initialized"
+    KEYFRAME = "keyframe"
+    LOST = "lost"
+    RELOCALIZED = "relocalized"
+    NEW_MAP = "new_map"
 
 
 @dataclass(frozen=True)
@@ -54,8 +77,8 @@ class FrameResult:
     t_ns: int
     T_world_cam: np.ndarray | None
     segment: int
-    quality: str
-    events: tuple[str, ...]
+    quality: TrackingQuality
+    events: tuple[TrackingEvent, ...]
     attempted: int
     found: int
     attempted_per_level: tuple[int, ...]
@@ -115,9 +138,9 @@ class Frontend:
         self.map = MapState(camera)
         self.initializer = Initializer(camera, self.config.init, self.config.seed)
         t = self.config.tracking
-        self.pose = PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations, self.config.seed)
+        self.pose = PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations)
         self.segment = 0
-        self.state = "initializing"
+        self.state = TrackingState.INITIALIZING
         self.index = -1
         self.T_cw: np.ndarray | None = None
         self.velocity = np.zeros(6)
@@ -144,11 +167,11 @@ class Frontend:
         images = build_pyramid(gray, cfg.features.levels)
         levels = detect_levels(images, cfg.features, cfg.tracking.border)
         stages["features"] = (time.perf_counter() - t0) * 1e3
-        if self.state == "initializing":
+        if self.state == TrackingState.INITIALIZING:
             return self._initialize(t_ns, gray, levels, stages)
         t1 = time.perf_counter()
-        events: list[str] = []
-        if self.state == "lost":
+        events: list[TrackingEvent] = []
+        if self.state == TrackingState.LOST:
             tracked = self._relocalize(gray, levels, events)
         else:
             twist = cfg.tracking.motion_decay * self.velocity
@@ -157,53 +180,56 @@ class Frontend:
         quality = self._quality(tracked)
         new_kf = None
         recovering = False  # lost, and this frame does not end it
-        if quality != "lost" and self.state == "lost":
+        lost = quality == TrackingQuality.LOST
+        if not lost and self.state == TrackingState.LOST:
             # consecutive good frames end the lost state; a poor one starts the count again
-            self.good_streak = self.good_streak + 1 if quality == "good" else 0
+            self.good_streak = self.good_streak + 1 if quality == TrackingQuality.GOOD else 0
             if self.good_streak >= cfg.reloc.good_frames_to_recover:
-                events.append("relocalized")
-                self.state = "tracking"
+                events.append(TrackingEvent.RELOCALIZED)
+                self.state = TrackingState.TRACKING
             else:
                 recovering = True
-        if quality == "lost" or recovering:
+        if lost or recovering:
             # Still lost. A poor frame does not end it: its pose (from a relocalisation
             # attempt on a map it barely sees) is not reported, and it counts towards the new
             # segment like a lost frame; otherwise a robot that keeps tracking a few points
             # poorly (say after turning on the spot towards an unmapped wall) would drive on
             # for hundreds of frames on a map that never grows, its scale lost, without a break.
             self.lost_frames += 1
-            if quality == "lost":
+            if lost:
                 self.good_streak = 0
             else:
                 # not reported, but the seed of the next relocalisation attempt and the pose
                 # the velocity is taken from when the next frame ends the lost state
                 self.T_cw = tracked.T_cw
-            if self.state == "tracking":
-                events.append("lost")
-                self.state = "lost"
+            if self.state == TrackingState.TRACKING:
+                events.append(TrackingEvent.LOST)
+                self.state = TrackingState.LOST
                 self.velocity = np.zeros(6)
             if self.lost_frames > cfg.reloc.max_reloc_frames:
-                events.append("new_map")
+                events.append(TrackingEvent.NEW_MAP)
                 self._new_segment()
         else:  # tracking (again)
             self.lost_frames = 0
             T_prev = self.T_cw
             self.T_cw = tracked.T_cw
             self.velocity = (
-                motion.delta(self.T_cw, T_prev) if self.state == "tracking" else np.zeros(6)
+                motion.delta(self.T_cw, T_prev)
+                if self.state == TrackingState.TRACKING
+                else np.zeros(6)
             )
             self._cull_bad_points()
             self.frames_since_kf += 1
-            if self.state == "tracking" and quality == "good" and self._need_keyframe(tracked.ids):
+            if (
+                self.state == TrackingState.TRACKING
+                and quality == TrackingQuality.GOOD
+                and self._need_keyframe(tracked.ids)
+            ):
                 t2 = time.perf_counter()
                 new_kf = self._add_keyframe(t_ns, gray, levels, tracked)
-                events.append("keyframe")
+                events.append(TrackingEvent.KEYFRAME)
                 stages["mapping"] = (time.perf_counter() - t2) * 1e3
-        pose = (
-            None
-            if tracked is None or quality == "lost" or recovering
-            else invert_transform(tracked.T_cw)
-        )
+        pose = None if tracked is None or lost or recovering else invert_transform(tracked.T_cw)
         if pose is not None:
             self._anchor(t_ns, pose, tracked.ids, tracked.uv)
         return self._result(t_ns, pose, quality, events, tracked, new_kf, stages)
@@ -231,15 +257,17 @@ class Frontend:
         tracked against; with ``tracking.refine_trajectory`` its pose is then re-solved
         (robustly, from there) from the matches it was tracked with against the final map
         points, so that frames tracked on points that BA later moved follow them.
-        ``camera``: the calibration to re-solve with (the backend's refined one, if any).
+        ``camera``: the calibration to re-solve with; by default the map's (after
+        :meth:`finish`, the backend's refined one if it refined it).
         """
         t = self.config.tracking
+        m = self.map
+        camera = m.camera if camera is None else camera
         solver = (
             self.pose
-            if camera is None
-            else PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations, self.config.seed)
+            if camera == self.camera
+            else PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations)
         )
-        m = self.map
         out = []
         for a in self.anchors:
             kf = m.keyframes.get(a.keyframe)
@@ -255,11 +283,16 @@ class Frontend:
             out.append((a.t_ns, a.segment, T))
         return out
 
-    def finish(self) -> None:
-        """End of the run: let the backend do its final (global) refinement."""
-        update = self.backend.on_finish(self.map.snapshot(0))
-        if update is not None:
-            self.map.apply(update)
+    def finish(self) -> FinalUpdate:
+        """End of the run: let the backend do its final (global) refinement and apply it.
+        A refined calibration becomes the map's (its snapshots carry it); tracking keeps
+        the calibration it was given."""
+        final = self.backend.on_finish(self.map.snapshot(0)) or FinalUpdate()
+        if final.map is not None:
+            self.map.apply(final.map)
+        if final.camera is not None:
+            self.map.camera = final.camera
+        return final
 
     # ---------------------------------------------------------- initialisation
     def _initialize(self, t_ns, gray, levels, stages) -> FrameResult:
@@ -269,7 +302,7 @@ class Frontend:
         res = init.track(gray, self.index, levels[0].corners)
         if init.ref_index == self.index or fresh:
             self._init_levels, self._init_t, self._init_gray = levels, t_ns, gray
-        events: list[str] = []
+        events: list[TrackingEvent] = []
         pose = None
         new_kf = None
         if res is not None:
@@ -300,9 +333,9 @@ class Frontend:
             self.velocity = twist
             self._map_new_points(k1, res.uv_cur)
             self._run_backend(k1)
-            self.state = "tracking"
+            self.state = TrackingState.TRACKING
             self.frames_since_kf = 0
-            events.append("initialized")
+            events.append(TrackingEvent.INITIALIZED)
             new_kf = k1
             self.last_keyframe = k1
             pose = invert_transform(self.T_cw)
@@ -311,7 +344,7 @@ class Frontend:
         stages["initialization"] = (time.perf_counter() - t1) * 1e3
         lv = self.config.features.levels
         if res is None:
-            return self._result(t_ns, None, "initializing", [], None, None, stages)
+            return self._result(t_ns, None, TrackingQuality.INITIALIZING, [], None, None, stages)
         n = len(ids)
         per_level = (n,) + (0,) * (lv - 1)
         return FrameResult(
@@ -319,7 +352,7 @@ class Frontend:
             t_ns,
             pose,
             self.segment,
-            "good",
+            TrackingQuality.GOOD,
             tuple(events),
             n,
             n,
@@ -362,7 +395,7 @@ class Frontend:
 
     def _new_segment(self) -> None:
         self.segment += 1
-        self.state = "initializing"
+        self.state = TrackingState.INITIALIZING
         self.initializer.ref_image = None
         self.T_cw = None
         self.velocity = np.zeros(6)
@@ -378,7 +411,7 @@ class Frontend:
         X = m.xyz[ids]
         uv, z = project_points(self.camera, T_cw, X)
         vis = (
-            (z > 0.01)
+            (z > self.config.tracking.min_depth)
             & np.all(np.isfinite(uv), axis=1)
             & self.camera.in_image(np.nan_to_num(uv, nan=-1e9), self.config.tracking.border)
         )
@@ -393,7 +426,7 @@ class Frontend:
         )
         J = patch_warps(self.camera, T_cw, T_sw, X, m.src_uv[ids])
         det = np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0])
-        ok = det > 1e-6
+        ok = det > self.config.tracking.min_warp_determinant
         ids, X, uv, J, det = ids[ok], X[ok], uv[ok], J[ok], det[ok]
         Ls = m.src_level[ids]
         L = np.clip(np.round(Ls + 0.5 * np.log2(det)), 0, self.config.features.levels - 1).astype(
@@ -447,7 +480,7 @@ class Frontend:
                     pos[got],
                     templates[sel][got],
                     t.subpixel_iterations,
-                    3.0,
+                    t.subpixel_max_shift,
                     t.max_zssd_per_pixel * PATCH * PATCH,
                 )
                 idx = np.flatnonzero(got)[conv]
@@ -590,14 +623,14 @@ class Frontend:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Robust pose from image matches ``fu_image`` of points ``rows``; then (pose, inlier
         rows, their global-shutter and image measurements, the motion per frame), outliers
-        being beyond 3 sigma of their level.
+        being beyond ``tracking.inlier_sigmas`` sigmas of their level.
 
         With a rolling shutter and a previous frame, the matches are moved to global-shutter
         positions twice: with the predicted motion ``twist``, then with the motion from the
         previous frame to the pose found."""
         t = self.config.tracking
         Xr = X[rows]
-        passes = 2 if t.rolling_shutter != 0.0 and self.state == "tracking" else 1
+        passes = 2 if t.rolling_shutter != 0.0 and self.state == TrackingState.TRACKING else 1
         for k in range(passes):
             if k == 1:
                 twist = motion.delta(T_cw, self.T_cw)
@@ -607,22 +640,26 @@ class Frontend:
                 T_cw = T_new
         proj, _ = project_points(self.camera, T_cw, Xr)
         err = np.linalg.norm(proj - fu, axis=1)
-        inl = err < 3.0 * 2.0 ** L[rows] * t.pose_loss_scale_px
+        inl = err < t.inlier_sigmas * 2.0 ** L[rows] * t.pose_loss_scale_px
         return T_cw, rows[inl], fu[inl], fu_image[inl], twist
 
-    def _quality(self, tracked: _Tracked | None) -> str:
+    def _quality(self, tracked: _Tracked | None) -> TrackingQuality:
         t = self.config.tracking
         if tracked is None or tracked.attempted == 0 or len(tracked.ids) < t.min_found_for_pose:
-            return "lost"
+            return TrackingQuality.LOST
         frac = len(tracked.ids) / tracked.attempted
         if frac < t.quality_lost:
-            return "lost"
-        return "good" if frac >= t.quality_good else "poor"
+            return TrackingQuality.LOST
+        return TrackingQuality.GOOD if frac >= t.quality_good else TrackingQuality.POOR
 
     def _cull_bad_points(self) -> None:
-        """PTAM's rule: points that keep failing to be found are deleted."""
+        """PTAM's rule: points that keep failing to be found are deleted (see
+        ``tracking.cull_min_attempts`` and ``tracking.cull_min_found_fraction``)."""
         m = self.map
-        bad = (m.attempts[: m.n] > 20) & (m.found[: m.n] < 0.2 * m.attempts[: m.n])
+        t = self.config.tracking
+        bad = (m.attempts[: m.n] > t.cull_min_attempts) & (
+            m.found[: m.n] < t.cull_min_found_fraction * m.attempts[: m.n]
+        )
         m.alive[: m.n] &= ~bad
 
     # ------------------------------------------------------------ relocalisation
@@ -639,9 +676,12 @@ class Frontend:
             candidates.insert(0, self.T_cw)
         for T in candidates:
             tracked = self._track(
-                levels, T, coarse=True, coarse_radius=2 * self.config.tracking.coarse_radius
+                levels,
+                T,
+                coarse=True,
+                coarse_radius=cfg.search_radius_factor * self.config.tracking.coarse_radius,
             )
-            if self._quality(tracked) != "lost":
+            if self._quality(tracked) != TrackingQuality.LOST:
                 return tracked
         return None
 
@@ -659,7 +699,7 @@ class Frontend:
         if stats is None:
             return False
         return (
-            dist / stats[1] > k.min_distance_over_depth
+            dist / stats.median > k.min_distance_over_depth
             or self.frames_since_kf >= k.max_frames_between
         )
 
@@ -697,8 +737,9 @@ class Frontend:
             return
         other = min(others, key=lambda k: np.linalg.norm(k.center - kf.center))
         if measured is not None:
-            mature = measured[m.found[measured] >= self.config.mapping.depth_range_min_found]
-            measured = mature if len(mature) >= _MIN_ESTABLISHED_FOR_RANGE else measured
+            mc = self.config.mapping
+            mature = measured[m.found[measured] >= mc.depth_range_min_found]
+            measured = mature if len(mature) >= mc.depth_range_min_established else measured
         stats = m.depth_stats(kf.T_world_cam, self.segment, measured)
         if stats is None:
             return
@@ -707,7 +748,7 @@ class Frontend:
             kf,
             other,
             existing_uv,
-            (stats[0], stats[2]),
+            (stats.near, stats.far),
             self.config.mapping,
             self.config.tracking.rolling_shutter,
         )

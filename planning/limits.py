@@ -29,11 +29,20 @@ class RobotLimits:
 
 @dataclass(frozen=True)
 class TrackerBudget:
-    """The tracker's per-frame pixel budget ``b`` (default: the fine search radius)."""
+    """The tracker's per-frame pixel budget ``b`` (its fine search radius, px), the frame rate
+    F (frames/s) and the focal length f (px) of the camera it tracks.
 
-    pixels_per_frame: float = 10.0
-    fps: float = 30.0
-    focal_px: float = 500.0
+    :func:`vsplam.planning.budget.budget_from_run_log` reads all three from a run's log.
+    """
+
+    pixels_per_frame: float
+    fps: float
+    focal_px: float
+
+    @property
+    def rate_per_s(self) -> float:
+        """b * F / f (1/s): the turn rate that spends the whole budget, and v_max(Z) / Z."""
+        return self.pixels_per_frame * self.fps / self.focal_px
 
 
 def v_max_from_depth(
@@ -44,7 +53,7 @@ def v_max_from_depth(
 ) -> np.ndarray:
     """Speed limit (m/s) for a median scene depth Z (m), clipped to the robot's limits."""
     depth = np.asarray(depth_m, dtype=np.float64)
-    v = budget.pixels_per_frame * budget.fps * depth / budget.focal_px
+    v = budget.rate_per_s * depth
     v = np.minimum(v, robot.v_max)
     if clearance_m is not None:
         v = np.where(np.asarray(clearance_m) < robot.near_distance, np.minimum(v, robot.v_near), v)
@@ -53,7 +62,7 @@ def v_max_from_depth(
 
 def omega_max(budget: TrackerBudget, robot: RobotLimits) -> float:
     """Turn-rate limit (rad/s): the pixel budget spent on rotation, clipped to the robot's."""
-    return float(min(budget.pixels_per_frame * budget.fps / budget.focal_px, robot.omega_max))
+    return float(min(budget.rate_per_s, robot.omega_max))
 
 
 def curvature_bound(depth_m: float, budget: TrackerBudget, robot: RobotLimits) -> float:

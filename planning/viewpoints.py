@@ -67,7 +67,7 @@ def distance_band(
     margin: float = 0.1,
 ) -> tuple[float, float]:
     """(near, far) metres from the structure, from the depth limits (see the module)."""
-    per_depth = budget.pixels_per_frame * budget.fps / budget.focal_px  # v_max(Z) / Z, 1/s
+    per_depth = budget.rate_per_s  # v_max(Z) / Z, 1/s
     near = max(robot.v_near / per_depth, robot_radius + margin)
     far = max(robot.v_max / per_depth, near + 2 * resolution)
     return near, far

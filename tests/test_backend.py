@@ -234,6 +234,51 @@ def test_covariances_are_symmetric_positive_definite() -> None:
     assert np.trace(res.covariances[5][3:, 3:]) > np.trace(res.covariances[1][3:, 3:])
 
 
+def test_final_update_carries_the_refined_camera_and_covariances() -> None:
+    """The backend's final BA reaches the frontend through the sink's interface: the map's
+    update, the refined calibration and the keyframe covariances."""
+    from vsplam.backend.ba import BAStatus
+    from vsplam.backend.backend import BAKind
+    from vsplam.backend.config import Intrinsics
+    from vsplam.frontend.interface import FinalUpdate, NoBackend
+
+    snap, _, _ = scene(n_kf=6, n_pts=300)
+    backend = GtsamBackend(BAConfig(refine_intrinsics="focal", covariance=True))
+    assert backend.config.refine_intrinsics is Intrinsics.FOCAL
+    final = backend.on_finish(snap)
+    assert isinstance(final, FinalUpdate) and final.map is not None
+    assert final.camera is not None and final.camera.fx != CAM.fx
+    assert set(final.covariances) == {1, 2, 3, 4, 5}
+    [(kind, res)] = backend.results
+    assert kind == BAKind.GLOBAL == "global" and res.status != BAStatus.FAILED
+    plain = GtsamBackend().on_finish(snap)
+    assert plain.map is not None and plain.camera is None and plain.covariances is None
+    one = MapSnapshot(0, CAM, Keyframes(np.zeros(1), np.zeros(1), np.eye(4)[None], np.zeros(1)))
+    assert GtsamBackend().on_finish(one) == FinalUpdate()
+    assert NoBackend().on_finish(snap) == FinalUpdate()
+
+
+def test_ba_config_string_fields_are_enums() -> None:
+    from vsplam.backend.config import Kernel, Ordering
+    from vsplam.datasets.errors import ConfigError
+
+    c = BAConfig(kernel="cauchy", ordering="COLAMD")
+    assert c.kernel is Kernel.CAUCHY and c.ordering is Ordering.COLAMD and c.kernel == "cauchy"
+    with pytest.raises(ConfigError, match=r"backend\.kernel must be one of"):
+        BAConfig(kernel="l2")
+    with pytest.raises(ConfigError, match=r"backend\.refine_intrinsics must be none, focal"):
+        BAConfig(refine_intrinsics="principal")
+    with pytest.raises(ValueError, match="refine_intrinsics must be one of"):
+        bundle_adjust(
+            scene(n_kf=3, n_pts=50)[0],
+            np.arange(1, 3),
+            np.zeros(1),
+            BAConfig(),
+            5,
+            refine_intrinsics="fx",
+        )
+
+
 def test_bal_files_read_write_and_solve(tmp_path) -> None:
     from conftest import shared
     from vsplam.backend.bal import problem_from_map, read_bal, solve_bal, write_bal

@@ -1,7 +1,8 @@
 """Every ``vsplam`` command against a generated corpus of bad inputs.
 
 The commands and their arguments come from the parser itself (``build_parser``): for each
-subcommand, every positional and option is classified by its ``dest``, ``type``, ``choices``
+subcommand (and each subcommand of a command that has them, e.g. ``bench io``), every
+positional and option is classified by its ``dest``, ``type``, ``choices``
 and ``required``, and cases are generated from that, so a new command or option is covered
 without editing this file:
 
@@ -89,7 +90,7 @@ VALID = {  # numeric values that are valid input for an option (so not generated
     ("run", "rolling_shutter", "0"): "0 is the global shutter (help text)",
     ("run", "rolling_shutter", "-1"): "a readout in [-1, 1] frames (bottom row first)",
     ("sim", "rolling_shutter", "-1"): "a readout in [-1, 1] frames (bottom row first)",
-    ("bench", "rolling_shutter", "-1"): "a readout in [-1, 1] frames (bottom row first)",
+    ("bench sfm", "rolling_shutter", "-1"): "a readout in [-1, 1] frames (bottom row first)",
     ("sim", "mount_pitch", "-1"): "any pitch is a camera orientation",
     ("sim", "mount_pitch", "0"): "a level camera",
     ("eval", "t_from", "0"): "from the first ground-truth pose on",
@@ -120,7 +121,8 @@ CONTENT = {  # (command, dest) -> extra content variants of that file argument
     ("run", "config"): tuple(CONFIG_VARIANTS),
     ("run", "log"): ("nan-calibration",),
     ("gtcheck", "log"): ("nan-calibration", "nan-pose"),
-    ("bench", "log"): ("nan-calibration",),
+    ("bench run", "log"): ("nan-calibration",),
+    ("bench sfm", "log"): ("nan-calibration",),
     ("eval", "log"): ("nan-pose",),
     ("eval", "gt"): ("nan-pose",),
     ("compare", "runs"): ("nan-pose",),
@@ -191,7 +193,9 @@ BASES = {
         ),
     ),
     "sheet": Base("", ("sim.mcap",), (("-o", "out.png"), ("--count", "2"))),
-    "bench": Base("io", ("io",), (("--frames", "2"), ("--repeats", "1"))),
+    "bench io": Base("", (), (("--frames", "2"), ("--repeats", "1"))),
+    "bench run": Base("", (), (("--log", "sim.mcap"),)),
+    "bench sfm": Base("", (), (("--log", "sim.mcap"), ("--step", "1"))),
     "experiment": Base("", ("table1",), (("--worlds", "1"), ("-o", "exp"), ("-j", "1"))),
     "demo": Base("", (), (("-o", "demo-out"),)),
 }
@@ -214,16 +218,12 @@ _7SCENES = Base(
     "7scenes", ("7scenes", "7scenes"), (("-o", "out.mcap"), ("--intrinsics", "525,525,319.5,239.5"))
 )
 _ROS2 = Base("ros2", ("ros2", "sim.mcap"), (("-o", "out.mcap"),))
-_SFM = Base("sfm", ("sfm",), (("--log", "sim.mcap"), ("--step", "1")))
 BASE_FOR = {  # (command, dest) -> the bases whose cases change that argument
     ("convert", "src"): (BASES["convert"], _ROS2),
     ("convert", "rgb_list"): (_TUM,),
     ("convert", "groundtruth"): (_TUM,),
     ("convert", "poses"): (_KITTI,),
     ("convert", "intrinsics"): (_7SCENES,),
-    ("bench", "step"): (_SFM,),
-    ("bench", "rolling_shutter"): (_SFM,),
-    ("bench", "log"): (Base("run", ("run",), (("--log", "sim.mcap"),)),),
 }
 CONTROL_BASES = (  # bases checked to succeed (exit 0), so that a case changes one thing
     *(("convert", b) for b in (BASES["convert"], _TUM, _KITTI, _7SCENES, _ROS2)),
@@ -246,11 +246,30 @@ CONTROL_BASES = (  # bases checked to succeed (exit 0), so that a case changes o
 
 
 # ------------------------------------------------------------------------- enumeration
+def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    """The subcommands of a parser and their parsers (empty: it has none)."""
+    sub = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+    return dict(sub.choices) if sub is not None else {}
+
+
 def command_parsers() -> dict[str, argparse.ArgumentParser]:
-    """The subcommands of ``vsplam`` and their parsers."""
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return dict(sub.choices)
+    """The commands of ``vsplam`` and their parsers, by the words that name them: a command
+    with subcommands is there itself (its subcommand is a choice) and so is each of its
+    subcommands (``bench``, ``bench io``, ``bench sim``, ...)."""
+    found: dict[str, argparse.ArgumentParser] = {}
+
+    def walk(words: str, parser: argparse.ArgumentParser) -> None:
+        for name, p in _subcommands(parser).items():
+            found[f"{words} {name}".strip()] = p
+            walk(f"{words} {name}", p)
+
+    walk("", build_parser())
+    return found
+
+
+def leaf_commands() -> list[str]:
+    """The commands that do the work: those without subcommands (``bench io``, not ``bench``)."""
+    return [name for name, p in command_parsers().items() if not _subcommands(p)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -403,7 +422,7 @@ def _parses(command: str, argv: tuple[str, ...]) -> bool:
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         try:
-            build_parser().parse_args([command, *argv])
+            build_parser().parse_args([*command.split(), *argv])
         except SystemExit:
             return False
     return True
@@ -427,14 +446,14 @@ def generate_cases() -> list[Case]:
     # long jobs: a command line the parser accepts runs in a subprocess with a timeout
     return [
         dataclasses.replace(c, subprocess=True)
-        if c.command in LONG_JOBS and _parses(c.command, c.argv)
+        if c.command.split()[0] in LONG_JOBS and _parses(c.command, c.argv)
         else c
         for c in cases
     ]
 
 
 def _slot_cases(command: str, slot: Slot, base: Base) -> list[Case]:
-    prefix = "-".join(x for x in (command, base.label, _slug(slot.dest)) if x)
+    prefix = "-".join(x for x in (command.replace(" ", "-"), base.label, _slug(slot.dest)) if x)
     out = []
 
     def add(variant: str, argv, make=()) -> None:
@@ -550,8 +569,8 @@ def _simulate(out: Path, duration: float, depth: bool) -> None:
     from vsplam.datasets.camera import CameraModel
     from vsplam.datasets.sim.robot import Mount, pattern
     from vsplam.datasets.sim.simulate import SimConfig, simulate
+    from vsplam.datasets.sim.specs import truncate
     from vsplam.datasets.sim.world import demo_world
-    from vsplam.tools.sim_cli import truncate
 
     traj = truncate(pattern("circle", (4.0, 3.0), 2.0, 0.3).camera_trajectory(Mount()), duration)
     simulate(
@@ -858,7 +877,7 @@ def execute(case: Case, corpus: Corpus, root: Path, in_subprocess: bool) -> Resu
         corpus.materialize(case, folder)
         before = checksums(folder)
         run = run_subprocess if in_subprocess else run_in_process
-        res = run((case.command, *case.argv), folder)
+        res = run((*case.command.split(), *case.argv), folder)
         after = checksums(folder)
         res.changed = sorted(
             f"{name} ({'deleted' if name not in after else 'changed'})"
@@ -941,10 +960,11 @@ LONG_JOB_CASES = [c for c in CASES if c.subprocess]
 
 def _sample(cases: list[Case], n: int) -> list[Case]:
     """``n`` in-process cases for real subprocesses: one of every command's (a different
-    variant for each command), then evenly spaced others."""
+    variant for each command; subcommands count as their command), then evenly spaced
+    others."""
     by: dict[str, list[Case]] = {}
     for c in cases:
-        by.setdefault(c.command, []).append(c)
+        by.setdefault(c.command.split()[0], []).append(c)
     chosen = [group[(7 * i) % len(group)] for i, group in enumerate(by.values())]
     rest = [c for c in cases if c not in chosen]
     extra = max(n - len(chosen), 0)
@@ -998,9 +1018,10 @@ def pool(request, corpus: Corpus, case_root: Path):
 def test_every_command_is_covered() -> None:
     """Every command of the parser gets cases (a new command without any fails here), and
     the corpus is at least MIN_CASES cases."""
-    counts = {name: 0 for name in command_parsers()}
+    counts = {name: 0 for name in leaf_commands()}
     for c in CASES:
-        counts[c.command] += 1
+        if c.command in counts:
+            counts[c.command] += 1
     thin = {name: n for name, n in counts.items() if n < MIN_CASES_PER_COMMAND}
     assert not thin, f"commands with fewer than {MIN_CASES_PER_COMMAND} bad-input cases: {thin}"
     assert len(CASES) >= MIN_CASES, len(CASES)

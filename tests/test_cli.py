@@ -289,3 +289,17 @@ def test_plan_on_a_run_map_without_points_or_scale(tmp_path: Path, capsys, run_m
         "-o", str(tmp_path / "p.mcap"),
     )  # fmt: skip
     assert code == 2 and "camera height is unknown" in err
+
+
+def test_plan_uses_and_prints_the_runs_own_budget(tmp_path: Path, capsys) -> None:
+    """A run made with another fine search radius plans with that budget, not the default."""
+    from test_map_inputs import _snapshot, _write_run_log, _write_sim_log
+
+    sim = _write_sim_log(tmp_path / "sim.mcap")
+    run_log = _write_run_log(tmp_path / "run.mcap", _snapshot(), sim, {"fine_radius": 6.0}, 15.0)
+    argv = ["plan", str(run_log), "--gt", str(sim), "--start", "1.8,3.1,0", "--goal", "6.2,2.9,0"]
+    code, text, err = run(capsys, *argv, "-o", str(tmp_path / "p.mcap"))
+    assert code == 0, err
+    assert "tracker budget 6 px/frame at 15.00 frames/s" in text
+    code, text, err = run(capsys, *argv, "-o", str(tmp_path / "q.mcap"), "--fps", "30")
+    assert code == 0 and "tracker budget 6 px/frame at 30.00 frames/s" in text, err

@@ -131,6 +131,27 @@ def test_run_without_bundle_adjustment_works(demo_run) -> None:
     assert report.tracked > 80 and report.segments == 1
 
 
+def test_final_map_carries_the_refined_calibration(demo_run) -> None:
+    """With intrinsics refined in the final BA, the last map snapshot is in the refined
+    calibration, the one /slam/calibration holds."""
+    from vsplam.backend.backend import GtsamBackend
+    from vsplam.backend.config import BAConfig
+
+    out = demo_run["tmp"] / "focal.mcap"
+    backend = GtsamBackend(BAConfig(refine_intrinsics="focal"))
+    report = run_log(demo_run["src"], out, backend=backend, max_frames=150)
+    assert report.refined_camera is not None
+    with LogReader(out) as r:
+        [cal] = [m.message for m in r.messages([topics.SLAM_CALIBRATION])]
+        final = read_map_snapshot(r)
+    refined = messages.camera_from_calibration_msg(cal)
+    assert refined.fx != DEFAULT_CAMERA.fx
+    assert (final.camera.fx, final.camera.fy) == pytest.approx((refined.fx, refined.fy))
+    assert (final.camera.fx, final.camera.fy) == pytest.approx(
+        (report.refined_camera.fx, report.refined_camera.fy)
+    )
+
+
 def test_patch_search_and_subpixel_refinement_find_a_known_shift() -> None:
     rng = np.random.default_rng(0)
     img = textured_image(rng, 200, 160)
@@ -362,15 +383,16 @@ def test_poor_frames_while_lost_neither_recover_nor_report_a_pose() -> None:
 
     img = textured_image(np.random.default_rng(3))
     fe = tr.Frontend(DEFAULT_CAMERA, cfg)
-    fe.state, fe.T_cw = "lost", np.eye(4)
+    fe.state, fe.T_cw = tr.TrackingState.LOST, np.eye(4)
     fe._relocalize = attempt(20)  # 20% found: poor
     res = [fe.process(i, img) for i in range(7)]
-    assert [r.quality for r in res[:5]] == ["poor"] * 5
+    assert [r.quality for r in res[:5]] == [tr.TrackingQuality.POOR] * 5
     assert all(r.T_world_cam is None for r in res)
-    assert "new_map" in res[5].events and fe.segment == 1 and fe.state == "initializing"
+    assert tr.TrackingEvent.NEW_MAP in res[5].events
+    assert fe.segment == 1 and fe.state is tr.TrackingState.INITIALIZING
 
     fe = tr.Frontend(DEFAULT_CAMERA, cfg)
-    fe.state, fe.T_cw = "lost", np.eye(4)
+    fe.state, fe.T_cw = tr.TrackingState.LOST, np.eye(4)
     # good frames recover after good_frames_to_recover consecutive ones (a poor frame
     # between them starts the count again); the camera moves 0.01 per frame meanwhile
     seq = [attempt(60, 0.20), attempt(20, 0.21), attempt(60, 0.22), attempt(60, 0.23)]
@@ -379,7 +401,8 @@ def test_poor_frames_while_lost_neither_recover_nor_report_a_pose() -> None:
         fe._relocalize = f
         res.append(fe.process(i, img))
     assert [r.T_world_cam is None for r in res] == [True, True, True, False]
-    assert "relocalized" in res[3].events and fe.state == "tracking" and fe.segment == 0
+    assert tr.TrackingEvent.RELOCALIZED in res[3].events
+    assert fe.state is tr.TrackingState.TRACKING and fe.segment == 0
     # the velocity is the last frame's motion, not the motion since tracking was lost
     assert np.linalg.norm(fe.velocity[3:]) == pytest.approx(0.01, abs=1e-9)  # [rotvec, t]
 

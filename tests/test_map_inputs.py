@@ -127,9 +127,27 @@ def _write_sim_log(path: Path) -> Path:
     return path
 
 
-def _write_run_log(path: Path, snap: MapSnapshot, source: Path | None = None) -> Path:
-    meta = {topics.METADATA_SOURCE: {"kind": "run", "input": str(source or "missing.mcap")}}
+def _write_run_log(
+    path: Path,
+    snap: MapSnapshot,
+    source: Path | None = None,
+    tracking: dict | None = None,
+    fps: float = 30.0,
+) -> Path:
+    """A run output as `vsplam run` writes it, as far as planning reads it: the resolved
+    config, the calibration, one /slam/tracking message per frame and the map snapshot."""
+    from vsplam.frontend.config import FrontendConfig
+
+    config = FrontendConfig.from_dict({"tracking": tracking or {}})
+    meta = {
+        topics.METADATA_SOURCE: {"kind": "run", "input": str(source or "missing.mcap")},
+        topics.METADATA_CONFIG: {"yaml": config.to_yaml()},
+    }
     with LogWriter(path, metadata=meta) as w:
+        w.write(topics.CALIBRATION, messages.calibration_msg(snap.camera, 0), 0)
+        for i in range(31):
+            t = round(i * 1e9 / fps)
+            w.write(topics.SLAM_TRACKING, schemas.TrackingStats(timestamp_ns=t), t)
         w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(snap), snap.t_ns)
     return path
 
@@ -313,3 +331,17 @@ def test_unknown_camera_height(tmp_path: Path) -> None:
     path = _write_run_log(tmp_path / "r.mcap", _snapshot())
     with pytest.raises(InputError, match="camera height is unknown"):
         map_inputs(load_run_map(path), ROBOT_RADIUS)
+
+
+def test_budget_comes_from_the_run_log(tmp_path: Path) -> None:
+    """b from the run's resolved config, F from its frames, f from its (refined) camera."""
+    from vsplam.planning.budget import budget_from_run_log
+
+    snap = _snapshot()
+    run = _write_run_log(tmp_path / "r.mcap", snap, tracking={"fine_radius": 6.0}, fps=15.0)
+    b = budget_from_run_log(run)
+    assert b == TrackerBudget(6.0, pytest.approx(15.0, rel=1e-9), snap.camera.fx)
+    assert budget_from_run_log(run, fps=30.0, focal_px=300.0) == TrackerBudget(6.0, 30.0, 300.0)
+    assert b.rate_per_s == pytest.approx(6.0 * 15.0 / snap.camera.fx)
+    with pytest.raises(InputError, match="not a run output"):
+        budget_from_run_log(_write_sim_log(tmp_path / "s.mcap"))

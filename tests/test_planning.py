@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import pickle
 from pathlib import Path
 
 import cv2
@@ -90,8 +91,8 @@ def test_path_meets_boundary_conditions_and_the_heading_rate_bound(start, goal, 
     assert dense <= phi * 1.01
 
 
-# Headings far off the start-goal line (the old waypoint heuristic failed on these): facing
-# away from the goal, arriving from behind, a turn-around in place.
+# Headings far off the start-goal line (hard for heuristic waypoints): facing away from the
+# goal, arriving from behind, a turn-around in place.
 HARD = [
     ((0, 0, math.pi), (3, 0, 0.0), 1.5),
     ((0, 0, 2.0), (3, 1, -2.5), 1.5),
@@ -519,3 +520,18 @@ def test_skeletons_with_a_limit_are_the_shortest_of_all() -> None:
         assert test_l == test and len(full) > 2
         key = [[(d.word, round(d.length, 9), d.start) for d in ch] for ch in full[:2]]
         assert [[(d.word, round(d.length, 9), d.start) for d in ch] for ch in some] == key
+
+
+def test_no_path_is_a_planning_error_not_an_input_error() -> None:
+    """A query without an admissible path is an outcome of planning (PlanningError, still a
+    one-line VsplamError for the CLI), not a user-input error."""
+    from vsplam.datasets.errors import InputError, PlanningError
+    from vsplam.datasets.sim.world import world_from_spec
+    from vsplam.tools.plan_cli import plan_rrt
+
+    world = world_from_spec("demo")
+    with pytest.raises(PlanningError, match="RRT found no path") as e:
+        plan_rrt(world, (2.0, 2.0, 0.0), (3.3, 2.6, 0.0), RobotLimits(), 0.25)
+    assert not isinstance(e.value, InputError)
+    again = pickle.loads(pickle.dumps(e.value))  # crosses process pools intact
+    assert str(again) == str(e.value) and isinstance(again, PlanningError)

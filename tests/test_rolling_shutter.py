@@ -176,8 +176,7 @@ def test_rolling_shutter_model_removes_most_of_its_error(fast_turn) -> None:
     """Tracked as a global shutter, the rolling-shutter log has a clearly larger ATE than
     with the sensor's readout modelled, which removes most of the excess over the
     global-shutter log of the same drive (measured: 2.0 cm as global shutter, 1.1 cm with
-    the model, 0.55 cm for the global-shutter log: 62% of the excess removed; 73% and 86%
-    in earlier versions of the frontend, whose global-shutter runs were less accurate). The
+    the model, 0.55 cm for the global-shutter log: 62% of the excess removed). The
     first-order model and the simulator's 13 bands of rows leave the rest."""
     tmp = fast_turn["tmp"]
     as_global = _ate(fast_turn["rolling"], tmp / "rg.mcap", 0.0)

@@ -17,9 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsplam.datasets.errors import InputError
+from vsplam.datasets.errors import InputError, PlanningError
 from vsplam.datasets.sim.world import World
-from vsplam.frontend.config import TrackingConfig
 from vsplam.planning.dubins import skeletons
 from vsplam.planning.flatness import PathConfig, plan_path
 from vsplam.planning.limits import RobotLimits, TrackerBudget, omega_max, v_max_from_depth
@@ -30,7 +29,7 @@ from vsplam.planning.world_inputs import (
     obstacle_circles,
     random_free_point,
 )
-from vsplam.tools.plan_cli import MAX_PHI, plan_on_world, plan_rrt
+from vsplam.tools.plan_cli import MAX_PHI, plan_on_world, plan_rrt, world_budget
 
 ROBOT_RADIUS = 0.25  # m
 
@@ -98,7 +97,7 @@ def run(pairs: int = 50, seed: int = 0, per_world: int = 5, topp: bool = True) -
     ``plan_path`` given the world's free-space test besides the obstacle circles (the figures:
     success, times, violation, traversal times, ratios)."""
     rng = np.random.default_rng(seed)
-    robot, budget = RobotLimits(), TrackerBudget(TrackingConfig().fine_radius, 30.0, 500.0)
+    robot, budget = RobotLimits(), world_budget(30.0)
     w_max = omega_max(budget, robot)
     out = PlanBench()
     try:
@@ -126,13 +125,13 @@ def run(pairs: int = 50, seed: int = 0, per_world: int = 5, topp: bool = True) -
         try:
             _rrt_prof, rrt_info = plan_rrt(world, start, goal, robot, ROBOT_RADIUS, seed=k)
             out.rrt_ok += 1
-        except InputError:
+        except (InputError, PlanningError):
             rrt_info = None
         try:
             plan_on_world(world, start, goal, budget, robot, ROBOT_RADIUS)
             out.cli_ok += 1
             out.cli_ok_certified += cert
-        except InputError as exc:
+        except (InputError, PlanningError) as exc:
             out.cli_failures.append(f"{tag}: {exc}")
 
         def free(xy: np.ndarray, w: World = world) -> np.ndarray:

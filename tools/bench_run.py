@@ -40,37 +40,11 @@ def default_log(tmp: Path) -> Path:
         out = tmp / "7scenes.mcap"
         convert_7scenes(SEVEN_SCENES, out, intrinsics=(525.0, 525.0, 320.0, 240.0))
         return out
-    import argparse
-
-    from vsplam.tools.sim_cli import run_sim
+    from vsplam.datasets.sim.specs import DEMO_TRAJECTORY, DEMO_WORLD, simulate_from_specs
 
     out = tmp / "demo.mcap"
-    run_sim(argparse.Namespace(**{**_SIM_DEFAULTS, "output": out}))
+    simulate_from_specs(DEMO_WORLD, DEMO_TRAJECTORY, out)
     return out
-
-
-_SIM_DEFAULTS = {
-    "demo": True,
-    "world": None,
-    "trajectory": None,
-    "overwrite": False,
-    "fps": 30.0,
-    "speed": 0.3,
-    "center": None,
-    "radius": None,
-    "duration": None,
-    "mount_height": 0.6,
-    "mount_pitch": 0.1,
-    "image_format": "jpeg",
-    "depth": False,
-    "color": False,
-    "noise": 0.0,
-    "vignetting": 0.0,
-    "gain_sigma": 0.0,
-    "exposure": 0.0,
-    "seed": 0,
-    "save_world": None,
-}
 
 
 def run(log: Path | None = None) -> RunBenchResult:

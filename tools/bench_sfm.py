@@ -9,6 +9,7 @@ calibration?", which bounds what a tracker can be expected to reach on a sequenc
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 import time
 from dataclasses import dataclass
@@ -38,6 +39,21 @@ class SfmBenchResult:
     run_frames: int  # poses of vsplam run
     run_ate_m: float
     run_seconds: float
+
+
+@contextlib.contextmanager
+def _colmap_quiet():
+    """COLMAP's own log (glog, on stderr) off but for fatal errors while the block runs: a
+    failed reconstruction is reported once, by the InputError of :func:`colmap_sfm`, and a
+    benchmark's figures are not lost in COLMAP's progress lines."""
+    import pycolmap
+
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = int(pycolmap.logging.Level.FATAL)
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = level
 
 
 def colmap_sfm(
@@ -113,7 +129,8 @@ def run(
                 raise InputError(src, f"log has no ground truth ({topics.GT_POSE})")
             gt = read_trajectory(reader, topics.GT_POSE)
         t0 = time.perf_counter()
-        sfm, n_images, n_reg, cam = colmap_sfm(src, tmp / "sfm", step, refine_focal)
+        with _colmap_quiet():
+            sfm, n_images, n_reg, cam = colmap_sfm(src, tmp / "sfm", step, refine_focal)
         t1 = time.perf_counter()
         run_log(
             src, tmp / "run.mcap", config=FrontendConfig().with_rolling_shutter(rolling_shutter)

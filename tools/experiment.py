@@ -24,8 +24,8 @@ signed-rank test), ``results.json``, ``fig_table1.png`` and ``index.md``.
 Worlds run in parallel processes (``jobs``); with ``scheduler="tcp://HOST:PORT"`` the same
 tasks go to a Dask cluster (extra ``cluster``), whose workers must see ``OUT`` at the same path.
 OMPL's random generator can be seeded only once per process, so the RRT baseline is planned by
-``vsplam plan --planner rrt`` in a fresh subprocess: the same world gives the same U path
-whatever else the worker process did before.
+a library call (:func:`rrt_child`) in a fresh Python process: the same world gives the same U
+path whatever else the worker process did before.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from vsplam.datasets.errors import InputError, OutputExistsError, VsplamError
+from vsplam.datasets.errors import InputError, OutputExistsError, PlanningError, VsplamError
 from vsplam.datasets.fileio import (
     MARKER,
     add_to_manifest,
@@ -159,45 +159,73 @@ def _sample_pair(world, rng: np.random.Generator, config: ExperimentConfig, marg
 
 
 def _rrt_subprocess(world_yaml: Path, start, goal, output: Path, radius: float) -> dict:
-    """The RRT plan in a fresh process (OMPL seeds once per process); returns its info."""
-    fmt = lambda p: ",".join(f"{v:.6f}" for v in p)  # noqa: E731
-    cmd = [
-        sys.executable,
-        "-m",
-        "vsplam.tools.cli",
-        "plan",
-        str(world_yaml),
-        "--planner",
-        "rrt",
-        f"--start={fmt(start)}",
-        f"--goal={fmt(goal)}",
-        "--robot-radius",
-        str(radius),
-        "-o",
-        str(output),
-        "--overwrite",
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=600)
-    if proc.returncode == 2:  # vsplam's user-error exit: no path for this pair
-        msg = (proc.stderr.strip().splitlines() or ["no message"])[-1]
-        raise InputError(None, f"RRT: {msg}")
-    if proc.returncode != 0:  # a crash: not a property of the pair, do not resample
-        raise VsplamError(f"the RRT subprocess failed ({proc.returncode}): {proc.stderr.strip()}")
+    """The RRT plan in a fresh process (OMPL seeds its generator once per process, so each plan
+    gets the stream of a new process); writes the plan log and returns its info. The query
+    goes in as JSON, poses rounded to 6 decimals; :class:`PlanningError` when RRT finds no
+    path."""
+    request = {
+        "world": str(world_yaml),
+        "start": [float(f"{v:.6f}") for v in start],
+        "goal": [float(f"{v:.6f}") for v in goal],
+        "radius": float(radius),
+        "output": str(output),
+    }
+    code = "from vsplam.tools.experiment import rrt_child; rrt_child()"
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        input=json.dumps(request),
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=600,
+    )
+    try:
+        answer = json.loads(proc.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):  # a crash: not a property of the pair, do not resample
+        raise VsplamError(
+            f"the RRT process failed ({proc.returncode}): {proc.stderr.strip()}"
+        ) from None
+    if "no_path" in answer:
+        raise PlanningError(f"RRT: {answer['no_path']}")
+    return _plan_info(output)
+
+
+def _plan_info(plan_log: Path) -> dict:
+    """The planner's info of a plan log (its /plan/profile's YAML)."""
     from vsplam.datasets.log import topics
     from vsplam.datasets.log.reader import LogReader
 
-    with LogReader(output) as r:
+    with LogReader(plan_log) as r:
         prof = next(r.messages([topics.PLAN_PROFILE])).message
     return yaml.safe_load(prof.info_yaml)
+
+
+def rrt_child() -> None:
+    """The RRT process of :func:`_rrt_subprocess`: a JSON query on stdin, a JSON answer (the
+    plan's info, or why there is no path) as the last line of stdout."""
+    from vsplam.datasets.sim.world import world_from_spec
+    from vsplam.planning.limits import RobotLimits
+    from vsplam.tools.plan_cli import plan_rrt, write_plan
+
+    q = json.loads(sys.stdin.read())
+    try:
+        world = world_from_spec(q["world"])
+        prof, info = plan_rrt(
+            world, tuple(q["start"]), tuple(q["goal"]), RobotLimits(), q["radius"]
+        )
+    except (PlanningError, InputError) as exc:
+        print(json.dumps({"no_path": str(exc)}))
+        return
+    write_plan(Path(q["output"]), prof, info, overwrite=True)
+    print(json.dumps({"written": q["output"]}))
 
 
 def plan_world(config: ExperimentConfig, index: int, out: Path) -> dict:
     """Stage 1: world ``index``, a start/goal pair both planners solve, and both plan logs."""
     from vsplam.datasets.sim.simulate import DEFAULT_CAMERA
     from vsplam.datasets.sim.world import World
-    from vsplam.frontend.config import TrackingConfig
-    from vsplam.planning.limits import RobotLimits, TrackerBudget
-    from vsplam.tools.plan_cli import plan_on_world, write_plan
+    from vsplam.planning.limits import RobotLimits
+    from vsplam.tools.plan_cli import plan_on_world, world_budget, write_plan
 
     folder = world_dir(out, index)
     folder.mkdir(parents=True, exist_ok=True)
@@ -205,7 +233,7 @@ def plan_world(config: ExperimentConfig, index: int, out: Path) -> dict:
     world = World.random(rng, config.kind)
     world_yaml = write_text_atomic(folder / "world.yaml", world.to_yaml(), overwrite=True)
     robot = RobotLimits()
-    budget = TrackerBudget(TrackingConfig().fine_radius, config.fps, DEFAULT_CAMERA.fx)
+    budget = world_budget(config.fps, DEFAULT_CAMERA.fx)
     margin = config.robot_radius + 0.35
     reasons: list[str] = []
     for attempt in range(1, config.pair_attempts + 1):
@@ -217,7 +245,7 @@ def plan_world(config: ExperimentConfig, index: int, out: Path) -> dict:
             info_u = _rrt_subprocess(
                 world_yaml, start, goal, folder / "plan_U.mcap", config.robot_radius
             )
-        except InputError as exc:
+        except (InputError, PlanningError) as exc:
             reasons.append(str(exc))
             continue
         write_plan(folder / "plan_C.mcap", prof_c, info_c, overwrite=True)

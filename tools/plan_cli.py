@@ -11,13 +11,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from vsplam.datasets.errors import InputError
+from vsplam.datasets.errors import InputError, PlanningError
 from vsplam.datasets.fileio import check_output
 from vsplam.datasets.log import messages, schemas, topics
 from vsplam.datasets.log.writer import LogWriter
 from vsplam.datasets.poses import make_transform
+from vsplam.datasets.sim.simulate import DEFAULT_CAMERA
 from vsplam.datasets.sim.world import World, world_from_spec
 from vsplam.frontend.config import TrackingConfig
+from vsplam.planning.budget import budget_from_run_log
 from vsplam.planning.flatness import PathConfig, plan_path
 from vsplam.planning.limits import RobotLimits, TrackerBudget, omega_max, v_max_from_depth
 from vsplam.planning.map_inputs import (
@@ -32,52 +34,11 @@ from vsplam.planning.map_inputs import (
 from vsplam.planning.timescale import Profile, time_scale
 from vsplam.planning.viewpoints import Viewpoint, find_viewpoints
 from vsplam.planning.world_inputs import clearance, median_depth, obstacle_circles
-from vsplam.tools.options import FRAME_RATE, between, comma_floats
+from vsplam.tools.options import comma_floats
 
 log = logging.getLogger(__name__)
 
 MAX_PHI = 2.0  # rad/m: a 0.5 m turning radius
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("plan", help="plan a SLAM-aware path and velocity profile")
-    p.add_argument(
-        "map",
-        help="world YAML, demo, KIND[:SEED], a simulator log, or the output log of `vsplam run`",
-    )
-    p.add_argument("--start", required=True, help="x,y,theta (m, m, rad)")
-    p.add_argument(
-        "--goal",
-        required=True,
-        help="x,y,theta, or 'auto': the best viewpoint near the map's structures (run maps)",
-    )
-    p.add_argument(
-        "--camera-height",
-        type=between(0, 100, "m", lo_open=True),
-        help="camera height above the floor (m) for a run's map: sets the metric scale "
-        "(default: from the run's input simulator log when it is there)",
-    )
-    p.add_argument(
-        "--gt",
-        type=Path,
-        help="a log with ground truth (e.g. the run's input): scale and frame from a Sim(3) alignment",
-    )
-    p.add_argument(
-        "--planner",
-        default="flat",
-        choices=("flat", "rrt"),
-        help="rrt: the unconstrained baseline (OMPL)",
-    )
-    p.add_argument("-o", "--output", type=Path, required=True, help="plan log (.mcap)")
-    p.add_argument("--plots", type=Path, help="folder for PNG plots (paper Fig. 2 and 3)")
-    p.add_argument("--robot-radius", type=between(0, 100, "m"), default=0.25, help="m")
-    p.add_argument("--fps", type=FRAME_RATE, default=30.0)
-    p.add_argument(
-        "--focal",
-        type=between(0, 1e6, "px", lo_open=True),
-        help="focal length, px (default: the map's camera, or 500)",
-    )
-    p.add_argument("--overwrite", action="store_true")
 
 
 def _pose(text: str, what: str) -> tuple[float, float, float]:
@@ -109,6 +70,22 @@ def _world(spec: str) -> World:
     return world_from_spec(spec)
 
 
+def world_budget(fps: float, focal_px: float | None = None) -> TrackerBudget:
+    """The budget of a path planned on a simulator world: vsplam's default tracker (the run that
+    tracks the rendered path), at ``fps``, with the simulator's camera unless ``focal_px``."""
+    focal = DEFAULT_CAMERA.fx if focal_px is None else focal_px
+    return TrackerBudget(TrackingConfig().fine_radius, fps, focal)
+
+
+def budget_fields(budget: TrackerBudget) -> dict[str, float]:
+    """The budget as the plan's info (and plan log metadata) reports it."""
+    return {
+        "budget_px_per_frame": budget.pixels_per_frame,
+        "budget_fps": budget.fps,
+        "budget_focal_px": budget.focal_px,
+    }
+
+
 def plan_on_world(
     world: World, start, goal, budget: TrackerBudget, robot: RobotLimits, robot_radius: float
 ):
@@ -136,8 +113,7 @@ def plan_on_world(
         free_space=lambda xy: world.inside_free_space(xy, robot_radius),
     )
     if not path.success:
-        raise InputError(
-            None,
+        raise PlanningError(
             f"no path meets the heading-rate bound phi = {phi:.2f} rad/m ({path.message}, goal missed by {path.goal_error_m:.2f} m)",
         )
     s = path.sample()
@@ -145,12 +121,15 @@ def plan_on_world(
     inside = world.inside_free_space(xy, 0.5 * robot_radius)
     if not inside.all():
         k = int(np.flatnonzero(~inside)[0])
-        raise InputError(
-            None,
+        raise PlanningError(
             f"the planned path leaves the free space at ({xy[k, 0]:.2f}, {xy[k, 1]:.2f}); try other waypoints",
         )
     prof = _profile(s, depth_at, clearance(world, xy), budget, robot, w_max)
-    info = {"planner": "flat", **_flat_info(path, prof, s, phi, w_max, v_line, z_med)}
+    info = {
+        "planner": "flat",
+        **_flat_info(path, prof, s, phi, w_max, v_line, z_med),
+        **budget_fields(budget),
+    }
     return path, prof, info
 
 
@@ -205,7 +184,7 @@ def plan_rrt(
     t0 = _time.perf_counter()
     wp = rrt_waypoints(world, start[:2], goal[:2], robot_radius, seed)
     if wp is None:
-        raise InputError(None, "RRT found no path between start and goal")
+        raise PlanningError("RRT found no path between start and goal")
     prof = drive(wp, start[2], goal[2], robot)
     info = {
         "planner": "rrt",
@@ -271,9 +250,9 @@ def plan_on_map(
     z_med, w_max, v_line, phi = _line_limits(depth_at, start, goal, budget, robot)
     path, circles = plan_path_on_grid(start, goal, phi, mi.grid, PathConfig())
     if not path.success:
-        raise InputError(
-            spec,
+        raise PlanningError(
             f"no path meets the heading-rate bound phi = {phi:.2f} rad/m around the map's obstacles ({path.message}, goal missed by {path.goal_error_m:.2f} m)",
+            spec,
         )
     s = path.sample()
     xy = np.c_[s["x"], s["y"]]
@@ -294,6 +273,7 @@ def plan_on_map(
         "occupied_cells": int(mi.grid.occupied.sum()),
         "obstacle_circles": len(circles),
         **_flat_info(path, prof, s, phi, w_max, v_line, z_med),
+        **budget_fields(budget),
         "goal": [float(v) for v in goal],
     }
     return path, prof, info, circles
@@ -302,8 +282,7 @@ def plan_on_map(
 def _plan_map(args: argparse.Namespace, start, goal) -> tuple[Profile, dict]:
     mi = load_map_inputs(args.map, args.robot_radius, args.camera_height, args.gt)
     robot = RobotLimits()
-    focal = args.focal or mi.run.camera.fx
-    budget = TrackerBudget(TrackingConfig().fine_radius, args.fps, focal)
+    budget = budget_from_run_log(args.map, fps=args.fps, focal_px=args.focal)
     views: tuple[Viewpoint, ...] = ()
     goals = [goal]
     if goal is None:
@@ -327,12 +306,12 @@ def _plan_map(args: argparse.Namespace, start, goal) -> tuple[Profile, dict]:
         try:
             path, prof, info, circles = plan_on_map(mi, start, g, budget, robot, args.map)
             break
-        except InputError as exc:
+        except (InputError, PlanningError) as exc:
             if goal is not None:
                 raise
             errors.append(exc.problem)
     else:
-        raise InputError(args.map, f"no path to the {len(errors)} best viewpoints ({errors[0]})")
+        raise PlanningError(f"no path to the {len(errors)} best viewpoints ({errors[0]})", args.map)
     if views:
         info["viewpoints"] = len(views)
     write_plan(args.output, prof, info, args.overwrite)
@@ -407,7 +386,7 @@ def run_plan(args: argparse.Namespace) -> tuple[Profile, dict]:
             raise InputError(None, f"{option} applies to a run's map only, not to {args.map}")
     world = _world(args.map)
     robot = RobotLimits()
-    budget = TrackerBudget(TrackingConfig().fine_radius, args.fps, args.focal or 500.0)
+    budget = world_budget(30.0 if args.fps is None else args.fps, args.focal)
     if args.planner == "rrt":
         prof, info = plan_rrt(world, start, goal, robot, args.robot_radius)
         write_plan(args.output, prof, info, args.overwrite)

@@ -3,7 +3,11 @@
 Per frame: /slam/pose (T_map_cam; frame ``map<segment>``), /slam/tracking (statistics and
 events), /slam/feature_tracks (found points, for Q1-Q3), /slam/features (ImageAnnotations).
 At every keyframe: /slam/keyframes, /slam/map (PointCloud) and /slam/map_snapshot (the
-whole map with observations). Everything computed is in the log even if the run stops early.
+whole map with observations). At the end, after the backend's final refinement: the final
+map (its snapshot with the refined calibration, if there is one), /slam/calibration (the
+refined calibration), /slam/keyframe_covariance (if computed) and /slam/pose_refined (every
+tracked frame re-solved against the final map). Everything computed is in the log even if
+the run stops early.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
@@ -20,6 +25,7 @@ from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 
+from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import InputError, VsplamError
 from vsplam.datasets.fileio import check_output
 from vsplam.datasets.imagesize import check_image_size, check_pixels
@@ -31,6 +37,9 @@ from vsplam.datasets.textfile import read_text
 from vsplam.frontend.config import FrontendConfig
 from vsplam.frontend.interface import KeyframeSink
 from vsplam.frontend.tracker import FrameResult, Frontend
+
+if TYPE_CHECKING:
+    from vsplam.backend.config import BAConfig
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +55,7 @@ class RunReport:
     seconds: float = 0.0
     stage_ms: dict[str, list[float]] = field(default_factory=dict)
     decode_ms: list[float] = field(default_factory=list)
-    refined_camera: object | None = None
+    refined_camera: CameraModel | None = None  # the backend's final calibration, if refined
 
     @property
     def fps(self) -> float:
@@ -90,8 +99,8 @@ def _write_frame(w: LogWriter, r: FrameResult, map_size: tuple[int, int]) -> Non
             found=r.found,
             attempted_per_level=list(r.attempted_per_level),
             found_per_level=list(r.found_per_level),
-            quality=r.quality,
-            events=list(r.events),
+            quality=str(r.quality),
+            events=[str(e) for e in r.events],
             segment=r.segment,
             map_points=map_size[0],
             keyframes=map_size[1],
@@ -134,7 +143,7 @@ def _check_frame_size(frame: ImageFrame, source: str) -> None:
         check_pixels(frame.width, frame.height, source)
 
 
-def load_configs(path: str | Path | None) -> tuple[FrontendConfig, object | None]:
+def load_configs(path: str | Path | None) -> tuple[FrontendConfig, BAConfig | None]:
     """Frontend and backend configs from a YAML file with ``frontend:`` / ``backend:``
     sections (unknown keys are errors); defaults without a file."""
     if path is None:
@@ -222,16 +231,15 @@ def run_log(
                 report.tracked += result.T_world_cam is not None
                 if progress:
                     progress(i + 1, total)
-            frontend.finish()
+            final = frontend.finish()
             t_end = frame.t_ns if report.frames else 0
-            _write_map(writer, frontend, t_end)
-            refined = getattr(backend, "refined_camera", None)
-            if refined is not None:
+            _write_map(writer, frontend, t_end)  # with the refined calibration, if any
+            if final.camera is not None:
                 writer.write(
-                    topics.SLAM_CALIBRATION, messages.calibration_msg(refined, t_end), t_end
+                    topics.SLAM_CALIBRATION, messages.calibration_msg(final.camera, t_end), t_end
                 )
-                report.refined_camera = refined
-            covs = getattr(backend, "covariances", None)
+                report.refined_camera = final.camera
+            covs = final.covariances
             if covs:
                 ids = sorted(covs)
                 msg = schemas.PoseCovariances(
@@ -241,7 +249,7 @@ def run_log(
                     frame_id=f"{topics.MAP_FRAME}0",
                 )
                 writer.write(topics.SLAM_KEYFRAME_COVARIANCE, msg, t_end)
-            for t, seg, T in frontend.refined_trajectory(refined):
+            for t, seg, T in frontend.refined_trajectory():
                 writer.write(
                     topics.SLAM_POSE_REFINED,
                     messages.pose_in_frame(t, T, f"{topics.MAP_FRAME}{seg}"),

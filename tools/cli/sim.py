@@ -1,4 +1,5 @@
-"""``vsplam sim``: render a camera log of a world along a trajectory."""
+"""``vsplam sim``: render a camera log of a synthetic world along a trajectory
+(:func:`vsplam.datasets.sim.specs.simulate_from_specs`)."""
 
 from __future__ import annotations
 
@@ -6,17 +7,7 @@ import argparse
 import math
 from pathlib import Path
 
-import numpy as np
-
-from vsplam.datasets.errors import InputError
-from vsplam.datasets.fileio import check_output
-from vsplam.datasets.importers.tum import read_tum_trajectory
-from vsplam.datasets.poses import interpolate_poses
-from vsplam.datasets.sim.render import RenderConfig
-from vsplam.datasets.sim.robot import PATTERNS, Mount, path_from_plan_log, pattern
-from vsplam.datasets.sim.simulate import SimConfig, SimReport, simulate
-from vsplam.datasets.sim.world import World, world_from_spec
-from vsplam.datasets.trajectory import Trajectory
+from vsplam.datasets.sim.robot import PATTERNS, Mount
 from vsplam.tools.options import (
     FRACTION,
     FRAME_RATE,
@@ -108,77 +99,44 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save-world", type=Path, help="also write the world description YAML here")
 
 
-def _pattern_trajectory(
-    world: World, name: str, args: argparse.Namespace, mount: Mount
-) -> Trajectory:
-    x0, y0, x1, y1 = world.bounds()
-    if args.center is not None:
-        center = args.center
-    else:
-        center = ((x0 + x1) / 2, (y0 + y1) / 2)
-    radius = args.radius or 0.3 * min(x1 - x0, y1 - y0)
-    return pattern(name, center, radius, args.speed).camera_trajectory(mount)
+def _specs(args: argparse.Namespace):
+    """(world spec, TrajectorySpec, output) from the options: with ``--demo``, the demo's
+    world, trajectory, radius, duration and output for the ones not given."""
+    from vsplam.datasets.errors import InputError
+    from vsplam.datasets.sim.specs import DEMO_TRAJECTORY, DEMO_WORLD, TrajectorySpec
 
-
-def trajectory_from_spec(
-    spec: str, world: World, args: argparse.Namespace, mount: Mount
-) -> Trajectory:
-    if spec in PATTERNS:
-        return _pattern_trajectory(world, spec, args, mount)
-    path = Path(spec)
-    if not path.is_file():
-        raise InputError(path, f"trajectory not found (a file, or one of {', '.join(PATTERNS)})")
-    if path.suffix == ".mcap":
-        return path_from_plan_log(path).camera_trajectory(mount)
-    traj = read_tum_trajectory(path)
-    if len(traj) < 2:
-        raise InputError(path, f"a trajectory needs at least two poses, the file has {len(traj)}")
-    return traj
-
-
-def truncate(traj: Trajectory, duration_s: float) -> Trajectory:
-    """The first ``duration_s`` seconds of a trajectory, ending with the pose interpolated
-    exactly at the cut."""
-    end = int(traj.t_ns[0] + round(duration_s * 1e9))
-    if end >= traj.t_ns[-1]:
-        return traj
-    keep = traj.t_ns < end
-    T_end, _ = interpolate_poses(np.array([end]), traj.t_ns, traj.T_world_cam)
-    return Trajectory(
-        np.append(traj.t_ns[keep], end), np.concatenate([traj.T_world_cam[keep], T_end])
-    )
-
-
-def run_sim(args: argparse.Namespace) -> SimReport:
     if args.demo:
-        world_spec, traj_spec = args.world or "demo", args.trajectory or "circle"
-        duration = args.duration or 10.0
+        world = args.world or DEMO_WORLD
+        source = args.trajectory or DEMO_TRAJECTORY.source
+        radius = DEMO_TRAJECTORY.radius if args.radius is None else args.radius
+        duration = args.duration or DEMO_TRAJECTORY.duration
         output = args.output or Path(DEMO_OUTPUT)
-        if args.radius is None:
-            args.radius = 2.0
     else:
         if not args.world or not args.trajectory or not args.output:
             raise InputError(None, "vsplam sim needs WORLD, --trajectory and -o (or --demo)")
-        world_spec, traj_spec, duration, output = (
+        world, source, radius, duration, output = (
             args.world,
             args.trajectory,
+            args.radius,
             args.duration,
             args.output,
         )
-    inputs = [Path(world_spec), Path(traj_spec)]
-    check_output(output, args.overwrite, inputs=inputs)
-    if args.save_world:
-        check_output(args.save_world, args.overwrite, inputs=[*inputs, output])
-    world = world_from_spec(world_spec)
-    if args.save_world:
-        from vsplam.datasets.fileio import write_text_atomic
+    trajectory = TrajectorySpec(
+        source,
+        radius=radius,
+        speed=args.speed,
+        center=args.center,
+        duration=duration,
+        mount=Mount(height=args.mount_height, pitch=args.mount_pitch),
+    )
+    return world, trajectory, output
 
-        write_text_atomic(args.save_world, world.to_yaml(), args.overwrite)
-    mount = Mount(height=args.mount_height, pitch=args.mount_pitch)
-    traj = trajectory_from_spec(traj_spec, world, args, mount)
-    if duration is not None:
-        traj = truncate(traj, duration)
-    config = SimConfig(
+
+def _config(args: argparse.Namespace):
+    from vsplam.datasets.sim.render import RenderConfig
+    from vsplam.datasets.sim.simulate import SimConfig
+
+    return SimConfig(
         fps=args.fps,
         image_format=args.image_format,
         write_depth=args.depth,
@@ -192,9 +150,21 @@ def run_sim(args: argparse.Namespace) -> SimReport:
             rolling_shutter=args.rolling_shutter,
         ),
     )
-    source = {"world": world_spec, "trajectory": traj_spec}
-    return simulate(world, traj, output, config=config, overwrite=args.overwrite, source=source)
 
 
-def format_report(rep: SimReport) -> str:
-    return f"{rep.output}: {rep.frames} frames, {rep.duration_s:.2f} s, camera path {rep.path_length_m:.2f} m"
+def run(args: argparse.Namespace) -> int:
+    from vsplam.datasets.sim.specs import simulate_from_specs
+
+    world, trajectory, output = _specs(args)
+    rep = simulate_from_specs(
+        world,
+        trajectory,
+        output,
+        config=_config(args),
+        overwrite=args.overwrite,
+        save_world=args.save_world,
+    )
+    print(
+        f"{rep.output}: {rep.frames} frames, {rep.duration_s:.2f} s, camera path {rep.path_length_m:.2f} m"
+    )
+    return 0

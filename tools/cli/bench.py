@@ -1,0 +1,83 @@
+"""``vsplam bench NAME``: benchmarks, figures and ratios against a peer measured in the same
+run; one subcommand per benchmark (``tools/bench_NAME.py``), each with its own options."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from vsplam.tools.options import POSITIVE_INT, READOUT, bounded_int
+
+FRAMES = bounded_int(1, 10_000)
+REPEATS = bounded_int(1, 1000)
+LOG_HELP = "the camera log (default: 7-Scenes if present, else the demo)"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks (figures and ratios against a peer)")
+    benches = p.add_subparsers(dest="which", required=True)
+    q = benches.add_parser("io", help="log read/write speed against bare JPEG files")
+    q.add_argument("--frames", type=FRAMES, default=300)
+    q.add_argument("--repeats", type=REPEATS, default=5)
+    q = benches.add_parser("sim", help="rendering speed in a 12-surface world")
+    q.add_argument("--frames", type=FRAMES, default=300)
+    q.add_argument("--repeats", type=REPEATS, default=5)
+    q = benches.add_parser("run", help="end-to-end frames/s of vsplam run, ms per stage")
+    q.add_argument("--log", type=Path, help=LOG_HELP)
+    q = benches.add_parser("ba", help="GTSAM backend against pycolmap/Ceres on the same problems")
+    q.add_argument("--repeats", type=REPEATS, default=3, help="timed runs, at most 3")
+    q = benches.add_parser("plan", help="flatness planner vs RRT over random start/goal pairs")
+    q.add_argument(
+        "--pairs", type=bounded_int(1, 1000), default=50, help="start/goal pairs to plan"
+    )
+    q = benches.add_parser("sfm", help="COLMAP's incremental SfM (accuracy peer) vs vsplam run")
+    q.add_argument("--log", type=Path, help=LOG_HELP)
+    q.add_argument("--step", type=POSITIVE_INT, default=2, help="COLMAP on every STEP-th frame")
+    q.add_argument("--refine-focal", action="store_true", help="COLMAP refines the focal")
+    q.add_argument("--rolling-shutter", type=READOUT, default=0.0, help="readout for vsplam run")
+
+
+def _io(args: argparse.Namespace) -> str:
+    from vsplam.tools import bench_io
+
+    return bench_io.format_result(bench_io.run(frames=args.frames, repeats=args.repeats))
+
+
+def _sim(args: argparse.Namespace) -> str:
+    from vsplam.tools import bench_sim
+
+    return bench_sim.format_result(bench_sim.run(frames=args.frames, repeats=args.repeats))
+
+
+def _run(args: argparse.Namespace) -> str:
+    from vsplam.tools import bench_run
+
+    return bench_run.format_result(bench_run.run(args.log))
+
+
+def _ba(args: argparse.Namespace) -> str:
+    from vsplam.tools import bench_ba
+
+    return bench_ba.format_result(bench_ba.run(repeats=min(args.repeats, 3)))
+
+
+def _plan(args: argparse.Namespace) -> str:
+    from vsplam.tools import bench_plan
+
+    return bench_plan.format_result(bench_plan.run(pairs=args.pairs))
+
+
+def _sfm(args: argparse.Namespace) -> str:
+    from vsplam.tools import bench_sfm
+
+    result = bench_sfm.run(args.log, args.step, args.refine_focal, args.rolling_shutter)
+    return bench_sfm.format_result(result)
+
+
+BENCHES = {"io": _io, "sim": _sim, "run": _run, "ba": _ba, "plan": _plan, "sfm": _sfm}
+"""Benchmark name -> the function that runs it and formats its figures."""
+
+
+def run(args: argparse.Namespace) -> int:
+    print(BENCHES[args.which](args))
+    return 0

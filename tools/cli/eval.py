@@ -1,0 +1,43 @@
+"""``vsplam eval``: compare a run with ground truth (ATE/RPE, Q1-Q3, map); with ``-o``, a
+report folder."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from vsplam.tools.options import between
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="compare a run with ground truth (ATE/RPE, Q1-Q3, map)")
+    p.add_argument("log", type=Path, help="output log of vsplam run")
+    p.add_argument(
+        "--gt", type=Path, required=True, help="log with /groundtruth/pose (the run's input)"
+    )
+    p.add_argument("--align", default="sim3", choices=("sim3", "se3", "scale", "none"))
+    p.add_argument(
+        "--from",
+        dest="t_from",
+        type=between(0, 1e9, "s"),
+        metavar="SECONDS",
+        help="evaluate only the frames from this many seconds after the first ground-truth "
+        "pose on (e.g. after a warm-up drive)",
+    )
+    p.add_argument(
+        "-o", "--output", type=Path, help="report folder (metrics.json, summary.md, plots)"
+    )
+    p.add_argument("--overwrite", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vsplam.datasets.fileio import check_output
+    from vsplam.tools.evaluate import evaluate, format_eval, write_report
+
+    if args.output:  # refuse an output that cannot be written before the work
+        check_output(args.output, args.overwrite, inputs=[args.log, args.gt], folder=True)
+    res = evaluate(args.log, args.gt, args.align, from_start_s=args.t_from)
+    print(format_eval(res))
+    if args.output:
+        print(write_report(res, args.output, args.overwrite))
+    return 0

@@ -1,0 +1,72 @@
+"""``vsplam experiment table1``: the paper's Table I over many random worlds
+(:func:`vsplam.tools.experiment.run_experiment`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from vsplam.tools.options import NON_NEGATIVE_INT, bounded_int, scheduler_address
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from vsplam.tools.experiment import ExperimentConfig
+
+    p = sub.add_parser("experiment", help="the paper's experiments (Table I over many worlds)")
+    p.add_argument("which", choices=("table1",))
+    p.add_argument("--worlds", type=bounded_int(1, 100_000), default=ExperimentConfig.worlds)
+    p.add_argument("--seed", type=NON_NEGATIVE_INT, default=ExperimentConfig.seed)
+    p.add_argument("--kind", default=ExperimentConfig.kind, choices=("room", "corridor", "open"))
+    p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="report folder")
+    p.add_argument(
+        "-j",
+        "--jobs",
+        type=bounded_int(1, 1024),
+        help="local worker processes (default: all cores)",
+    )
+    p.add_argument(
+        "--scheduler",
+        type=scheduler_address,
+        help="tcp://HOST:PORT of a Dask scheduler (extra 'cluster')",
+    )
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--resume", action="store_true", help="keep the worlds already finished")
+
+
+def say(msg: str) -> None:
+    """A progress line of the experiment, on stderr."""
+    print(f"  {msg}", file=sys.stderr, flush=True)
+
+
+def report(res) -> int:
+    """Print the table and where the report is; the exit code: 1 when no world has both runs
+    or a task crashed (the table says which), so a script notices; a world without a
+    start/goal pair both planners solve is an outcome, not a failure."""
+    from vsplam.tools.experiment import format_table
+
+    print(format_table(res))
+    print(f"\nreport: {res.out / 'index.md'} ({res.seconds:.0f} s)")
+    crashed = any("error" in r for r in res.rows) or any(
+        "error" in w and not w["error"].startswith("no start/goal pair") for w in res.worlds
+    )
+    return 1 if crashed or not res.paired() else 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from vsplam.tools.experiment import ExperimentConfig, run_experiment
+
+    config = ExperimentConfig(
+        worlds=args.worlds, seed=args.seed, kind=args.kind, bundle_adjustment=not args.no_ba
+    )
+    res = run_experiment(
+        config,
+        args.output,
+        jobs=args.jobs,
+        scheduler=args.scheduler,
+        overwrite=args.overwrite,
+        resume=args.resume,
+        progress=say,
+    )
+    return report(res)

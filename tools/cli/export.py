@@ -1,0 +1,23 @@
+"""``vsplam export``: a log's trajectory or map as TUM, KITTI, COLMAP or PLY."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="export trajectory or map (TUM, KITTI, COLMAP, PLY)")
+    p.add_argument("log", type=Path)
+    p.add_argument("--format", required=True, choices=("tum", "kitti", "colmap", "ply"))
+    p.add_argument("-o", "--output", type=Path, required=True, help="file (folder for colmap)")
+    p.add_argument("--topic", help="pose topic (default /slam/pose, else /groundtruth/pose)")
+    p.add_argument("--overwrite", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vsplam.tools.export import export_log
+
+    out = export_log(args.log, args.format, args.output, topic=args.topic, overwrite=args.overwrite)
+    print(out)
+    return 0
