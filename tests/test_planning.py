@@ -325,6 +325,9 @@ def test_plan_cli_straight_drives_and_start_equal_to_goal(tmp_path: Path, capsys
         "vsplam: error: start and goal are the same pose (2.00, 2.00, 0.00): nothing to plan"
     ]
     assert not out.exists()
+    argv = ["plan", "demo", "--planner", "rrt", "--start", "2,2,0", "--goal", "2,2,0"]
+    code = main([*argv, "-o", str(out)])
+    assert code == 2 and "nothing to plan" in capsys.readouterr().err and not out.exists()
 
 
 def test_time_scaling_respects_the_limits() -> None:

@@ -16,6 +16,7 @@ from vsplam.datasets.log import topics
 from vsplam.datasets.log.access import read_map_snapshot, valid_pose, warn_dropped_poses
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.metrics import MetricsError, ate, rpe, scale_drift
+from vsplam.datasets.poses import Sim3
 from vsplam.datasets.trackstats import track_stats
 from vsplam.datasets.trajectory import Trajectory
 
@@ -69,11 +70,20 @@ class EvalResult:
     map_points: np.ndarray | None = None  # aligned map points of the main segment
     truth_points: np.ndarray | None = None
     whole: dict = field(default_factory=dict)  # every segment aligned on its own, errors pooled
+    alignments: dict[str, Sim3] = field(default_factory=dict)  # segment -> estimate-to-GT
+    errors: dict[str, np.ndarray] = field(default_factory=dict)  # segment -> (N,) ATE, m
     t_from_ns: int | None = None  # only frames at or after this time were evaluated
 
     @property
+    def main_name(self) -> str | None:
+        """The segment with the most poses (the main one), or None without segments."""
+        return (
+            max(self.segments, key=lambda k: self.segments[k]["poses"]) if self.segments else None
+        )
+
+    @property
     def main(self) -> dict:
-        return max(self.segments.values(), key=lambda s: s["poses"]) if self.segments else {}
+        return self.segments[self.main_name] if self.segments else {}
 
     def to_json(self) -> dict:
         return {
@@ -193,12 +203,12 @@ def evaluate(
                     float(drift.max()),
                 )
             entry["gt_path_m"] = float(gt.path_length())
-            entry["_alignment"] = a.alignment
-            entry["_errors"] = a.errors
+            res.alignments[name] = a.alignment
+            res.errors[name] = a.errors
         except MetricsError as exc:
             entry = {"poses": len(est), "error": str(exc)}
         res.segments[name] = entry
-    errs = [v["_errors"] for v in res.segments.values() if "_errors" in v]
+    errs = list(res.errors.values())
     if errs:
         e = np.concatenate(errs)
         res.whole = {
@@ -221,14 +231,13 @@ def evaluate(
         [np.c_[t.u, t.v] if len(t.u) else np.zeros((0, 2)) for t in with_pose],
     )
     res.q1, res.q2, res.q3, res.track_lengths = ts.q1, ts.q2, ts.q3, ts.track_lengths
-    main = res.main
-    if snap is None or "_alignment" not in main or (world is None and truth_cloud is None):
+    seg_name = res.main_name
+    if snap is None or seg_name not in res.alignments or (world is None and truth_cloud is None):
         return res
     # The map of the main (largest) segment, in the ground truth's frame.
-    seg_name = next(k for k, v in res.segments.items() if v is main)
     seg_id = int(seg_name.removeprefix(topics.MAP_FRAME) or 0)
     part = snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg_id])
-    P = main["_alignment"].apply(part.points.xyz_world)
+    P = res.alignments[seg_name].apply(part.points.xyz_world)
     res.map_points = P
     if world is not None:
         d = _surface_distance(P, world.surfaces())
@@ -304,7 +313,7 @@ def format_eval(r: EvalResult) -> str:
 
 def _clean(d):
     if isinstance(d, dict):
-        return {k: _clean(v) for k, v in d.items() if not k.startswith("_")}
+        return {k: _clean(v) for k, v in d.items()}
     if isinstance(d, float | np.floating):
         return None if not math.isfinite(d) else float(d)
     if isinstance(d, np.integer):
@@ -331,19 +340,18 @@ def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> 
             segs = run_segments(rr)
         fig, ax = plt.subplots(figsize=(7, 6))
         ax.plot(gt.positions[:, 0], gt.positions[:, 1], "k-", lw=1, label="ground truth")
-        for name, s in r.segments.items():
-            if "_alignment" in s:
-                P = s["_alignment"].apply(segs[name].positions)
-                sc = ax.scatter(
-                    P[:, 0],
-                    P[:, 1],
-                    c=np.r_[s["_errors"], np.zeros(max(0, len(P) - len(s["_errors"])))][: len(P)]
-                    * 100,
-                    s=4,
-                    cmap="viridis",
-                    label=f"estimate {name}",
-                )
-        if any("_alignment" in s for s in r.segments.values()):
+        for name, alignment in r.alignments.items():
+            P = alignment.apply(segs[name].positions)
+            err = r.errors[name]
+            sc = ax.scatter(
+                P[:, 0],
+                P[:, 1],
+                c=np.r_[err, np.zeros(max(0, len(P) - len(err)))][: len(P)] * 100,
+                s=4,
+                cmap="viridis",
+                label=f"estimate {name}",
+            )
+        if r.alignments:
             fig.colorbar(sc, ax=ax, label="ATE (cm)")
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
@@ -353,10 +361,9 @@ def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> 
         fig.savefig(tmp / "trajectory.png", dpi=120, bbox_inches="tight")
         plt.close(fig)
         fig, ax = plt.subplots(figsize=(8, 3))
-        for name, s in r.segments.items():
-            if "_errors" in s:
-                t = segs[name].t_ns[: len(s["_errors"])] * 1e-9
-                ax.plot(t, s["_errors"] * 100, label=name)
+        for name, err in r.errors.items():
+            t = segs[name].t_ns[: len(err)] * 1e-9
+            ax.plot(t, err * 100, label=name)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("ATE (cm)")
         ax.legend(fontsize=8)

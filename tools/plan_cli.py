@@ -179,8 +179,14 @@ def plan_rrt(
 ):
     import time as _time
 
+    from vsplam.planning.flatness import same_pose
     from vsplam.planning.rrt import drive, rrt_waypoints
 
+    if same_pose(start, goal):
+        x, y, th = start
+        raise InputError(
+            None, f"start and goal are the same pose ({x:.2f}, {y:.2f}, {th:.2f}): nothing to plan"
+        )
     t0 = _time.perf_counter()
     wp = rrt_waypoints(world, start[:2], goal[:2], robot_radius, seed)
     if wp is None:
