@@ -60,9 +60,7 @@ def _make_parent(path: Path) -> None:
     parent = path.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
-        raise InputError(path, "cannot write: a parent of the output is a file") from None
-    except NotADirectoryError:
+    except (FileExistsError, NotADirectoryError):
         raise InputError(path, "cannot write: a parent of the output is a file") from None
     except OSError as exc:
         raise InputError(path, f"cannot create the output's folder ({exc.strerror})") from None
@@ -89,7 +87,6 @@ def check_output(
     existing file, and with ``overwrite`` a non-empty folder without the vsplam marker.
     """
     path = Path(path)
-    inputs = list(inputs)
     refuse_input_as_output(path, inputs)
     if folder:
         if path.exists() and not path.is_dir():

@@ -67,7 +67,9 @@ from vsplam.tools.cli import build_parser, main
 MIN_CASES_PER_COMMAND = 3
 MIN_CASES = 300
 IN_PROCESS_TIMEOUT_S = 20.0
-SUBPROCESS_TIMEOUT_S = 12.0
+SUBPROCESS_TIMEOUT_S = (
+    30.0  # a fresh interpreter importing pycolmap and gtsam on a loaded 2-core machine
+)
 LONG_JOBS = {"bench", "demo", "experiment"}  # never run in-process once parsed
 MEMORY_HEADROOM = 4 << 30  # bytes of address space an in-process case may add
 SUBPROCESS_MEMORY = 8 << 30  # address-space limit of a subprocess

@@ -28,9 +28,8 @@ from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import InputError, VsplamError
 from vsplam.datasets.fileio import check_output
-from vsplam.datasets.imagesize import check_image_size, check_pixels
 from vsplam.datasets.log import messages, schemas, topics
-from vsplam.datasets.log.access import ImageFrame, image_topic, iter_images, read_camera
+from vsplam.datasets.log.access import image_topic, iter_images, read_camera
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.log.writer import LogWriter
 from vsplam.datasets.textfile import read_text
@@ -135,14 +134,6 @@ def _write_map(w: LogWriter, frontend: Frontend, t: int) -> None:
     w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(snap), t)
 
 
-def _check_frame_size(frame: ImageFrame, source: str) -> None:
-    """An image over ``VSPLAM_MAX_IMAGE_PIXELS`` is an InputError before it is decoded."""
-    if frame.compressed:
-        check_image_size(frame.data, source)
-    else:
-        check_pixels(frame.width, frame.height, source)
-
-
 def load_configs(path: str | Path | None) -> tuple[FrontendConfig, BAConfig | None]:
     """Frontend and backend configs from a YAML file with ``frontend:`` / ``backend:``
     sections (unknown keys are errors); defaults without a file."""
@@ -182,11 +173,9 @@ def run_log(
 ) -> RunReport:
     """Run the frontend over every image of ``src`` and write the results to ``output``."""
     src, output = Path(src), Path(output)
-    if not src.is_file():
-        LogReader(src)  # the reader's one-line error for a missing input
-    check_output(output, overwrite, inputs=[src])
     config = config or FrontendConfig()
     with LogReader(src) as reader:
+        check_output(output, overwrite, inputs=[src])  # before any work
         if backend is None:
             from vsplam.backend.backend import GtsamBackend
 
@@ -209,9 +198,8 @@ def run_log(
                 if max_frames is not None and i >= max_frames:
                     break
                 t0 = time.perf_counter()
-                _check_frame_size(frame, f"{src}: frame {i}")
                 try:
-                    gray = frame.decode(gray=True)
+                    gray = frame.decode(gray=True, source=f"{src}: frame {i}")
                 except ValueError as exc:
                     log.warning("%s: frame %d skipped (%s)", src, i, exc)
                     continue

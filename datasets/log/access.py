@@ -59,23 +59,26 @@ class ImageFrame:
     step: int = 0
     big_endian: bool = False
 
-    def decode(self, gray: bool = True) -> np.ndarray:
+    def decode(self, gray: bool = True, source: str | None = None) -> np.ndarray:
         """Pixels: (H, W) uint8 grayscale, or (H, W, 3) uint8 BGR with ``gray=False``.
 
-        16-bit images are scaled to 8 bits. Raises ValueError if the bytes do not decode.
+        16-bit images are scaled to 8 bits. Raises ValueError if the bytes do not decode, and
+        InputError (naming ``source``, default the image's time) before decoding an image over
+        ``VSPLAM_MAX_IMAGE_PIXELS``.
         """
+        source = source or f"image at t={self.t_ns} ns"
         if self.compressed:
-            check_image_size(self.data, f"image at t={self.t_ns} ns")
+            check_image_size(self.data, source)
             flag = cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR
             img = cv2.imdecode(np.frombuffer(self.data, np.uint8), flag)
             if img is None:
                 raise ValueError(f"image at t={self.t_ns} ns does not decode as {self.format}")
             return img
+        check_pixels(self.width, self.height, source)
         return _decode_raw(self, gray)
 
 
 def _decode_raw(frame: ImageFrame, gray: bool) -> np.ndarray:
-    check_pixels(frame.width, frame.height, f"image at t={frame.t_ns} ns")
     enc = frame.format
     if enc not in RAW_ENCODING_CHANNELS:
         raise ValueError(f"unsupported raw image encoding {enc!r}")

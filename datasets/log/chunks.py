@@ -28,7 +28,9 @@ except ImportError:  # pragma: no cover - isal is a dependency; zlib is the fall
     crc32 = zlib.crc32
 
 _HEADER = struct.Struct("<BQ")
-_CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
+CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
+COMPRESSIONS = ("", "zstd", "lz4")
+"""The chunk compressions this reader decodes."""
 _U64 = struct.Struct("<Q")
 _MESSAGE_FIXED = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 
@@ -109,8 +111,8 @@ def parse_chunk(
             raise ChunkError(f"expected a chunk record, found opcode {opcode:#x}")
         if 9 + length > len(buf):
             raise ChunkError("chunk record is cut short")
-        _, _, size, expected_crc, clen = _CHUNK_FIXED.unpack_from(buf, 9)
-        p = 9 + _CHUNK_FIXED.size
+        _, _, size, expected_crc, clen = CHUNK_FIXED.unpack_from(buf, 9)
+        p = 9 + CHUNK_FIXED.size
         compression = bytes(buf[p : p + clen]).decode("utf-8")
         p += clen
         (rlen,) = _U64.unpack_from(buf, p)

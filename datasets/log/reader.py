@@ -53,6 +53,8 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
 from vsplam.datasets.errors import LogCorruptError, LogError
 from vsplam.datasets.log.chunks import (
+    CHUNK_FIXED,
+    COMPRESSIONS,
     METADATA_CRC_KEY,
     ChunkError,
     RawMessage,
@@ -68,8 +70,6 @@ log = logging.getLogger(__name__)
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEADER = struct.Struct("<BQ")
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
-_CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
-_COMPRESSIONS = (b"", b"zstd", b"lz4")
 
 
 class LogDamageWarning(UserWarning):
@@ -551,19 +551,19 @@ class LogReader:
         if pos + 9 + length > self.size:
             return False
         if opcode == Opcode.CHUNK:
-            fixed = self._read_at(pos + 9, _CHUNK_FIXED.size)
-            if len(fixed) < _CHUNK_FIXED.size:
+            fixed = self._read_at(pos + 9, CHUNK_FIXED.size)
+            if len(fixed) < CHUNK_FIXED.size:
                 return False
-            _, _, size, crc, clen = _CHUNK_FIXED.unpack(fixed)
-            head = pos + 9 + _CHUNK_FIXED.size
+            _, _, size, crc, clen = CHUNK_FIXED.unpack(fixed)
+            head = pos + 9 + CHUNK_FIXED.size
             if crc == 0 or clen > 4 or size > max_chunk_bytes():
                 return False
-            if bytes(self._read_at(head, clen)) not in _COMPRESSIONS:
+            if bytes(self._read_at(head, clen)).decode("latin-1") not in COMPRESSIONS:
                 return False
             rlen = self._read_at(head + clen, 8)
             if (
                 len(rlen) < 8
-                or struct.unpack("<Q", rlen)[0] != length - _CHUNK_FIXED.size - clen - 8
+                or struct.unpack("<Q", rlen)[0] != length - CHUNK_FIXED.size - clen - 8
             ):
                 return False
             try:
