@@ -55,6 +55,7 @@ from vsplam.datasets.fileio import (
     is_vsplam_folder,
     write_text_atomic,
 )
+from vsplam.tools.experiment.config import ExperimentConfig
 
 log = logging.getLogger(__name__)
 
@@ -75,53 +76,6 @@ METRICS = (
 
 # aggregate rows of integer statistics need decimals
 AGG_FORMAT = {"breaks": "{:.2f}"}
-
-
-@dataclass(frozen=True)
-class ExperimentConfig:
-    """What an experiment computes; the same config gives the same results.
-
-    Attributes:
-        worlds: number of random worlds (one start/goal pair each).
-        seed: seeds the worlds and pairs (world i uses SeedSequence([seed, i])).
-        kind: simulator world kind (room, corridor, open).
-        min_distance_m, max_distance_m: range of the start-goal distance.
-        pair_attempts: start/goal pairs tried per world before it is skipped.
-        robot_radius: m, free-space margin of both planners.
-        fps: frame rate of the rendered logs.
-        warmup_m, warmup_speed: the straight drive before the start pose (m, m/s).
-        noise_sigma: sensor noise of the rendered images (grey levels).
-        bundle_adjustment: run the GTSAM backend in the loop.
-        planned_only: evaluate from the start pose on (the planned motion, as the paper's
-            table does); the shared warm-up drive is left out of every statistic. (The
-            duration column is always the planned motion's.)
-    """
-
-    worlds: int = 20
-    seed: int = 0
-    kind: str = "room"
-    min_distance_m: float = 2.5
-    max_distance_m: float = 5.0
-    pair_attempts: int = 25
-    robot_radius: float = 0.25
-    fps: float = 30.0
-    warmup_m: float = 1.0
-    warmup_speed: float = 0.3
-    noise_sigma: float = 2.0
-    bundle_adjustment: bool = True
-    planned_only: bool = True
-
-    def __post_init__(self) -> None:
-        if self.worlds < 1:
-            raise InputError(None, f"--worlds must be at least 1, got {self.worlds}")
-        if self.seed < 0:
-            raise InputError(None, f"--seed must be a non-negative integer, got {self.seed}")
-        if self.warmup_m <= 0 or self.warmup_speed <= 0 or self.fps <= 0:
-            raise InputError(None, "warmup_m, warmup_speed and fps must be positive")
-        if not 0 < self.min_distance_m <= self.max_distance_m or self.pair_attempts < 1:
-            raise InputError(
-                None, "need 0 < min_distance_m <= max_distance_m and pair_attempts >= 1"
-            )
 
 
 def world_rng(config: ExperimentConfig, index: int) -> np.random.Generator:
