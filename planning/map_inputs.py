@@ -92,8 +92,13 @@ def load_run_map(path: str | Path, gt_path: str | Path | None = None) -> RunMap:
     """The last /slam/map_snapshot of a run's output log (largest segment), with ground truth
     from ``gt_path`` or, failing that, from the run log itself.
 
-    Raises InputError naming the file: not a run's output, no keyframes, no map points."""
-    from vsplam.datasets.log import messages, topics
+    The snapshot is in the camera the log gives it (``access.snapshot_camera``: the refined
+    calibration for the final map of a run that refined it).
+
+    Raises InputError naming the file: not a run's output, no keyframes, no map points, no
+    calibration."""
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.access import read_map_snapshot
     from vsplam.datasets.log.reader import LogReader
 
     path = Path(path)
@@ -102,13 +107,10 @@ def load_run_map(path: str | Path, gt_path: str | Path | None = None) -> RunMap:
             raise InputError(
                 path, f"no {topics.SLAM_MAP_SNAPSHOT}: not an output log of `vsplam run`"
             )
-        last = None
-        for m in r.messages([topics.SLAM_MAP_SNAPSHOT]):
-            last = m.message
+        snap = read_map_snapshot(r)
         has_gt = r.schema_of(topics.GT_POSE) is not None
-    if last is None:
+    if snap is None:
         raise InputError(path, f"{topics.SLAM_MAP_SNAPSHOT} has no messages")
-    snap = messages.map_snapshot_from_msg(last)
     if len(snap.keyframes) == 0:
         raise InputError(path, "the map has no keyframes")
     segs, counts = np.unique(snap.keyframes.segment, return_counts=True)

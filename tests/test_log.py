@@ -119,18 +119,175 @@ def test_every_schema_round_trips(tmp_path: Path) -> None:
         }
 
 
+def _assert_same_map(a: MapSnapshot, b: MapSnapshot) -> None:
+    """Equal time, camera and arrays (exactly)."""
+    assert b.camera == a.camera and b.t_ns == a.t_ns
+    for name in ("keyframes", "points", "observations"):
+        x, y = getattr(a, name), getattr(b, name)
+        for field in x.__dataclass_fields__:
+            vx, vy = getattr(x, field), getattr(y, field)
+            if isinstance(vx, np.ndarray):
+                np.testing.assert_array_equal(vx, vy)
+            else:
+                assert vx == vy
+
+
 def test_map_snapshot_round_trip_is_exact() -> None:
     snap = _snapshot()
-    back = messages.map_snapshot_from_msg(messages.map_snapshot_msg(snap))
-    assert back.camera == snap.camera and back.t_ns == snap.t_ns
-    for name in ("keyframes", "points", "observations"):
-        a, b = getattr(snap, name), getattr(back, name)
-        for field in a.__dataclass_fields__:
-            va, vb = getattr(a, field), getattr(b, field)
-            if isinstance(va, np.ndarray):
-                np.testing.assert_array_equal(va, vb)
-            else:
-                assert va == vb
+    msg = messages.map_snapshot_msg(snap)
+    # the camera is not in the snapshot (it is in the log's calibration): the field is empty,
+    # so protobuf leaves it out of the wire form
+    assert msg.camera_yaml == ""
+    assert "camera_yaml" not in {f.name for f, _ in msg.ListFields()}
+    assert messages.snapshot_msg_camera(msg) is None
+    _assert_same_map(snap, messages.map_snapshot_from_msg(msg, snap.camera))
+
+
+# One camera per distortion model CameraModel supports, with values that need every bit of
+# a double.
+ROUND_TRIP_CAMERAS = {
+    "none": CameraModel(641, 479, 500.1234567890123, 501.98765432109876, 320.3333333333333, 239.1),
+    "plumb_bob": CameraModel(
+        752,
+        480,
+        458.654,
+        457.296,
+        367.215,
+        248.375,
+        "plumb_bob",
+        (-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05, 1.0 / 3.0),
+    ),
+    "plumb_bob_k1": CameraModel(640, 480, 525.0, 525.0, 319.5, 239.5, "plumb_bob", (0.1,)),
+    "equidistant": CameraModel(
+        848,
+        800,
+        286.1809997558594,
+        286.3179931640625,
+        421.6295166015625,
+        399.4124755859375,
+        "equidistant",
+        (-0.011256, 0.049467001, -0.046559, 0.0092680002),
+    ),
+    "equidistant_zero": CameraModel(320, 240, 200.0, 200.0, 159.5, 119.5, "equidistant"),
+}
+
+
+def _bits(cam: CameraModel) -> bytes:
+    """Every number of a camera, as bytes (tells 0.0 from -0.0; no rounding in ==)."""
+    return np.array(
+        [cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, *cam.coeffs], np.float64
+    ).tobytes()
+
+
+def test_every_distortion_model_has_a_round_trip_case() -> None:
+    from vsplam.datasets.camera import DISTORTION_MODELS
+
+    assert {c.distortion for c in ROUND_TRIP_CAMERAS.values()} == set(DISTORTION_MODELS)
+
+
+@pytest.mark.parametrize("name", sorted(ROUND_TRIP_CAMERAS))
+def test_camera_calibration_round_trip_is_exact(name: str, tmp_path: Path) -> None:
+    """CameraModel -> foxglove.CameraCalibration (in a log file) -> CameraModel, float-exact,
+    so a snapshot's camera needs no second serialisation."""
+    cam = ROUND_TRIP_CAMERAS[name]
+    assert messages.calibration_is_exact(cam)
+    path = tmp_path / "cal.mcap"
+    with LogWriter(path) as w:
+        w.write(topics.CALIBRATION, messages.calibration_msg(cam, 5), 5)
+    with LogReader(path) as r:
+        back = read_camera(r)
+    assert back == cam and back.distortion == cam.distortion
+    assert _bits(back) == _bits(cam)
+
+
+def test_plumb_bob_with_zero_coefficients_keeps_its_camera_in_the_snapshot(
+    tmp_path: Path,
+) -> None:
+    """The one camera a CameraCalibration cannot hold exactly: plumb_bob with all-zero
+    coefficients reads back as "none" (as a ROS CameraInfo does). Its snapshots keep the
+    camera in camera_yaml, so they read back with exactly their camera."""
+    cam = CameraModel(640, 480, 500.0, 500.0, 319.5, 239.5, "plumb_bob", (0.0,) * 5)
+    back = messages.camera_from_calibration_msg(messages.calibration_msg(cam))
+    assert back == cam.without_distortion() and back != cam
+    assert not messages.calibration_is_exact(cam)
+    s = _snapshot()
+    snap = MapSnapshot(s.t_ns, cam, s.keyframes, s.points, s.observations)
+    msg = messages.map_snapshot_msg(snap)
+    assert msg.camera_yaml and messages.snapshot_msg_camera(msg) == cam
+    path = tmp_path / "zero.mcap"
+    with LogWriter(path) as w:
+        w.write(topics.CALIBRATION, messages.calibration_msg(cam, 0), 0)
+        w.write(topics.SLAM_MAP_SNAPSHOT, msg, snap.t_ns)
+    with LogReader(path) as r:
+        _assert_same_map(snap, read_map_snapshot(r))
+
+
+def _run_like_log(path: Path, refined: CameraModel | None) -> tuple[MapSnapshot, MapSnapshot]:
+    """A log written in the order of ``vsplam run``: the tracking calibration at 0, a
+    snapshot per keyframe, the final snapshot at t_end and then, at the same log time, the
+    refined calibration. Returns (a keyframe's snapshot, the final snapshot) as written."""
+    from dataclasses import replace
+
+    tracked = _snapshot()
+    t_kf, t_end = 30, 80
+    kf_snap = replace(tracked, t_ns=t_kf)
+    final = replace(tracked, t_ns=t_end, camera=refined or tracked.camera)
+    with LogWriter(path) as w:
+        w.write(topics.CALIBRATION, messages.calibration_msg(tracked.camera, 0), 0)
+        w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(kf_snap), t_kf)
+        w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(final), t_end)
+        if refined is not None:
+            w.write(topics.SLAM_CALIBRATION, messages.calibration_msg(refined, t_end), t_end)
+    return kf_snap, final
+
+
+def test_final_snapshot_reads_in_the_refined_calibration(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from vsplam.datasets.log.access import snapshot_camera
+
+    tracked = _snapshot().camera
+    refined = replace(tracked, fx=tracked.fx * 1.01, fy=tracked.fy * 0.99, cx=320.25)
+    kf_snap, final = _run_like_log(tmp_path / "refined.mcap", refined)
+    with LogReader(tmp_path / "refined.mcap") as r:
+        got = read_map_snapshot(r)
+        assert snapshot_camera(r, kf_snap.t_ns) == tracked  # before the refinement
+        assert snapshot_camera(r, final.t_ns) == refined  # same log time: at or before
+        assert snapshot_camera(r, final.t_ns - 1) == tracked
+    _assert_same_map(final, got)
+    assert got.camera == refined and _bits(got.camera) == _bits(refined)
+    # without a refined calibration the snapshots are in the tracking calibration
+    kf_snap, final = _run_like_log(tmp_path / "plain.mcap", None)
+    with LogReader(tmp_path / "plain.mcap") as r:
+        _assert_same_map(final, read_map_snapshot(r))
+        assert snapshot_camera(r, kf_snap.t_ns) == tracked
+
+
+def test_snapshots_that_carry_their_camera_still_read(tmp_path: Path) -> None:
+    """Logs written while every snapshot carried camera_yaml: that camera wins (even over a
+    calibration message that disagrees)."""
+    import yaml
+
+    snap = _snapshot()
+    old = messages.map_snapshot_msg(snap)
+    old.camera_yaml = yaml.safe_dump(snap.camera.to_dict(), sort_keys=True)
+    other = CameraModel(640, 480, 400, 400, 320, 240)
+    path = tmp_path / "old.mcap"
+    with LogWriter(path) as w:
+        w.write(topics.CALIBRATION, messages.calibration_msg(other, 0), 0)
+        w.write(topics.SLAM_MAP_SNAPSHOT, old, snap.t_ns)
+    with LogReader(path) as r:
+        _assert_same_map(snap, read_map_snapshot(r))
+
+
+def test_snapshot_without_any_calibration_is_an_error(tmp_path: Path) -> None:
+    from vsplam.datasets.errors import CalibrationError
+
+    path = tmp_path / "nocal.mcap"
+    with LogWriter(path) as w:
+        w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(_snapshot()), 55)
+    with LogReader(path) as r, pytest.raises(CalibrationError, match="no /camera/calibration"):
+        read_map_snapshot(r)
 
 
 def test_map_snapshot_check_catches_dangling_references() -> None:

@@ -345,3 +345,22 @@ def test_budget_comes_from_the_run_log(tmp_path: Path) -> None:
     assert b.rate_per_s == pytest.approx(6.0 * 15.0 / snap.camera.fx)
     with pytest.raises(InputError, match="not a run output"):
         budget_from_run_log(_write_sim_log(tmp_path / "s.mcap"))
+
+
+def test_run_map_is_in_the_logged_calibration(tmp_path: Path) -> None:
+    """The snapshot holds no camera: load_run_map takes it from the log, the refined
+    /slam/calibration (logged after the final snapshot at the same time) where there is one."""
+    from dataclasses import replace
+
+    snap = _snapshot()
+    path = _write_run_log(tmp_path / "plain.mcap", snap)
+    assert load_run_map(path).camera == CAMERA
+    refined = replace(CAMERA, fx=111.25, fy=109.5, cx=99.75)
+    path = tmp_path / "refined.mcap"
+    with LogWriter(path) as w:
+        w.write(topics.CALIBRATION, messages.calibration_msg(CAMERA, 0), 0)
+        w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(snap), snap.t_ns)
+        w.write(topics.SLAM_CALIBRATION, messages.calibration_msg(refined, snap.t_ns), snap.t_ns)
+    run = load_run_map(path)
+    assert run.camera == refined and run.snapshot.camera == refined
+    assert len(run.snapshot.points) == len(snap.points)

@@ -24,6 +24,7 @@ from vsplam.datasets.log.messages import (
     RAW_ENCODING_CHANNELS,
     camera_from_calibration_msg,
     map_snapshot_from_msg,
+    snapshot_msg_camera,
     stamp_ns,
     transform_from_pose_msg,
 )
@@ -264,9 +265,59 @@ def has_ground_truth(reader: LogReader) -> bool:
     return reader.schema_of(topics.GT_POSE) in POSE_SCHEMAS
 
 
+def snapshot_camera(reader: LogReader, t_ns: int, msg: Any = None) -> CameraModel:
+    """The calibration of the map snapshot logged at log time ``t_ns`` (``msg``: its message).
+
+    The one rule for where a snapshot's camera lives:
+
+    1. a snapshot that carries its own camera (a non-empty ``camera_yaml``: logs written
+       before the camera left the snapshot, or a camera no CameraCalibration holds exactly)
+       is in that camera;
+    2. else the latest ``/slam/calibration`` (the backend's refined calibration) logged at or
+       before ``t_ns``: ``vsplam run`` logs the final snapshot and then the refined
+       calibration at the same log time, so the final snapshot is in the refined camera;
+    3. else the first ``/camera/calibration``, the calibration the run tracked with.
+
+    (A log whose last frame made a keyframe also holds the snapshot of that keyframe at the
+    final log time; by rule 2 it reads in the refined camera too.)
+
+    Raises CalibrationError naming the file when the log holds neither calibration.
+    """
+    try:
+        own = None if msg is None else snapshot_msg_camera(msg)
+    except CalibrationError as exc:
+        raise CalibrationError(
+            reader.path, f"map snapshot at log time {int(t_ns)} ns: {exc.problem}"
+        ) from None
+    if own is not None:
+        return own
+    refined = None
+    if reader.schema_of(topics.SLAM_CALIBRATION) in CALIBRATION_SCHEMAS:
+        for m in reader.messages([topics.SLAM_CALIBRATION], end_ns=int(t_ns) + 1):
+            refined = m.message  # log-time order: the last one wins
+    if refined is not None:
+        try:
+            return camera_from_calibration_msg(refined)
+        except VsplamError as exc:
+            raise CalibrationError(
+                reader.path, f"calibration on {topics.SLAM_CALIBRATION}: {exc}"
+            ) from None
+    if reader.schema_of(topics.CALIBRATION) not in CALIBRATION_SCHEMAS:
+        raise CalibrationError(
+            reader.path,
+            f"the map snapshot at log time {int(t_ns)} ns has no camera: the log has no "
+            f"{topics.CALIBRATION}",
+        )
+    return read_camera(reader, topics.CALIBRATION)
+
+
 def read_map_snapshot(reader: LogReader) -> MapSnapshot | None:
-    """The last map snapshot of an output log, or None if it has none."""
+    """The last map snapshot of an output log, in its camera (:func:`snapshot_camera`), or
+    None if it has none."""
     last = None
     for m in reader.messages([topics.SLAM_MAP_SNAPSHOT]):
-        last = m.message
-    return None if last is None else map_snapshot_from_msg(last)
+        last = (m.log_time_ns, m.message)
+    if last is None:
+        return None
+    t_ns, msg = last
+    return map_snapshot_from_msg(msg, snapshot_camera(reader, t_ns, msg))

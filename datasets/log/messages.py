@@ -182,11 +182,32 @@ def xyz_from_point_cloud_msg(msg: PointCloud) -> np.ndarray:
 
 
 # --------------------------------------------------------------------- map snapshots
+def calibration_is_exact(cam: CameraModel) -> bool:
+    """Whether :func:`calibration_msg` stores ``cam`` exactly: whether
+    :func:`camera_from_calibration_msg` gives back an equal CameraModel. It does for every
+    model (none, plumb_bob, equidistant), float for float; the one exception is a plumb_bob
+    camera whose coefficients are all zero, which a CameraCalibration (like a ROS
+    CameraInfo) cannot tell from an undistorted one and which reads back as ``none``."""
+    try:
+        return camera_from_calibration_msg(calibration_msg(cam)) == cam
+    except CalibrationError:
+        return False
+
+
 def map_snapshot_msg(snap: MapSnapshot) -> schemas.MapSnapshotMsg:
+    """The vsplam.MapSnapshot message of a map. The camera is not in it: it is in the log's
+    calibration messages (see ``access.snapshot_camera``). Only a camera that a
+    CameraCalibration cannot hold exactly (:func:`calibration_is_exact`) is also written, as
+    ``camera_yaml``, so that the snapshot reads back with exactly its camera."""
     kf, pts, obs = snap.keyframes, snap.points, snap.observations
+    camera_yaml = (
+        ""
+        if calibration_is_exact(snap.camera)
+        else yaml.safe_dump(snap.camera.to_dict(), sort_keys=True)
+    )
     return schemas.MapSnapshotMsg(
         timestamp_ns=snap.t_ns,
-        camera_yaml=yaml.safe_dump(snap.camera.to_dict(), sort_keys=True),
+        camera_yaml=camera_yaml,
         image_topic=kf.image_topic,
         keyframe_ids=kf.ids.tolist(),
         keyframe_t_ns=kf.t_ns.tolist(),
@@ -205,8 +226,26 @@ def map_snapshot_msg(snap: MapSnapshot) -> schemas.MapSnapshotMsg:
     )
 
 
-def map_snapshot_from_msg(msg: schemas.MapSnapshotMsg) -> MapSnapshot:
-    camera = CameraModel.from_dict(yaml.safe_load(msg.camera_yaml))
+def snapshot_msg_camera(msg: schemas.MapSnapshotMsg) -> CameraModel | None:
+    """The camera a snapshot message carries itself (``camera_yaml``: every snapshot of logs
+    written before the camera moved out of snapshots, and snapshots whose camera a
+    CameraCalibration cannot hold exactly), or None when it carries none."""
+    if not msg.camera_yaml:
+        return None
+    try:
+        d = yaml.safe_load(msg.camera_yaml)
+    except yaml.YAMLError as exc:
+        first = str(exc).splitlines()[0]
+        raise CalibrationError(None, f"map snapshot camera_yaml is not YAML ({first})") from None
+    if not isinstance(d, dict):
+        raise CalibrationError(None, "map snapshot camera_yaml is not a calibration mapping")
+    return CameraModel.from_dict(d)
+
+
+def map_snapshot_from_msg(msg: schemas.MapSnapshotMsg, camera: CameraModel) -> MapSnapshot:
+    """The map of a vsplam.MapSnapshot message in ``camera``, the calibration the snapshot is
+    in. The message does not hold it: ``access.snapshot_camera`` finds it in the log (or in
+    the message's own ``camera_yaml``, where there is one)."""
     n_pts = len(msg.point_ids)
     keyframes = Keyframes(
         ids=np.array(msg.keyframe_ids),
