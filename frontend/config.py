@@ -13,6 +13,7 @@ from typing import Any
 
 import yaml
 
+from vsplam.datasets import config_io
 from vsplam.datasets.errors import ConfigError
 
 
@@ -213,11 +214,11 @@ class FrontendConfig:
         return dataclasses.asdict(self)
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(_plain(self.to_dict()), sort_keys=False)
+        return yaml.safe_dump(config_io.to_plain(self.to_dict()), sort_keys=False)
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> FrontendConfig:
-        return _build(FrontendConfig, d, "frontend")
+        return config_io.from_dict(FrontendConfig, d, "frontend")
 
     @staticmethod
     def load(path: str | Path) -> FrontendConfig:
@@ -226,76 +227,3 @@ class FrontendConfig:
         except (OSError, yaml.YAMLError) as exc:
             raise ConfigError(f"{path}: cannot read config ({exc})") from None
         return FrontendConfig.from_dict(d.get("frontend", d))
-
-
-def _plain(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
-    if isinstance(v, tuple | list):
-        return [_plain(x) for x in v]
-    return v
-
-
-SIGNED_FIELDS = frozenset({"rolling_shutter"})
-"""Numeric config fields that may be negative; every other one is >= 0."""
-MAX_CONFIG_INT = 2**31 - 1
-MAX_CONFIG_FLOAT = 1e9
-"""Bounds on numeric config values (magnitude)."""
-
-
-def _value(default: Any, value: Any, where: str, name: str) -> Any:
-    """``value`` converted to the type of ``default`` and checked: numbers finite, integers
-    integral, both within the bounds above and non-negative unless ``name`` is signed.
-    A string field (an enum's too) takes any value as a string: its class checks it."""
-    kind = str if isinstance(default, str) else type(default)
-    if kind in (int, float) and (isinstance(value, bool) or isinstance(value, str)):
-        raise ConfigError(f"{where}.{name}: expected {kind.__name__}, got {value!r}")
-    try:
-        out = kind(value)
-    except (TypeError, ValueError, OverflowError):
-        raise ConfigError(f"{where}.{name}: expected {kind.__name__}, got {value!r}") from None
-    if kind is float:
-        if not math.isfinite(out) or abs(out) > MAX_CONFIG_FLOAT:
-            raise ConfigError(
-                f"{where}.{name}: expected a finite number within {MAX_CONFIG_FLOAT:g}, "
-                f"got {value!r}"
-            )
-    elif kind is int:
-        if isinstance(value, float) and value != out:
-            raise ConfigError(f"{where}.{name}: expected an integer, got {value!r}")
-        if abs(out) > MAX_CONFIG_INT:
-            raise ConfigError(
-                f"{where}.{name}: expected an integer within {MAX_CONFIG_INT}, got {value!r}"
-            )
-    if kind in (int, float) and out < 0 and name not in SIGNED_FIELDS:
-        raise ConfigError(f"{where}.{name}: must be >= 0, got {value!r}")
-    return out
-
-
-def _build(cls: type, d: dict[str, Any], where: str) -> Any:
-    """A config dataclass from a dict; unknown keys are errors that list the valid ones, and
-    values are checked by :func:`_value` (tuples element by element)."""
-    if not isinstance(d, dict):
-        raise ConfigError(f"{where}: expected a mapping, got {type(d).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = set(d) - set(fields)
-    if unknown:
-        raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; valid: {sorted(fields)}")
-    kwargs = {}
-    for name, value in d.items():
-        default = getattr(cls(), name)
-        if dataclasses.is_dataclass(default):
-            kwargs[name] = _build(type(default), value, f"{where}.{name}")
-        elif isinstance(default, tuple):
-            if not isinstance(value, list | tuple) or (default and not value):
-                raise ConfigError(f"{where}.{name}: expected a list of numbers, got {value!r}")
-            kwargs[name] = tuple(
-                _value(default[0], v, where, name) if default else v for v in value
-            )
-        elif isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise ConfigError(f"{where}.{name}: expected true or false, got {value!r}")
-            kwargs[name] = value
-        else:
-            kwargs[name] = _value(default, value, where, name)
-    return cls(**kwargs)

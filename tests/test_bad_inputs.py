@@ -80,6 +80,8 @@ PATH_LIKE = {  # string arguments that name a file (suffix of the bad file)
     ("plan", "map"): ".mcap",
     ("sim", "world"): ".yaml",
     ("sim", "trajectory"): ".txt",
+    ("plan", "config"): ".yaml",
+    ("experiment", "config"): ".yaml",
 }
 COMMA = {  # comma-separated numbers given as plain strings: how many
     ("convert", "intrinsics"): 4,
@@ -95,8 +97,15 @@ VALID = {  # numeric values that are valid input for an option (so not generated
     ("bench sfm", "rolling_shutter", "-1"): "a readout in [-1, 1] frames (bottom row first)",
     ("sim", "mount_pitch", "-1"): "any pitch is a camera orientation",
     ("sim", "mount_pitch", "0"): "a level camera",
+    ("sim", "rolling_shutter", "0"): "0 is the global shutter (the sim: section's default)",
+    ("sim", "seed", "0"): "any seed >= 0 (the sim: section's default)",
+    ("sim", "noise", "0"): "no sensor noise (the sim: section's default)",
+    ("sim", "vignetting", "0"): "no vignetting (the sim: section's default)",
+    ("sim", "gain_sigma", "0"): "a constant exposure (the sim: section's default)",
+    ("sim", "exposure", "0"): "no motion blur (the sim: section's default)",
     ("eval", "t_from", "0"): "from the first ground-truth pose on",
     ("plan", "robot_radius", "0"): "a point robot",
+    ("experiment", "seed", "0"): "any seed >= 0 (the experiment: section's default)",
 }
 NUMBERS = {"nan": "nan", "inf": "inf", "neg1": "-1", "zero": "0", "1e300": "1e300", "abc": "abc"}
 FILE_VARIANTS = ("missing", "empty", "dir", "random", "garbage", "truncated", "bitflip")
@@ -117,10 +126,18 @@ CONFIG_VARIANTS = {
     "negative-value": "frontend:\n  tracking:\n    fine_radius: -1\n",
     "huge-value": "frontend:\n  seed: 1.0e+300\n",
     "list": "- frontend\n- backend\n",
+    "section-not-mapping": "frontend: 5\n",
+    "wrong-type": "sim:\n  fps: fast\n",
+    "out-of-range": "sim:\n  render:\n    vignetting: 2\n",
+    "bad-choice": "backend:\n  kernel: squared\n",
 }
 CONTENT = {  # (command, dest) -> extra content variants of that file argument
     ("convert", "calibration"): tuple(CALIBRATION_VARIANTS),
     ("run", "config"): tuple(CONFIG_VARIANTS),
+    ("sim", "config"): tuple(CONFIG_VARIANTS),
+    ("config", "file"): tuple(CONFIG_VARIANTS),
+    ("plan", "config"): tuple(CONFIG_VARIANTS),
+    ("experiment", "config"): tuple(CONFIG_VARIANTS),
     ("run", "log"): ("nan-calibration",),
     ("gtcheck", "log"): ("nan-calibration", "nan-pose"),
     ("bench run", "log"): ("nan-calibration",),
@@ -144,7 +161,14 @@ EXPECT = {  # (command, dest, variant) -> (expectation, why); "*" matches anythi
     ("recover", "log", "truncated"): SALVAGE,
     ("recover", "log", "bitflip"): SALVAGE,
     ("recover", "log", "random-mcap"): SALVAGE,
-    ("run", "config", "empty"): ("ok", "an empty config is the defaults (load_configs)"),
+    ("run", "config", "empty"): ("ok", "an empty config is the defaults (load_config)"),
+    ("sim", "config", "empty"): ("ok", "an empty config is the defaults (load_config)"),
+    ("config", "file", "empty"): ("ok", "an empty config is the defaults (load_config)"),
+    ("plan", "config", "empty"): ("ok", "an empty config is the defaults (load_config)"),
+    ("experiment", "config", "empty"): (
+        "runs",
+        "an empty config is the defaults (load_config): the experiment starts its work",
+    ),
     ("*", "*", "nan-pose"): (
         "error-or-warning",
         "unusable poses in a log are dropped with a warning that counts them (valid_pose)",
@@ -153,7 +177,8 @@ EXPECT = {  # (command, dest, variant) -> (expectation, why); "*" matches anythi
 """Expectations: ``error`` exit 2 and one ``vsplam: `` line; ``error-or-warning`` that, or
 exit 0/1 with a ``vsplam: warning:`` line and no other stderr; ``report`` exit 1 with DAMAGE on
 stdout; ``salvage`` "recovered" on stdout and exit 0, or exit 1 with one ``vsplam: `` line
-(damage skipped), or the error; ``ok`` exit 0, or the error. Every expectation also needs: no traceback, inputs unchanged, no stray files."""
+(damage skipped), or the error; ``ok`` exit 0, or the error; ``runs`` (a long job given a
+valid input) exit 0, or still running at the timeout. Every expectation also needs: no traceback, inputs unchanged, no stray files."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,8 +217,10 @@ BASES = {
             ("--duration", "0.1"),
             ("--fps", "10"),
             ("-o", "out.mcap"),
+            ("--config", "config.yaml"),
         ),
     ),
+    "config": Base("", ("config.yaml",)),
     "sheet": Base("", ("sim.mcap",), (("-o", "out.png"), ("--count", "2"))),
     "bench io": Base("", (), (("--frames", "2"), ("--repeats", "1"))),
     "bench run": Base("", (), (("--log", "sim.mcap"),)),
@@ -241,6 +268,7 @@ CONTROL_BASES = (  # bases checked to succeed (exit 0), so that a case changes o
             "compare",
             "plan",
             "sim",
+            "config",
             "sheet",
         )
     ),
@@ -903,7 +931,9 @@ def problems(case: Case, res: Result) -> list[str]:
     warned = any(_is_warning(ln) for ln in lines)
     others = [ln for ln in lines if not _is_warning(ln)]
     one_line = len(others) == 1 and others[0].startswith("vsplam: ")
-    if res.code == "timeout":
+    if res.code == "timeout" and case.expect == "runs":
+        pass  # a long job that accepted its input and started the work
+    elif res.code == "timeout":
         limit = SUBPROCESS_TIMEOUT_S if case.subprocess else IN_PROCESS_TIMEOUT_S
         found.append(f"starts real work: still running after {limit:.0f} s")
     elif res.escaped:
@@ -932,7 +962,7 @@ def problems(case: Case, res: Result) -> list[str]:
             f"exit code {res.code}: expected 'recovered' on stdout, and exit 0, or exit 1 with "
             "one 'vsplam: ' line"
         )
-    elif case.expect == "ok" and not (res.code == 0 and not others):
+    elif case.expect in ("ok", "runs") and not (res.code == 0 and not others):
         found.append(
             f"exit code {res.code} with {len(others)} stderr lines, expected 0 and no error"
         )

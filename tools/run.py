@@ -17,7 +17,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
@@ -32,13 +31,9 @@ from vsplam.datasets.log import messages, schemas, topics
 from vsplam.datasets.log.access import image_topic, iter_images, read_camera
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.log.writer import LogWriter
-from vsplam.datasets.textfile import read_text
 from vsplam.frontend.config import FrontendConfig
 from vsplam.frontend.interface import KeyframeSink
 from vsplam.frontend.tracker import FrameResult, Frontend
-
-if TYPE_CHECKING:
-    from vsplam.backend.config import BAConfig
 
 log = logging.getLogger(__name__)
 
@@ -134,33 +129,6 @@ def _write_map(w: LogWriter, frontend: Frontend, t: int) -> None:
     w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(snap), t)
 
 
-def load_configs(path: str | Path | None) -> tuple[FrontendConfig, BAConfig | None]:
-    """Frontend and backend configs from a YAML file with ``frontend:`` / ``backend:``
-    sections (unknown keys are errors); defaults without a file."""
-    if path is None:
-        return FrontendConfig(), None
-    import yaml
-
-    from vsplam.backend.config import BAConfig
-    from vsplam.datasets.errors import ConfigError
-    from vsplam.frontend.config import _build
-
-    text = read_text(path, "config")
-    try:
-        d = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
-    d = {} if d is None else d
-    if not isinstance(d, dict):
-        raise ConfigError(f"{path}: a config is a YAML mapping with frontend: and/or backend:")
-    unknown = set(d) - {"frontend", "backend"}
-    if unknown:
-        raise ConfigError(f"{path}: unknown sections {sorted(unknown)}; valid: backend, frontend")
-    front = _build(FrontendConfig, d.get("frontend", {}), "frontend")
-    back = _build(BAConfig, d["backend"], "backend") if "backend" in d else None
-    return front, back
-
-
 def run_log(
     src: str | Path,
     output: str | Path,
@@ -222,6 +190,8 @@ def run_log(
             final = frontend.finish()
             t_end = frame.t_ns if report.frames else 0
             _write_map(writer, frontend, t_end)  # with the refined calibration, if any
+            # Snapshots do not hold their camera: readers give the final one the refined
+            # calibration, logged at the same time t_end (access.snapshot_camera).
             if final.camera is not None:
                 writer.write(
                     topics.SLAM_CALIBRATION, messages.calibration_msg(final.camera, t_end), t_end

@@ -37,6 +37,7 @@ COMMAND_NAMES = (
     "compare",
     "plan",
     "sim",
+    "config",
     "experiment",
     "demo",
     "sheet",

@@ -14,14 +14,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("log", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True)
     p.add_argument("--overwrite", action="store_true")
-    p.add_argument("--config", type=Path, help="YAML with 'frontend:' and/or 'backend:' sections")
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE",
+        help="vsplam config file; run uses its frontend: and backend: sections "
+        "(vsplam config --defaults prints every setting)",
+    )
     p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")
     p.add_argument(
         "--refine-intrinsics",
         choices=("none", "focal", "focal_pp", "all"),
-        help="in the final global BA",
+        help="in the final global BA (default: the config's backend.refine_intrinsics)",
     )
-    p.add_argument("--covariance", action="store_true", help="write keyframe pose covariances")
+    p.add_argument(
+        "--covariance",
+        action="store_true",
+        help="write keyframe pose covariances (also: the config's backend.covariance)",
+    )
     p.add_argument(
         "--rolling-shutter",
         type=READOUT,
@@ -32,36 +42,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _backend(args: argparse.Namespace, backend_cfg):
-    """The backend the options ask for: none (--no-ba), one with the file's configuration
-    and the options' changes, or None for the default."""
-    if args.refine_intrinsics or args.covariance:
-        from dataclasses import replace
-
-        from vsplam.backend.config import BAConfig
-
-        backend_cfg = replace(
-            backend_cfg or BAConfig(),
-            refine_intrinsics=args.refine_intrinsics or "none",
-            covariance=args.covariance,
-        )
+    """The backend the options ask for: none (--no-ba), or bundle adjustment with the config
+    file's ``backend:`` section and the options' changes."""
     if args.no_ba:
         from vsplam.frontend.interface import NoBackend
 
         return NoBackend()
-    if backend_cfg is not None:
-        from vsplam.backend.backend import GtsamBackend
+    from dataclasses import replace
 
-        return GtsamBackend(backend_cfg)
-    return None
+    from vsplam.backend.backend import GtsamBackend
+
+    if args.refine_intrinsics:
+        backend_cfg = replace(backend_cfg, refine_intrinsics=args.refine_intrinsics)
+    if args.covariance:
+        backend_cfg = replace(backend_cfg, covariance=True)
+    return GtsamBackend(backend_cfg)
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsplam.tools.run import load_configs, run_log
+    from vsplam.tools.config import load_config
+    from vsplam.tools.run import run_log
 
-    frontend_cfg, backend_cfg = load_configs(args.config)
+    config = load_config(args.config)  # its other sections are checked, not used
+    if args.config is not None:  # the config file is an input too
+        from vsplam.datasets.fileio import refuse_input_as_output
+
+        refuse_input_as_output(args.output, [args.config])
+    frontend_cfg = config.frontend
     if args.rolling_shutter is not None:
         frontend_cfg = frontend_cfg.with_rolling_shutter(args.rolling_shutter)
-    backend = _backend(args, backend_cfg)
+    backend = _backend(args, config.backend)
     bar = None
     if sys.stderr.isatty():
         from tqdm import tqdm

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 from pathlib import Path
 
@@ -20,8 +21,58 @@ from vsplam.tools.options import (
 DEMO_OUTPUT = "vsplam-demo.mcap"
 
 
+CONFIG_OPTIONS = {
+    "fps": "fps",
+    "image_format": "image_format",
+    "depth": "write_depth",
+    "seed": "seed",
+    "color": "render.color",
+    "noise": "render.noise_sigma",
+    "vignetting": "render.vignetting",
+    "gain_sigma": "render.gain_sigma",
+    "exposure": "render.exposure_s",
+    "rolling_shutter": "render.rolling_shutter",
+}
+"""Option dest -> the field of the config's ``sim:`` section (SimConfig) it overrides. These
+options default to None (not given: the section's value, or the SimConfig default)."""
+
+
+def _field(config, name: str):
+    """The value of the dotted field ``name`` (``render.color``) of a config."""
+    for part in name.split("."):
+        config = getattr(config, part)
+    return config
+
+
+def _with_field(config, name: str, value):
+    """``config`` with its dotted field ``name`` set to ``value``."""
+    head, _, rest = name.partition(".")
+    if rest:
+        value = _with_field(getattr(config, head), rest, value)
+    return dataclasses.replace(config, **{head: value})
+
+
+class _SimHelpFormatter(argparse.HelpFormatter):
+    """Adds to the help of every option of ``CONFIG_OPTIONS`` its default, read from SimConfig
+    when the help is shown (so that the parser does not import the simulator)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help
+        name = CONFIG_OPTIONS.get(action.dest)
+        if text and name is not None:
+            from vsplam.datasets.sim.simulate import SimConfig
+
+            default = _field(SimConfig(), name)
+            if isinstance(default, bool):
+                default = str(default).lower()
+            text = f"{text} (default: {default}, or the config file's sim.{name})"
+        return text
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sim", help="render a camera log of a synthetic world")
+    p = sub.add_parser(
+        "sim", help="render a camera log of a synthetic world", formatter_class=_SimHelpFormatter
+    )
     p.add_argument(
         "world", nargs="?", help="world YAML, 'demo', or KIND[:SEED] (room, corridor, open)"
     )
@@ -36,9 +87,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--overwrite", action="store_true")
     p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE",
+        help="vsplam config file; sim uses its sim: section, the options given override it "
+        "(vsplam config --defaults prints every setting)",
+    )
+    p.add_argument(
         "--fps",
         type=FRAME_RATE,
-        default=30.0,
         help="frame rate; duration x fps is at most the VSPLAM_MAX_SIM_FRAMES limit",
     )
     p.add_argument(
@@ -66,36 +123,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=Mount().pitch,
         help="radians, down positive",
     )
-    p.add_argument("--image-format", choices=("jpeg", "png", "raw"), default="jpeg")
-    p.add_argument("--depth", action="store_true", help="also write z-depth images")
-    p.add_argument("--color", action="store_true")
+    p.add_argument("--image-format", choices=("jpeg", "png", "raw"), help="image encoding")
+    p.add_argument(
+        "--depth", action=argparse.BooleanOptionalAction, help="also write z-depth images"
+    )
+    p.add_argument(
+        "--color", action=argparse.BooleanOptionalAction, help="BGR images, surfaces tinted"
+    )
     p.add_argument(
         "--noise",
         type=between(0, 255, "grey levels"),
-        default=0.0,
         help="sensor noise sigma, grey levels",
     )
-    p.add_argument("--vignetting", type=FRACTION, default=0.0, help="strength in [0, 1]")
+    p.add_argument("--vignetting", type=FRACTION, help="strength in [0, 1]")
     p.add_argument(
         "--gain-sigma",
         type=between(0, 10),
-        default=0.0,
         help="exposure change per frame (log gain)",
     )
     p.add_argument(
         "--exposure",
         type=between(0, 10, "s"),
-        default=0.0,
         help="exposure time for motion blur, s",
     )
     p.add_argument(
         "--rolling-shutter",
         type=READOUT,
-        default=0.0,
         metavar="FRACTION",
         help="rolling-shutter readout, fraction of the frame interval (0: global shutter)",
     )
-    p.add_argument("--seed", type=NON_NEGATIVE_INT, default=0, help="sensor noise seed")
+    p.add_argument("--seed", type=NON_NEGATIVE_INT, help="sensor noise seed")
     p.add_argument("--save-world", type=Path, help="also write the world description YAML here")
 
 
@@ -133,34 +190,34 @@ def _specs(args: argparse.Namespace):
 
 
 def _config(args: argparse.Namespace):
-    from vsplam.datasets.sim.render import RenderConfig
-    from vsplam.datasets.sim.simulate import SimConfig
+    """The SimConfig: the config file's ``sim:`` section (the defaults without a file), with
+    the options given (``CONFIG_OPTIONS``) overriding it."""
+    from vsplam.tools.config import load_config
 
-    return SimConfig(
-        fps=args.fps,
-        image_format=args.image_format,
-        write_depth=args.depth,
-        seed=args.seed,
-        render=RenderConfig(
-            color=args.color,
-            noise_sigma=args.noise,
-            vignetting=args.vignetting,
-            gain_sigma=args.gain_sigma,
-            exposure_s=args.exposure,
-            rolling_shutter=args.rolling_shutter,
-        ),
-    )
+    config = load_config(args.config).sim
+    for dest, name in CONFIG_OPTIONS.items():
+        value = getattr(args, dest)
+        if value is not None:
+            config = _with_field(config, name, value)
+    return config
 
 
 def run(args: argparse.Namespace) -> int:
     from vsplam.datasets.sim.specs import simulate_from_specs
 
+    config = _config(args)  # a bad config file is an error before any other check
     world, trajectory, output = _specs(args)
+    if args.config is not None:  # the config file is an input too
+        from vsplam.datasets.fileio import refuse_input_as_output
+
+        for out in (output, args.save_world):
+            if out is not None:
+                refuse_input_as_output(out, [args.config])
     rep = simulate_from_specs(
         world,
         trajectory,
         output,
-        config=_config(args),
+        config=config,
         overwrite=args.overwrite,
         save_world=args.save_world,
     )
