@@ -320,16 +320,6 @@ class CameraModel:
         )
 
     @staticmethod
-    def from_opencv(
-        K: np.ndarray, dist: np.ndarray | None, size_wh: tuple[int, int], fisheye: bool = False
-    ) -> CameraModel:
-        """From an OpenCV K (3, 3), distortion vector and (width, height)."""
-        K = np.asarray(K, dtype=np.float64).reshape(3, 3)
-        dist = () if dist is None else tuple(np.asarray(dist, dtype=np.float64).ravel())
-        model = "equidistant" if fisheye else ("plumb_bob" if any(dist) else "none")
-        return CameraModel(size_wh[0], size_wh[1], K[0, 0], K[1, 1], K[0, 2], K[1, 2], model, dist)
-
-    @staticmethod
     def from_kitti_projection(P: np.ndarray, width: int, height: int) -> CameraModel:
         """From a KITTI calib.txt projection matrix P (3, 4) of a rectified camera."""
         P = np.asarray(P, dtype=np.float64).reshape(3, 4)

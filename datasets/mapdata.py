@@ -215,9 +215,3 @@ class MapSnapshot:
         order = np.argsort(self.points.ids)
         pos = np.searchsorted(self.points.ids, ids, sorter=order)
         return order[pos]
-
-    def keyframe_index(self, ids: np.ndarray) -> np.ndarray:
-        """Row indices in ``keyframes`` of the given keyframe ids (all must exist)."""
-        order = np.argsort(self.keyframes.ids)
-        pos = np.searchsorted(self.keyframes.ids, ids, sorter=order)
-        return order[pos]

@@ -4,7 +4,8 @@
 (``vsplam.config``), the calibration it tracked with on ``/camera/calibration`` (and the one
 bundle adjustment refined on ``/slam/calibration``) and one ``/slam/tracking`` message per
 frame. The budget of the map a planner uses is therefore that run's: its fine search radius,
-its frame rate and its (refined) focal length.
+its frame rate and its (refined) focal length. A path planned on a simulator world gets the
+budget of the run that will track it (:func:`world_budget`).
 """
 
 from __future__ import annotations
@@ -54,3 +55,15 @@ def budget_from_run_log(
                 raise InputError(path, "fewer than two tracked frames: the frame rate is unknown")
             fps = (len(t) - 1) * 1e9 / float(t[-1] - t[0])
     return TrackerBudget(b, float(fps), float(focal_px))
+
+
+def world_budget(
+    fps: float, pixels_per_frame: float, focal_px: float | None = None
+) -> TrackerBudget:
+    """The budget of a path planned on a simulator world: the fine search radius
+    ``pixels_per_frame`` of the tracker that will track the rendered path (its
+    ``TrackingConfig.fine_radius``), at ``fps``, with the simulator's camera unless
+    ``focal_px``."""
+    from vsplam.datasets.sim.simulate import DEFAULT_CAMERA
+
+    return TrackerBudget(pixels_per_frame, fps, DEFAULT_CAMERA.fx if focal_px is None else focal_px)

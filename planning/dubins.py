@@ -213,19 +213,6 @@ def dubins_paths(
     return out
 
 
-def shortest_path(
-    start: tuple[float, float, float],
-    goal: tuple[float, float, float],
-    radius: float,
-    free_space: FreeSpace | None = None,
-    circles: tuple[tuple[float, float, float], ...] = (),
-    tube: float = 0.0,
-) -> DubinsPath | None:
-    """The shortest Dubins word that stays in free space (see :meth:`DubinsPath.is_free`;
-    with no test given, simply the shortest); None if none does."""
-    return _first_free(dubins_paths(start, goal, radius), free_space, circles, tube)
-
-
 def skeletons(
     start: tuple[float, float, float],
     goal: tuple[float, float, float],

@@ -467,10 +467,6 @@ class OccupancyGrid:
         m = self.robot_radius if margin is None else margin
         return self.on_map(xy) & (self.clearance_at(xy) > m)
 
-    def occupied_xy(self) -> np.ndarray:
-        """(M, 2) ground-frame centres of the occupied cells."""
-        return self.cell_centres()[self.occupied]
-
 
 def occupancy_grid(
     points_ground: np.ndarray,

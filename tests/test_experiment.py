@@ -16,6 +16,7 @@ from vsplam.datasets.log import messages, schemas, topics
 from vsplam.datasets.log.writer import LogWriter
 from vsplam.datasets.poses import make_transform
 from vsplam.tools import experiment as ex
+from vsplam.tools.experiment import executor
 
 
 def test_paired_stats_means_differences_and_test() -> None:
@@ -48,10 +49,14 @@ def test_holm_adjustment() -> None:
 
 def test_resume_keeps_only_complete_or_repeatable_records() -> None:
     ok = {"world": {"world": 0}, "rows": [{"planner": "C"}, {"planner": "U"}]}
-    assert ex._reusable(ok)
-    assert ex._reusable({"world": {"world": 0, "error": "no start/goal pair both ..."}, "rows": []})
-    assert not ex._reusable({"world": {"world": 0, "error": "planning failed: boom"}, "rows": []})
-    assert not ex._reusable(
+    assert executor._reusable(ok)
+    assert executor._reusable(
+        {"world": {"world": 0, "error": "no start/goal pair both ..."}, "rows": []}
+    )
+    assert not executor._reusable(
+        {"world": {"world": 0, "error": "planning failed: boom"}, "rows": []}
+    )
+    assert not executor._reusable(
         {"world": {"world": 0}, "rows": [{"planner": "C"}, {"planner": "U", "error": "x"}]}
     )
 
@@ -218,7 +223,7 @@ def test_dask_scheduler_runs_the_same_tasks(tmp_path: Path) -> None:
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
     ) as cluster:
-        pool = ex._Pool(1, cluster.scheduler_address)
+        pool = executor._Pool(1, cluster.scheduler_address)
         try:
             remote = pool.submit(ex.plan_world, cfg, 0, tmp_path / "remote").result()
         finally:
@@ -232,4 +237,95 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
     from vsplam.datasets.errors import VsplamError
 
     with pytest.raises(VsplamError, match="cannot reach the Dask scheduler"):
-        ex._Pool(1, "tcp://127.0.0.1:9")
+        executor._Pool(1, "tcp://127.0.0.1:9")
+
+
+def _table1_config(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, *options: str):
+    """(exit code, the whole config ``vsplam experiment table1`` runs with): the experiment
+    itself is replaced by one that records its config."""
+    from vsplam.tools.cli import main
+
+    seen = []
+
+    def fake(config, out, **_kwargs):
+        seen.append(config)
+        return ex.ExperimentResult(Path(out), config, [], [])
+
+    monkeypatch.setattr(ex, "run_experiment", fake)
+    code = main(["experiment", "table1", "-o", str(tmp_path / "exp"), *options])
+    return code, (seen[0] if seen else None)
+
+
+def test_config_file_sets_the_experiment_and_the_robot(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from vsplam.tools.config import VsplamConfig
+
+    f = tmp_path / "c.yaml"
+    f.write_text("experiment:\n  worlds: 3\n  seed: 7\nplanning:\n  robot_radius: 0.3\n")
+    _code, config = _table1_config(monkeypatch, tmp_path, "--config", str(f))
+    assert isinstance(config, VsplamConfig)
+    assert (config.experiment.worlds, config.experiment.seed) == (3, 7)
+    assert config.planning.robot_radius == 0.3
+    assert config.experiment.kind == ex.ExperimentConfig.kind  # what the file leaves out
+    # without a file: every section at its default
+    _code, config = _table1_config(monkeypatch, tmp_path)
+    assert config == VsplamConfig()
+
+
+def test_config_file_option_given_wins(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    f = tmp_path / "c.yaml"
+    f.write_text("experiment:\n  worlds: 3\n  seed: 7\n  bundle_adjustment: true\n")
+    _code, config = _table1_config(
+        monkeypatch, tmp_path, "--config", str(f), "--seed", "2", "--no-ba"
+    )
+    assert (config.experiment.worlds, config.experiment.seed) == (3, 2)
+    assert config.experiment.bundle_adjustment is False
+
+
+def test_config_file_unknown_key_is_a_one_line_error(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    f = tmp_path / "c.yaml"
+    f.write_text("experiment:\n  wrlds: 3\n")
+    code, config = _table1_config(monkeypatch, tmp_path, "--config", str(f))
+    err = capsys.readouterr().err
+    assert code == 2 and config is None
+    assert err.count("\n") == 1 and "wrlds" in err
+    assert "valid" in err and "worlds" in err and "seed" in err
+
+
+def test_output_folder_keeps_the_whole_config_and_resume_compares_it(tmp_path: Path) -> None:
+    """config.yaml is the whole config (a ``--config`` file); resume needs the same one but
+    for the number of worlds."""
+    import dataclasses
+
+    from vsplam.tools.config import VsplamConfig, load_config
+
+    out = tmp_path / "exp"
+    config = VsplamConfig(experiment=ex.ExperimentConfig(worlds=2, seed=4))
+    ex._check_out(out, config, overwrite=False, resume=False)
+    assert load_config(out / "config.yaml") == config
+    more = dataclasses.replace(config, experiment=dataclasses.replace(config.experiment, worlds=5))
+    ex._check_out(out, more, overwrite=False, resume=True)  # more worlds: resumable
+    wider = dataclasses.replace(
+        config, planning=dataclasses.replace(config.planning, robot_radius=0.3)
+    )
+    with pytest.raises(InputError, match="same configuration"):
+        ex._check_out(out, wider, overwrite=False, resume=True)
+    # a bare ExperimentConfig is the defaults around it
+    ex._check_out(out, ex.ExperimentConfig(worlds=2, seed=4), overwrite=False, resume=True)
+
+
+def test_reproduce_command_names_the_config_only_when_needed() -> None:
+    import dataclasses
+
+    from vsplam.tools.config import VsplamConfig
+
+    plain = ex.ExperimentConfig(worlds=3, seed=1)
+    assert ex.reproduce_command(plain, "x") == "vsplam experiment table1 --worlds 3 --seed 1 -o x"
+    wider = VsplamConfig(
+        experiment=plain,
+        planning=dataclasses.replace(VsplamConfig().planning, robot_radius=0.3),
+    )
+    assert ex.reproduce_command(wider, "x").endswith(" --config x/config.yaml -o x")

@@ -527,14 +527,22 @@ def test_skeletons_with_a_limit_are_the_shortest_of_all() -> None:
 
 def test_no_path_is_a_planning_error_not_an_input_error() -> None:
     """A query without an admissible path is an outcome of planning (PlanningError, still a
-    one-line VsplamError for the CLI), not a user-input error."""
+    one-line VsplamError for the CLI), not a user-input error; a goal inside an obstacle is
+    the user's input (InputError), for the RRT as for the flatness planner."""
     from vsplam.datasets.errors import InputError, PlanningError
     from vsplam.datasets.sim.world import world_from_spec
-    from vsplam.tools.plan_cli import plan_rrt
+    from vsplam.planning.config import RRTConfig
+    from vsplam.planning.limits import TrackerBudget
+    from vsplam.planning.plan import PlanLimits, Planner, plan
 
     world = world_from_spec("demo")
+    limits = PlanLimits(TrackerBudget(10.0, 30.0, 500.0))
+    one_step = RRTConfig(max_iterations=1)  # one tree extension cannot reach a goal 5 m away
     with pytest.raises(PlanningError, match="RRT found no path") as e:
-        plan_rrt(world, (2.0, 2.0, 0.0), (3.3, 2.6, 0.0), RobotLimits(), 0.25)
+        plan(world, (1.0, 1.0, 0.0), (6.5, 4.5, 0.0), limits, Planner.RRT, rrt=one_step)
     assert not isinstance(e.value, InputError)
     again = pickle.loads(pickle.dumps(e.value))  # crosses process pools intact
     assert str(again) == str(e.value) and isinstance(again, PlanningError)
+    for planner in Planner:  # (3.3, 2.6) is the centre of the demo world's box
+        with pytest.raises(InputError, match=r"goal \(3.30, 2.60\) is off the map or within"):
+            plan(world, (2.0, 2.0, 0.0), (3.3, 2.6, 0.0), limits, planner)

@@ -12,6 +12,7 @@ time against RRT.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -19,19 +20,12 @@ import numpy as np
 
 from vsplam.datasets.errors import InputError, PlanningError
 from vsplam.datasets.sim.world import World
+from vsplam.frontend.config import TrackingConfig
+from vsplam.planning.budget import world_budget
+from vsplam.planning.config import PlanningConfig
 from vsplam.planning.dubins import skeletons
-from vsplam.planning.flatness import PathConfig, plan_path
-from vsplam.planning.limits import RobotLimits, TrackerBudget, omega_max, v_max_from_depth
-from vsplam.planning.timescale import time_scale
-from vsplam.planning.world_inputs import (
-    clearance,
-    median_depth,
-    obstacle_circles,
-    random_free_point,
-)
-from vsplam.tools.plan_cli import MAX_PHI, plan_on_world, plan_rrt, world_budget
-
-ROBOT_RADIUS = 0.25  # m
+from vsplam.planning.plan import PlanLimits, Planner, line_limits, plan, world_depth
+from vsplam.planning.world_inputs import obstacle_circles, random_free_point
 
 
 @dataclass
@@ -41,9 +35,6 @@ class PlanBench:
     flat_ok: int = 0
     flat_ok_certified: int = 0
     rrt_ok: int = 0
-    cli_ok: int = 0  # plan_on_world (``vsplam plan``): no wall test reaches plan_path yet
-    cli_ok_certified: int = 0
-    cli_failures: list[str] = field(default_factory=list)
     solve_ms: list[float] = field(default_factory=list)  # wall clock, successful solves
     cpu_ms: list[float] = field(default_factory=list)  # process CPU time, successful solves
     violation: list[float] = field(default_factory=list)
@@ -52,16 +43,6 @@ class PlanBench:
     topp_ratio: list[float] = field(default_factory=list)  # ours / TOPP-RA traversal time
     topp_note: str = ""
     failures: list[str] = field(default_factory=list)
-
-
-def line_phi(world: World, start, goal, budget: TrackerBudget, robot: RobotLimits) -> float:
-    """phi (rad/m) as ``plan_on_world`` sets it: omega_max over the speed limit at the
-    median scene depth along the start-goal line, at most MAX_PHI."""
-    line = np.linspace(start[:2], goal[:2], 20)
-    heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
-    z_med = float(np.median([median_depth(world, x, y, heading) for x, y in line]))
-    v_line = float(v_max_from_depth(np.array([z_med]), budget, robot)[0])
-    return min(omega_max(budget, robot) / v_line, MAX_PHI)
 
 
 def certified_feasible(world: World, start, goal, phi: float, robot_radius: float) -> bool:
@@ -77,28 +58,21 @@ def certified_feasible(world: World, start, goal, phi: float, robot_radius: floa
     return test != "none"  # every other test includes the free space
 
 
-def speed_limit(world: World, s: dict[str, np.ndarray], budget, robot) -> np.ndarray:
-    """v_max (m/s) per path sample, as ``plan_on_world`` computes it for the time scaling
-    (depth seen from every 10th sample, interpolated; 0.2 m/s near obstacles)."""
-    xy = np.c_[s["x"], s["y"]]
-    depth = np.array(
-        [
-            median_depth(world, x, y, th)
-            for x, y, th in zip(s["x"][::10], s["y"][::10], s["theta"][::10], strict=True)
-        ]
-    )
-    depth = np.interp(np.arange(len(s["x"])), np.arange(0, len(s["x"]), 10)[: len(depth)], depth)
-    return v_max_from_depth(depth, budget, robot, clearance(world, xy))
-
-
-def run(pairs: int = 50, seed: int = 0, per_world: int = 5, topp: bool = True) -> PlanBench:
-    """The bench. Per pair: phi as ``plan_on_world`` sets it; whether the pair is certified
-    feasible; RRT; ``plan_on_world`` as ``vsplam plan`` runs it (success only); and
-    ``plan_path`` given the world's free-space test besides the obstacle circles (the figures:
-    success, times, violation, traversal times, ratios)."""
+def run(
+    pairs: int = 50,
+    seed: int = 0,
+    per_world: int = 5,
+    topp: bool = True,
+    config: PlanningConfig | None = None,
+    fine_radius: float = TrackingConfig.fine_radius,
+) -> PlanBench:
+    """The bench. Per pair: phi as :func:`vsplam.planning.plan.plan` sets it; whether the pair
+    is certified feasible; the RRT (seeded with the pair's index); the flatness plan as
+    ``vsplam plan`` makes it (success, times, violation, traversal times, ratios); TOPP-RA
+    under the plan's own speed limit. ``fine_radius``: the tracker's budget b (px/frame)."""
+    config = config or PlanningConfig()
     rng = np.random.default_rng(seed)
-    robot, budget = RobotLimits(), world_budget(30.0)
-    w_max = omega_max(budget, robot)
+    limits = PlanLimits.of(world_budget(config.world_fps, fine_radius), config)
     out = PlanBench()
     try:
         import toppra  # noqa: F401
@@ -118,52 +92,37 @@ def run(pairs: int = 50, seed: int = 0, per_world: int = 5, topp: bool = True) -
         start = (*a, float(rng.uniform(-math.pi, math.pi)))
         goal = (*b, float(rng.uniform(-math.pi, math.pi)))
         out.pairs += 1
-        phi = line_phi(world, start, goal, budget, robot)
-        cert = certified_feasible(world, start, goal, phi, ROBOT_RADIUS)
+        phi = line_limits(world_depth(world), start, goal, limits).phi
+        cert = certified_feasible(world, start, goal, phi, limits.robot_radius)
         out.certified += cert
         tag = f"{'certified' if cert else 'uncertified'} pair {k}"
+        rrt_seed = dataclasses.replace(config.rrt, seed=k)
         try:
-            _rrt_prof, rrt_info = plan_rrt(world, start, goal, robot, ROBOT_RADIUS, seed=k)
+            rrt = plan(world, start, goal, limits, Planner.RRT, rrt=rrt_seed).info
             out.rrt_ok += 1
         except (InputError, PlanningError):
-            rrt_info = None
+            rrt = None
         try:
-            plan_on_world(world, start, goal, budget, robot, ROBOT_RADIUS)
-            out.cli_ok += 1
-            out.cli_ok_certified += cert
+            res = plan(world, start, goal, limits, Planner.FLAT, path_config=config.path)
         except (InputError, PlanningError) as exc:
-            out.cli_failures.append(f"{tag}: {exc}")
-
-        def free(xy: np.ndarray, w: World = world) -> np.ndarray:
-            return w.inside_free_space(xy, ROBOT_RADIUS)
-
-        circles = obstacle_circles(world, ROBOT_RADIUS)
-        path = plan_path(start, goal, phi, PathConfig(), circles, free)
-        s = path.sample()
-        xy = np.c_[s["x"], s["y"]]
-        inside = world.inside_free_space(xy, 0.5 * ROBOT_RADIUS)  # plan_on_world's check
-        if not (path.success and inside.all()):
-            why = path.message if not path.success else "leaves the free space"
-            out.failures.append(f"{tag}: {why}")
+            out.failures.append(f"{tag}: {exc}")
             continue
         out.flat_ok += 1
         out.flat_ok_certified += cert
-        out.solve_ms.append(path.solve_ms)
-        out.cpu_ms.append(path.stats["cpu_ms"])
-        out.violation.append(path.max_violation)
-        v_lim = speed_limit(world, s, budget, robot)
-        ours = time_scale(s, v_lim, w_max)
-        length = float(np.sum(np.hypot(np.diff(s["x"]), np.diff(s["y"]))))
-        if rrt_info is not None:
-            out.length_ratio.append(length / rrt_info["length_m"])
-            out.duration_ratio.append(ours.duration / rrt_info["duration_s"])
+        assert res.path is not None and res.samples is not None and res.info.flat is not None
+        out.solve_ms.append(res.path.solve_ms)
+        out.cpu_ms.append(res.path.stats["cpu_ms"])
+        out.violation.append(res.info.flat.max_violation_of_phi)
+        if rrt is not None:
+            out.length_ratio.append(res.info.length_m / rrt.length_m)
+            out.duration_ratio.append(res.info.duration_s / rrt.duration_s)
         if topp:
             try:
-                ref = toppra_profile(s, v_lim, w_max)
+                ref = toppra_profile(res.samples, res.speed_limit, res.info.flat.omega_max)
             except RuntimeError as exc:
                 out.topp_note = str(exc)
                 continue
-            out.topp_ratio.append(ours.duration / ref.duration)
+            out.topp_ratio.append(res.info.duration_s / ref.duration)
     return out
 
 
@@ -178,10 +137,9 @@ def format_result(r: PlanBench) -> str:
     lines = [
         f"bench plan: {r.pairs} random start/goal pairs (random headings) in random rooms",
         f"  certified feasible: {r.certified}/{r.pairs} pairs (a Dubins path with curvature phi, direct or through one detour pose, lies in the free space)",
-        f"  flatness planner (plan_path with the world's free-space test): success all pairs {_pct(r.flat_ok, r.pairs)}; certified pairs {_pct(r.flat_ok_certified, r.certified)}   (target >= 95% where a feasible path exists)",
-        f"  vsplam plan (plan_on_world: the same, plus its check of the sampled path): success all pairs {_pct(r.cli_ok, r.pairs)}; certified pairs {_pct(r.cli_ok_certified, r.certified)}",
+        f"  flatness planner (as vsplam plan runs it): success all pairs {_pct(r.flat_ok, r.pairs)}; certified pairs {_pct(r.flat_ok_certified, r.certified)}   (target >= 95% where a feasible path exists)",
         f"  RRT success {_pct(r.rrt_ok, r.pairs)}",
-        f"  solve time (successful plan_path): wall median {np.median(ms):.0f} ms, 95th percentile {np.percentile(ms, 95):.0f} ms; CPU median {np.median(cpu):.0f} ms, 95th percentile {np.percentile(cpu, 95):.0f} ms   (target median <= 50 ms)",
+        f"  solve time (successful plans): wall median {np.median(ms):.0f} ms, 95th percentile {np.percentile(ms, 95):.0f} ms; CPU median {np.median(cpu):.0f} ms, 95th percentile {np.percentile(cpu, 95):.0f} ms   (target median <= 50 ms)",
         f"  violation of (7) on the dense grid: max {100 * np.max(v):.2f}% of phi, median {100 * np.median(v):.2f}%   (target <= 1%)",
     ]
     if r.length_ratio:
@@ -197,6 +155,4 @@ def format_result(r: PlanBench) -> str:
         lines.append(f"  TOPP-RA: {r.topp_note}")
     for f in r.failures[:8]:
         lines.append(f"  failure: {f}")
-    for f in r.cli_failures[:3]:
-        lines.append(f"  vsplam plan failure: {f}")
     return "\n".join(lines)

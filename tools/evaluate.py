@@ -3,10 +3,12 @@
 
 from __future__ import annotations
 
+import enum
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -53,53 +55,269 @@ def run_segments(reader: LogReader) -> dict[str, Trajectory]:
     return read_segments(reader, topic)
 
 
-@dataclass
-class EvalResult:
+class Alignment(enum.StrEnum):
+    """How an estimate is aligned to the ground truth before its errors are taken."""
+
+    SIM3 = "sim3"  # rotation, translation and scale (Umeyama)
+    SE3 = "se3"  # rotation and translation (Umeyama without scale)
+    SCALE = "scale"  # scale and translation about the centroids, no rotation
+    NONE = "none"  # the estimate as it is
+
+
+class RpeUnit(enum.StrEnum):
+    """The unit of an RPE step: frames, or metres travelled along the ground truth."""
+
+    FRAMES = "frames"
+    METRES = "m"
+
+
+class MapTruth(enum.StrEnum):
+    """What a map is compared with."""
+
+    WORLD = "world surfaces"  # the simulator's surfaces
+    DEPTH = "depth images fused with GT poses"
+
+
+@dataclass(frozen=True)
+class AteFigures:
+    """Absolute trajectory error of a segment after its alignment, metres (in the ground
+    truth's world frame): statistics of the per-pose translation differences."""
+
+    rmse: float
+    mean: float
+    median: float
+    std: float
+    max: float
+
+
+@dataclass(frozen=True)
+class RpeEval:
+    """Relative pose error over steps of ``delta`` ``unit``: the RMSE of the translation
+    differences (metres, after the alignment's scale) and of the rotation differences (degrees),
+    or, when the step cannot be evaluated, ``error`` (and both RMSEs None)."""
+
+    delta: float
+    unit: RpeUnit
+    trans_rmse: float | None = None
+    rot_rmse_deg: float | None = None
+    error: str | None = None
+
+    @property
+    def key(self) -> str:
+        """The step's name in metrics.json, e.g. ``rpe_1frames`` or ``rpe_1m``."""
+        return f"rpe_{self.delta:g}{self.unit}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """metrics.json entries: ``<key>_trans_rmse`` and ``<key>_rot_rmse_deg``, or
+        ``<key>`` with the error message."""
+        if self.error is not None:
+            return {self.key: self.error}
+        return {
+            f"{self.key}_trans_rmse": self.trans_rmse,
+            f"{self.key}_rot_rmse_deg": self.rot_rmse_deg,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentEval:
+    """One SLAM segment (one map, frame ``name`` such as ``map0``) against the ground truth.
+
+    Attributes:
+        name: the segment's frame_id.
+        poses: poses associated with the ground truth (all the segment's poses when it could
+            not be evaluated).
+        error: why the segment could not be evaluated (e.g. too few poses associate), or None;
+            when set, every other figure is None.
+        ate: ATE after ``alignment``, metres.
+        alignment: estimate-to-ground-truth transform (points of the segment's map frame to
+            the ground truth's world frame); its scale is the segment's metric scale.
+        errors: (N,) per-pose ATE, metres, in the order of the associated poses.
+        rpe_per_frame: RPE over one-frame steps.
+        rpe_per_metre: RPE over one-metre steps.
+        scale_drift: (min, max) of the local scale over sliding windows, normalised by the
+            global scale (None when the segment is too short for a window).
+        gt_path_m: length of the ground-truth path, metres (the whole evaluated ground truth).
+    """
+
+    name: str
+    poses: int
+    error: str | None = None
+    ate: AteFigures | None = None
+    alignment: Sim3 | None = None
+    errors: np.ndarray | None = None
+    rpe_per_frame: RpeEval | None = None
+    rpe_per_metre: RpeEval | None = None
+    scale_drift: tuple[float, float] | None = None
+    gt_path_m: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The segment's entry of metrics.json."""
+        if self.error is not None or self.ate is None or self.alignment is None:
+            return {"poses": self.poses, "error": self.error}
+        d: dict[str, Any] = {
+            "poses": self.poses,
+            "ate_rmse": self.ate.rmse,
+            "ate_mean": self.ate.mean,
+            "ate_median": self.ate.median,
+            "ate_std": self.ate.std,
+            "ate_max": self.ate.max,
+            "scale": self.alignment.s,
+        }
+        for r in (self.rpe_per_frame, self.rpe_per_metre):
+            if r is not None:
+                d.update(r.to_dict())
+        if self.scale_drift is not None:
+            d["scale_drift_min"], d["scale_drift_max"] = self.scale_drift
+        d["gt_path_m"] = self.gt_path_m
+        return d
+
+
+@dataclass(frozen=True)
+class WholeRunEval:
+    """Every segment aligned on its own and the per-pose errors pooled.
+
+    Attributes:
+        segments: segments of the evaluated run (including those that could not be evaluated).
+        poses: pooled poses.
+        ate_rmse, ate_max: of the pooled errors, metres.
+    """
+
+    segments: int
+    poses: int
+    ate_rmse: float
+    ate_max: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``whole_run`` entry of metrics.json."""
+        return {
+            "segments": self.segments,
+            "poses": self.poses,
+            "ate_rmse": self.ate_rmse,
+            "ate_max": self.ate_max,
+        }
+
+
+@dataclass(frozen=True)
+class MapEval:
+    """The main segment's map points (aligned by the segment's alignment) against the truth.
+
+    Attributes:
+        truth: the simulator's surfaces or a cloud fused from depth images.
+        points: map points.
+        accuracy_median_m, accuracy_p90_m: median and 90th percentile of the points' distances
+            to the truth, metres (NaN without points).
+        completeness: the fraction of truth samples (surface samples or truth cloud points)
+            within ``tau_m`` of a map point.
+        tau_m: the completeness threshold, metres.
+        truth_samples: points of the truth the completeness counts: surface samples (None for
+            a map without points) or truth cloud points.
+    """
+
+    truth: MapTruth
+    points: int
+    accuracy_median_m: float
+    accuracy_p90_m: float
+    completeness: float
+    tau_m: float
+    truth_samples: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``map`` entry of metrics.json."""
+        if self.truth is MapTruth.DEPTH:
+            return {
+                "points": self.points,
+                "truth": str(self.truth),
+                "truth_points": self.truth_samples,
+                "accuracy_median_m": self.accuracy_median_m,
+                "accuracy_p90_m": self.accuracy_p90_m,
+                "completeness": self.completeness,
+                "tau_m": self.tau_m,
+            }
+        d: dict[str, Any] = {
+            "points": self.points,
+            "accuracy_median_m": self.accuracy_median_m,
+            "accuracy_p90_m": self.accuracy_p90_m,
+            "completeness": self.completeness,
+            "tau_m": self.tau_m,
+        }
+        if self.truth_samples is not None:
+            d["truth_samples"] = self.truth_samples
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """A run against ground truth.
+
+    Attributes:
+        run, gt: the run output and the ground-truth log.
+        align: how each segment is aligned to the ground truth.
+        frames: evaluated frames (tracking statistics at or after ``t_from_ns``).
+        tracked: evaluated poses over all segments.
+        breaks: new map segments started within the evaluated frames.
+        segments: per segment, in name order.
+        q1, q2, q3: feature-track statistics over the frames with a pose: the found fraction of
+            the attempted map points, frames per track, pixels a point travels.
+        whole: every segment aligned on its own, errors pooled (None when no segment could be
+            evaluated).
+        map: the main segment's map against the truth (None without a map snapshot, an
+            evaluated main segment, or a truth to compare with).
+        track_lengths: (M,) frames per feature track.
+        map_points: (P, 3) the main segment's map points in the ground truth's world frame.
+        truth_points: (T, 3) the truth cloud fused from depth images (world frame), if used.
+        t_from_ns: log time, ns: only frames at or after it are evaluated (None: all).
+    """
+
     run: Path
     gt: Path
-    align: str
+    align: Alignment
     frames: int
     tracked: int
     breaks: int
-    segments: dict[str, dict] = field(default_factory=dict)
+    segments: tuple[SegmentEval, ...] = ()
     q1: float = 0.0
     q2: float = 0.0
     q3: float = 0.0
-    map: dict = field(default_factory=dict)
+    whole: WholeRunEval | None = None
+    map: MapEval | None = None
     track_lengths: np.ndarray | None = None
-    map_points: np.ndarray | None = None  # aligned map points of the main segment
+    map_points: np.ndarray | None = None
     truth_points: np.ndarray | None = None
-    whole: dict = field(default_factory=dict)  # every segment aligned on its own, errors pooled
-    alignments: dict[str, Sim3] = field(default_factory=dict)  # segment -> estimate-to-GT
-    errors: dict[str, np.ndarray] = field(default_factory=dict)  # segment -> (N,) ATE, m
-    t_from_ns: int | None = None  # only frames at or after this time were evaluated
+    t_from_ns: int | None = None
 
     @property
-    def main_name(self) -> str | None:
-        """The segment with the most poses (the main one), or None without segments."""
-        return (
-            max(self.segments, key=lambda k: self.segments[k]["poses"]) if self.segments else None
-        )
+    def main(self) -> SegmentEval | None:
+        """The segment with the most poses (the first in name order on a tie), or None."""
+        return max(self.segments, key=lambda s: s.poses) if self.segments else None
 
     @property
-    def main(self) -> dict:
-        return self.segments[self.main_name] if self.segments else {}
+    def evaluated(self) -> tuple[SegmentEval, ...]:
+        """The segments that could be evaluated (those with an alignment and errors)."""
+        return tuple(s for s in self.segments if s.error is None)
 
-    def to_json(self) -> dict:
+    def segment(self, name: str) -> SegmentEval:
+        """The segment of frame ``name`` (KeyError if the run has none such)."""
+        for s in self.segments:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The content of metrics.json (NaN as is; ``write_report`` writes it as null)."""
         return {
             "run": str(self.run),
             "ground_truth": str(self.gt),
-            "align": self.align,
+            "align": str(self.align),
             "from_s": None if self.t_from_ns is None else self.t_from_ns * 1e-9,
             "frames": self.frames,
             "tracked_fraction": self.tracked / self.frames if self.frames else 0.0,
             "breaks": self.breaks,
-            "segments": self.segments,
-            "whole_run": self.whole,
+            "segments": {s.name: s.to_dict() for s in self.segments},
+            "whole_run": {} if self.whole is None else self.whole.to_dict(),
             "Q1": self.q1,
             "Q2": self.q2,
             "Q3": self.q3,
-            "map": self.map,
+            "map": {} if self.map is None else self.map.to_dict(),
         }
 
 
@@ -121,20 +339,57 @@ def _since(traj: Trajectory, t_from_ns: int | None) -> Trajectory | None:
     return Trajectory(traj.t_ns[keep], traj.T_world_cam[keep]) if keep.any() else None
 
 
+def _rpe(est: Trajectory, gt: Trajectory, delta: float, unit: RpeUnit, align: Alignment) -> RpeEval:
+    """The RPE of a segment over steps of ``delta`` ``unit`` (or why there is none)."""
+    try:
+        rp = rpe(est, gt, delta, unit, align)
+    except MetricsError as exc:
+        return RpeEval(delta, unit, error=str(exc))
+    return RpeEval(delta, unit, rp.trans_rmse, rp.rot_rmse_deg)
+
+
+def _segment(name: str, est: Trajectory, gt: Trajectory, align: Alignment) -> SegmentEval:
+    """One segment's figures (or why there are none)."""
+    try:
+        a = ate(est, gt, align)
+        rpe_frame = _rpe(est, gt, 1, RpeUnit.FRAMES, align)
+        rpe_metre = _rpe(est, gt, 1.0, RpeUnit.METRES, align)
+        drift = scale_drift(est, gt)
+        return SegmentEval(
+            name,
+            a.pairs,
+            ate=AteFigures(a.rmse, a.mean, a.median, a.std, a.max),
+            alignment=a.alignment,
+            errors=a.errors,
+            rpe_per_frame=rpe_frame,
+            rpe_per_metre=rpe_metre,
+            scale_drift=(float(drift.min()), float(drift.max())) if len(drift) else None,
+            gt_path_m=float(gt.path_length()),
+        )
+    except MetricsError as exc:
+        return SegmentEval(name, len(est), error=str(exc))
+
+
 def evaluate(
     run: str | Path,
     gt_log: str | Path,
-    align: str = "sim3",
+    align: Alignment | str = Alignment.SIM3,
     tau: float = 0.05,
     t_from_ns: int | None = None,
     from_start_s: float | None = None,
-) -> EvalResult:
-    """A run against the ground truth of ``gt_log``. With ``t_from_ns`` (log time) or
+) -> Evaluation:
+    """A run against the ground truth of ``gt_log``. With ``t_from_ns`` (log time, ns) or
     ``from_start_s`` (seconds after the first ground-truth pose) only the frames from then on
     count (poses, alignment, breaks, Q1-Q3): e.g. the planned part of a drive that began with
-    a warm-up; the map is the whole run's (aligned by the window's alignment)."""
+    a warm-up; the map is the whole run's (aligned by the window's alignment). ``tau`` is the
+    map completeness threshold, metres."""
     if from_start_s is not None and not (math.isfinite(from_start_s) and from_start_s >= 0):
         raise InputError(None, f"--from must be a finite time >= 0 s, got {from_start_s}")
+    try:
+        align = Alignment(align)
+    except ValueError:
+        valid = ", ".join(Alignment)
+        raise InputError(None, f"unknown alignment {align!r}; valid: {valid}") from None
     run, gt_log = Path(run), Path(gt_log)
     with LogReader(gt_log) as r:
         if r.schema_of(topics.GT_POSE) is None:
@@ -168,55 +423,12 @@ def evaluate(
         segs = {k: w for k, v in segs.items() if (w := _since(v, t_from_ns)) is not None}
         stats = [s for s in stats if s.timestamp_ns >= t_from_ns]
         tracks = [t for t in tracks if t.timestamp_ns >= t_from_ns]
-    res = EvalResult(
-        run,
-        gt_log,
-        align,
-        len(stats),
-        sum(len(t) for t in segs.values()),
-        sum("new_map" in s.events for s in stats),
-        t_from_ns=t_from_ns,
-    )
-    for name, est in segs.items():
-        try:
-            a = ate(est, gt, align)
-            entry = {
-                "poses": a.pairs,
-                "ate_rmse": a.rmse,
-                "ate_mean": a.mean,
-                "ate_median": a.median,
-                "ate_std": a.std,
-                "ate_max": a.max,
-                "scale": a.alignment.s,
-            }
-            for delta, unit in ((1, "frames"), (1.0, "m")):
-                try:
-                    rp = rpe(est, gt, delta, unit, align)
-                    entry[f"rpe_{delta:g}{unit}_trans_rmse"] = rp.trans_rmse
-                    entry[f"rpe_{delta:g}{unit}_rot_rmse_deg"] = rp.rot_rmse_deg
-                except MetricsError as exc:
-                    entry[f"rpe_{delta:g}{unit}"] = str(exc)
-            drift = scale_drift(est, gt)
-            if len(drift):
-                entry["scale_drift_min"], entry["scale_drift_max"] = (
-                    float(drift.min()),
-                    float(drift.max()),
-                )
-            entry["gt_path_m"] = float(gt.path_length())
-            res.alignments[name] = a.alignment
-            res.errors[name] = a.errors
-        except MetricsError as exc:
-            entry = {"poses": len(est), "error": str(exc)}
-        res.segments[name] = entry
-    errs = list(res.errors.values())
+    segments = tuple(_segment(name, est, gt, align) for name, est in segs.items())
+    errs = [s.errors for s in segments if s.errors is not None]
+    whole = None
     if errs:
         e = np.concatenate(errs)
-        res.whole = {
-            "segments": len(segs),
-            "poses": len(e),
-            "ate_rmse": float(np.sqrt(np.mean(e**2))),
-            "ate_max": float(e.max()),
-        }
+        whole = WholeRunEval(len(segs), len(e), float(np.sqrt(np.mean(e**2))), float(e.max()))
     found = np.array([s.found for s in stats])
     attempted = np.array([s.attempted for s in stats])
     # Q1-Q3 count the frames with a pose: not the relocalisation attempts of a lost tracker
@@ -230,42 +442,67 @@ def evaluate(
         [np.asarray(t.point_ids) for t in with_pose],
         [np.c_[t.u, t.v] if len(t.u) else np.zeros((0, 2)) for t in with_pose],
     )
-    res.q1, res.q2, res.q3, res.track_lengths = ts.q1, ts.q2, ts.q3, ts.track_lengths
-    seg_name = res.main_name
-    if snap is None or seg_name not in res.alignments or (world is None and truth_cloud is None):
+    res = Evaluation(
+        run,
+        gt_log,
+        align,
+        len(stats),
+        sum(len(t) for t in segs.values()),
+        sum("new_map" in s.events for s in stats),
+        segments,
+        ts.q1,
+        ts.q2,
+        ts.q3,
+        whole,
+        track_lengths=ts.track_lengths,
+        t_from_ns=t_from_ns,
+    )
+    main = res.main
+    if (
+        snap is None
+        or main is None
+        or main.alignment is None
+        or (world is None and truth_cloud is None)
+    ):
         return res
     # The map of the main (largest) segment, in the ground truth's frame.
-    seg_id = int(seg_name.removeprefix(topics.MAP_FRAME) or 0)
+    seg_id = int(main.name.removeprefix(topics.MAP_FRAME) or 0)
     part = snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg_id])
-    P = res.alignments[seg_name].apply(part.points.xyz_world)
-    res.map_points = P
+    P = main.alignment.apply(part.points.xyz_world)
     if world is not None:
         d = _surface_distance(P, world.surfaces())
-        res.map = {
-            "points": len(P),
-            "accuracy_median_m": float(np.median(d)) if len(d) else math.nan,
-            "accuracy_p90_m": float(np.percentile(d, 90)) if len(d) else math.nan,
-        }
-        res.map.update(_completeness(world, P, tau))
-    else:
-        from scipy.spatial import cKDTree
+        completeness, samples = _completeness(world, P, tau)
+        m = MapEval(
+            MapTruth.WORLD,
+            len(P),
+            float(np.median(d)) if len(d) else math.nan,
+            float(np.percentile(d, 90)) if len(d) else math.nan,
+            completeness,
+            tau,
+            samples,
+        )
+        return replace(res, map=m, map_points=P)
+    from scipy.spatial import cKDTree
 
-        d, _ = cKDTree(truth_cloud).query(P)
-        dt, _ = cKDTree(P).query(truth_cloud)
-        res.map = {
-            "points": len(P),
-            "truth": "depth images fused with GT poses",
-            "truth_points": len(truth_cloud),
-            "accuracy_median_m": float(np.median(d)),
-            "accuracy_p90_m": float(np.percentile(d, 90)),
-            "completeness": float((dt <= tau).mean()),
-            "tau_m": tau,
-        }
-        res.truth_points = truth_cloud
-    return res
+    d, _ = cKDTree(truth_cloud).query(P)
+    dt, _ = cKDTree(P).query(truth_cloud)
+    m = MapEval(
+        MapTruth.DEPTH,
+        len(P),
+        float(np.median(d)),
+        float(np.percentile(d, 90)),
+        float((dt <= tau).mean()),
+        tau,
+        len(truth_cloud),
+    )
+    return replace(res, map=m, map_points=P, truth_points=truth_cloud)
 
 
-def _completeness(world, P: np.ndarray, tau: float, spacing: float = 0.1) -> dict:
+def _completeness(
+    world, P: np.ndarray, tau: float, spacing: float = 0.1
+) -> tuple[float, int | None]:
+    """The fraction of surface samples (every ``spacing`` m) within ``tau`` m of a map point
+    P (N, 3), and the number of samples (None, and completeness 0, without points)."""
     from scipy.spatial import cKDTree
 
     samples = []
@@ -276,37 +513,41 @@ def _completeness(world, P: np.ndarray, tau: float, spacing: float = 0.1) -> dic
         samples.append(o + a.ravel()[:, None] * u / lu + b.ravel()[:, None] * v / lv)
     S = np.concatenate(samples)
     if len(P) == 0:
-        return {"completeness": 0.0, "tau_m": tau}
+        return 0.0, None
     d, _ = cKDTree(P).query(S)
-    return {"completeness": float((d <= tau).mean()), "tau_m": tau, "truth_samples": len(S)}
+    return float((d <= tau).mean()), len(S)
 
 
-def format_eval(r: EvalResult) -> str:
+def format_eval(r: Evaluation) -> str:
+    """The evaluation as text (distances in cm or mm, as labelled)."""
     lines = [
         f"{r.run} against {r.gt} (alignment {r.align})"
         + ("" if r.t_from_ns is None else f", from log time {r.t_from_ns * 1e-9:.3f} s"),
         f"  frames {r.frames}, tracked {r.tracked} ({100 * r.tracked / max(r.frames, 1):.1f}%), breaks {r.breaks}",
     ]
-    for name, s in r.segments.items():
-        if "error" in s:
-            lines.append(f"  {name}: {s['poses']} poses: {s['error']}")
+    for s in r.segments:
+        if s.error is not None or s.ate is None or s.gt_path_m is None:
+            lines.append(f"  {s.name}: {s.poses} poses: {s.error}")
             continue
+        a = s.ate
         lines.append(
-            f"  {name}: {s['poses']} poses, ATE rmse {s['ate_rmse'] * 100:.2f} cm (median {s['ate_median'] * 100:.2f}, max {s['ate_max'] * 100:.2f}), "
-            f"{100 * s['ate_rmse'] / max(s['gt_path_m'], 1e-9):.2f}% of the {s['gt_path_m']:.2f} m path"
+            f"  {s.name}: {s.poses} poses, ATE rmse {a.rmse * 100:.2f} cm (median {a.median * 100:.2f}, max {a.max * 100:.2f}), "
+            f"{100 * a.rmse / max(s.gt_path_m, 1e-9):.2f}% of the {s.gt_path_m:.2f} m path"
         )
-        if "rpe_1frames_trans_rmse" in s:
+        rf = s.rpe_per_frame
+        if rf is not None and rf.error is None:
             lines.append(
-                f"      RPE per frame {s['rpe_1frames_trans_rmse'] * 1000:.2f} mm / {s['rpe_1frames_rot_rmse_deg']:.3f} deg"
+                f"      RPE per frame {rf.trans_rmse * 1000:.2f} mm / {rf.rot_rmse_deg:.3f} deg"
             )
-    if r.whole and r.whole["segments"] > 1:
+    if r.whole is not None and r.whole.segments > 1:
         lines.append(
-            f"  whole run ({r.whole['segments']} segments, each aligned): ATE rmse {r.whole['ate_rmse'] * 100:.2f} cm over {r.whole['poses']} poses"
+            f"  whole run ({r.whole.segments} segments, each aligned): ATE rmse {r.whole.ate_rmse * 100:.2f} cm over {r.whole.poses} poses"
         )
     lines.append(f"  Q1 {r.q1:.3f}   Q2 {r.q2:.1f} frames   Q3 {r.q3:.1f} px")
-    if r.map:
+    if r.map is not None:
+        m = r.map
         lines.append(
-            f"  map ({r.map.get('truth', 'world surfaces')}): {r.map['points']} points, accuracy median {r.map['accuracy_median_m'] * 100:.1f} cm, p90 {r.map['accuracy_p90_m'] * 100:.1f} cm, completeness {r.map['completeness']:.3f} (tau {r.map['tau_m']} m)"
+            f"  map ({m.truth}): {m.points} points, accuracy median {m.accuracy_median_m * 100:.1f} cm, p90 {m.accuracy_p90_m * 100:.1f} cm, completeness {m.completeness:.3f} (tau {m.tau_m} m)"
         )
     return "\n".join(lines)
 
@@ -321,14 +562,17 @@ def _clean(d):
     return d
 
 
-def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> Path:
+def write_report(r: Evaluation, folder: str | Path, overwrite: bool = False) -> Path:
+    """Write the report folder: metrics.json (``Evaluation.to_dict``, NaN as null),
+    summary.md (``format_eval``) and the plots trajectory.png, error.png, map.png and
+    tracks.png (top views in the ground truth's world frame, metres). Returns the folder."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     with atomic_path(folder, overwrite, inputs=[r.run, r.gt], folder=True) as tmp:
-        (tmp / "metrics.json").write_text(json.dumps(_clean(r.to_json()), indent=2))
+        (tmp / "metrics.json").write_text(json.dumps(_clean(r.to_dict()), indent=2))
         (tmp / "summary.md").write_text(
             "# vsplam evaluation\n\n```\n"
             + format_eval(r)
@@ -340,18 +584,19 @@ def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> 
             segs = run_segments(rr)
         fig, ax = plt.subplots(figsize=(7, 6))
         ax.plot(gt.positions[:, 0], gt.positions[:, 1], "k-", lw=1, label="ground truth")
-        for name, alignment in r.alignments.items():
-            P = alignment.apply(segs[name].positions)
-            err = r.errors[name]
+        evaluated = r.evaluated
+        for seg in evaluated:
+            P = seg.alignment.apply(segs[seg.name].positions)
+            err = seg.errors
             sc = ax.scatter(
                 P[:, 0],
                 P[:, 1],
                 c=np.r_[err, np.zeros(max(0, len(P) - len(err)))][: len(P)] * 100,
                 s=4,
                 cmap="viridis",
-                label=f"estimate {name}",
+                label=f"estimate {seg.name}",
             )
-        if r.alignments:
+        if evaluated:
             fig.colorbar(sc, ax=ax, label="ATE (cm)")
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
@@ -361,9 +606,9 @@ def write_report(r: EvalResult, folder: str | Path, overwrite: bool = False) -> 
         fig.savefig(tmp / "trajectory.png", dpi=120, bbox_inches="tight")
         plt.close(fig)
         fig, ax = plt.subplots(figsize=(8, 3))
-        for name, err in r.errors.items():
-            t = segs[name].t_ns[: len(err)] * 1e-9
-            ax.plot(t, err * 100, label=name)
+        for seg in evaluated:
+            t = segs[seg.name].t_ns[: len(seg.errors)] * 1e-9
+            ax.plot(t, seg.errors * 100, label=seg.name)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("ATE (cm)")
         ax.legend(fontsize=8)
@@ -444,7 +689,9 @@ def depth_ground_truth(
     return P[np.sort(keep)]
 
 
-def compare_runs(runs: list[Path], gt: Path | None = None, align: str = "sim3") -> str:
+def compare_runs(
+    runs: list[Path], gt: Path | None = None, align: Alignment | str = Alignment.SIM3
+) -> str:
     """A side-by-side table of runs (like evo_res). Each run is compared with ``gt``, or
     with the input log named in its metadata."""
     rows = []
@@ -458,13 +705,15 @@ def compare_runs(runs: list[Path], gt: Path | None = None, align: str = "sim3") 
             target = Path(src)
         res = evaluate(run, target, align)
         m = res.main
+        rf = m.rpe_per_frame if m is not None else None
+        rpe_m = rf.trans_rmse if rf is not None and rf.trans_rmse is not None else math.nan
         rows.append(
             (
                 str(run),
                 f"{100 * res.tracked / max(res.frames, 1):.1f}",
                 str(res.breaks),
-                f"{m['ate_rmse'] * 100:.2f}" if "ate_rmse" in m else "-",
-                f"{m.get('rpe_1frames_trans_rmse', float('nan')) * 1000:.2f}",
+                f"{m.ate.rmse * 100:.2f}" if m is not None and m.ate is not None else "-",
+                f"{rpe_m * 1000:.2f}",
                 f"{res.q1:.3f}",
                 f"{res.q2:.1f}",
                 f"{res.q3:.1f}",

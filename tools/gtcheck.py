@@ -121,14 +121,18 @@ class PairFit:
 
 @dataclass(frozen=True)
 class WindowSummary:
-    """Pairs whose first frame lies in [start, end), per reference (and ``fit``):
+    """Pairs whose first frame lies in [start, end) (colour-frame indices) and reach one
+    optimum from every start; per reference (``gt`` and each run's name, NaN where it has no
+    pair):
 
     Attributes:
+        pairs: pairs summarised.
         ratio: sum of fitted translation lengths over the sum of the reference's (1.0 = the
             reference's local scale agrees with the images).
         residual: median |grey-level residual| at the reference's poses.
         error_mm: median |k t_ref - t_fit| in mm, with k the reference's ratio over the whole
             log (the error of its relative translations once its overall scale is matched).
+        residual_fit: median |grey-level residual| at the fitted poses.
     """
 
     start: int
@@ -137,10 +141,23 @@ class WindowSummary:
     ratio: dict[str, float]
     residual: dict[str, float]
     error_mm: dict[str, float]
+    residual_fit: float
 
 
 @dataclass(frozen=True)
 class GtCheck:
+    """The check of a log's ground truth (and of runs) against its own images and depth.
+
+    Attributes:
+        log: the checked log.
+        config: how the pairs were chosen and fitted.
+        pairs: every fitted pair, by first frame.
+        windows: summaries of ``config.window`` frames each.
+        overall: the summary of the whole log.
+        run_scales: run name -> the Sim(3) scale of its longest segment to the ground truth
+            (the factor its translations are multiplied by before comparing).
+    """
+
     log: str
     config: CheckConfig
     pairs: list[PairFit]
@@ -492,7 +509,9 @@ def _summary(
     pairs: list[PairFit], names: list[str], start: int, end: int, k: dict[str, float]
 ) -> WindowSummary:
     sel = [p for p in pairs if start <= p.frame_a < end and p.agree]
-    ratio, residual, error = {}, {}, {}
+    ratio: dict[str, float] = {}
+    residual: dict[str, float] = {}
+    error: dict[str, float] = {}
     for n in names:
         have = [p for p in sel if n in p.t_ref]
         ref = sum(float(np.linalg.norm(p.t_ref[n])) for p in have)
@@ -501,8 +520,8 @@ def _summary(
         residual[n] = float(np.median([p.residual_ref[n] for p in have])) if have else math.nan
         err = [1e3 * float(np.linalg.norm(k.get(n, 1.0) * p.t_ref[n] - p.t_photo)) for p in have]
         error[n] = float(np.median(err)) if have else math.nan
-    residual["fit"] = float(np.median([p.residual_photo for p in sel])) if sel else math.nan
-    return WindowSummary(start, end, len(sel), ratio, residual, error)
+    residual_fit = float(np.median([p.residual_photo for p in sel])) if sel else math.nan
+    return WindowSummary(start, end, len(sel), ratio, residual, error, residual_fit)
 
 
 def _summaries(
@@ -520,6 +539,8 @@ def _summaries(
 
 
 def format_gtcheck(c: GtCheck) -> str:
+    """The check as text: per window, the local scale ratios, translation errors (mm) and
+    grey-level residuals of every reference, and each run's scale."""
     names = ["gt", *c.run_scales]
     agree = sum(p.agree for p in c.pairs)
     lines = [
@@ -552,7 +573,7 @@ def format_gtcheck(c: GtCheck) -> str:
         lines.append(f"    {'frames':>9}  {'pairs':>5}" + "".join(f"  {n:>{width}}" for n in cols))
         for w in [*c.windows, c.overall]:
             label = "all" if w is c.overall else f"{w.start}-{w.end - 1}"
-            vals = getattr(w, attr)
+            vals = _figures(w, attr)
             lines.append(
                 f"    {label:>9}  {w.pairs:>5}"
                 + "".join(f"  {fmt.format(vals[n]):>{width}}" for n in cols)
@@ -560,6 +581,13 @@ def format_gtcheck(c: GtCheck) -> str:
     for n, s in c.run_scales.items():
         lines.append(f"  {n}: scaled by {s:.4f} (Sim(3) of its longest segment to the GT)")
     return "\n".join(lines)
+
+
+def _figures(w: WindowSummary, attr: str) -> dict[str, float]:
+    """A window's figures ``attr`` by reference; the residuals with the fit's as ``fit``."""
+    if attr == "residual":
+        return {**w.residual, "fit": w.residual_fit}
+    return getattr(w, attr)
 
 
 def load_runs(paths: list[str | Path]) -> dict[str, dict[str, Trajectory]]:
@@ -592,7 +620,7 @@ def write_json(c: GtCheck, path: str | Path, overwrite: bool = False) -> Path:
             "end": w.end,
             "pairs": w.pairs,
             "ratio": w.ratio,
-            "residual": w.residual,
+            "residual": _figures(w, "residual"),
             "error_mm": w.error_mm,
         }
 

@@ -261,10 +261,6 @@ def read_trajectory(reader: LogReader, topic: str) -> Trajectory:
     return Trajectory(np.array(ts), np.stack(Ts))
 
 
-def has_ground_truth(reader: LogReader) -> bool:
-    return reader.schema_of(topics.GT_POSE) in POSE_SCHEMAS
-
-
 def snapshot_camera(reader: LogReader, t_ns: int, msg: Any = None) -> CameraModel:
     """The calibration of the map snapshot logged at log time ``t_ns`` (``msg``: its message).
 

@@ -23,7 +23,6 @@ from vsplam.datasets.errors import CalibrationError
 from vsplam.datasets.log import schemas, topics
 from vsplam.datasets.mapdata import Keyframes, MapPoints, MapSnapshot, Observations
 from vsplam.datasets.poses import (
-    check_transform,
     transform_from_xyz_quat_xyzw,
     xyz_quat_xyzw_from_transform,
 )
@@ -83,13 +82,6 @@ def poses_in_frame(t_ns: int, T: np.ndarray, frame_id: str) -> PosesInFrame:
     return PosesInFrame(
         timestamp=stamp(t_ns), frame_id=frame_id, poses=[pose_msg(Ti) for Ti in np.asarray(T)]
     )
-
-
-def transforms_from_poses_msg(msg: PosesInFrame) -> np.ndarray:
-    """(N, 4, 4) transforms of a foxglove.PosesInFrame."""
-    if not msg.poses:
-        return np.zeros((0, 4, 4))
-    return np.stack([transform_from_pose_msg(p) for p in msg.poses])
 
 
 # ------------------------------------------------------------------------ calibration
@@ -271,8 +263,3 @@ def map_snapshot_from_msg(msg: schemas.MapSnapshotMsg, camera: CameraModel) -> M
         level=np.array(msg.obs_level),
     )
     return MapSnapshot(msg.timestamp_ns, camera, keyframes, points, observations)
-
-
-def validated_poses(T: np.ndarray, name: str) -> np.ndarray:
-    """Check an (N, 4, 4) pose array before writing it."""
-    return check_transform(np.asarray(T).reshape(-1, 4, 4), name)

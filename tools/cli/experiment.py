@@ -15,9 +15,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("experiment", help="the paper's experiments (Table I over many worlds)")
     p.add_argument("which", choices=("table1",))
-    p.add_argument("--worlds", type=bounded_int(1, 100_000), default=ExperimentConfig.worlds)
-    p.add_argument("--seed", type=NON_NEGATIVE_INT, default=ExperimentConfig.seed)
-    p.add_argument("--kind", default=ExperimentConfig.kind, choices=("room", "corridor", "open"))
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="YAML with 'experiment:', 'planning:', 'frontend:' and/or 'backend:' sections "
+        "(the options below override its experiment section)",
+    )
+    p.add_argument(
+        "--worlds",
+        type=bounded_int(1, 100_000),
+        help=f"number of random worlds (default: the config's, {ExperimentConfig.worlds})",
+    )
+    p.add_argument(
+        "--seed",
+        type=NON_NEGATIVE_INT,
+        help=f"seeds the worlds and pairs (default: the config's, {ExperimentConfig.seed})",
+    )
+    p.add_argument(
+        "--kind",
+        choices=("room", "corridor", "open"),
+        help=f"simulator world kind (default: the config's, {ExperimentConfig.kind})",
+    )
     p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")
     p.add_argument("-o", "--output", type=Path, required=True, help="report folder")
     p.add_argument(
@@ -54,14 +72,27 @@ def report(res) -> int:
     return 1 if crashed or not res.paired() else 0
 
 
-def run(args: argparse.Namespace) -> int:
-    from vsplam.tools.experiment import ExperimentConfig, run_experiment
+def config_of(args: argparse.Namespace):
+    """The whole config (a VsplamConfig): the ``--config`` file's (the defaults without one),
+    its experiment section changed by the options given."""
+    from dataclasses import replace
 
-    config = ExperimentConfig(
-        worlds=args.worlds, seed=args.seed, kind=args.kind, bundle_adjustment=not args.no_ba
-    )
+    from vsplam.tools.config import load_config
+
+    config = load_config(args.config)
+    changes = {
+        k: getattr(args, k) for k in ("worlds", "seed", "kind") if getattr(args, k) is not None
+    }
+    if args.no_ba:
+        changes["bundle_adjustment"] = False
+    return replace(config, experiment=replace(config.experiment, **changes))
+
+
+def run(args: argparse.Namespace) -> int:
+    from vsplam.tools.experiment import run_experiment
+
     res = run_experiment(
-        config,
+        config_of(args),
         args.output,
         jobs=args.jobs,
         scheduler=args.scheduler,

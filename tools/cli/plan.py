@@ -1,16 +1,18 @@
 """``vsplam plan``: a heading-constrained path and velocity profile on a map (a simulator
 world, or the map a ``vsplam run`` has built); the planning is
-:func:`vsplam.tools.plan_cli.run_plan`."""
+:func:`vsplam.planning.plan.plan`."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from vsplam.tools.options import FRAME_RATE, between
+from vsplam.tools.options import FRAME_RATE, between, comma_floats
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from vsplam.planning.config import PlanningConfig
+
     p = sub.add_parser("plan", help="plan a SLAM-aware path and velocity profile")
     p.add_argument(
         "map",
@@ -41,11 +43,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("-o", "--output", type=Path, required=True, help="plan log (.mcap)")
     p.add_argument("--plots", type=Path, help="folder for PNG plots (paper Fig. 2 and 3)")
-    p.add_argument("--robot-radius", type=between(0, 100, "m"), default=0.25, help="m")
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="vsplam config file: its planning section (and, on a world, frontend.tracking)",
+    )
+    p.add_argument(
+        "--robot-radius",
+        type=between(0, 100, "m"),
+        help=f"m (default: the config's planning.robot_radius, {PlanningConfig.robot_radius})",
+    )
     p.add_argument(
         "--fps",
         type=FRAME_RATE,
-        help="frame rate of the tracker's budget (default: the run's, or 30 on a world)",
+        help="frame rate of the tracker's budget (default: the run's, or the config's "
+        f"planning.world_fps, {PlanningConfig.world_fps:g}, on a world)",
     )
     p.add_argument(
         "--focal",
@@ -56,19 +68,61 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--overwrite", action="store_true")
 
 
-def run(args: argparse.Namespace) -> int:
-    from vsplam.tools.plan_cli import run_plan
+def _pose(text: str, what: str) -> tuple[float, float, float]:
+    return comma_floats(text, what, "x,y,theta")  # type: ignore[return-value]
 
-    _, info = run_plan(args)
-    line = f"{args.output}: {info['planner']} path {info['length_m']:.2f} m in {info['duration_s']:.2f} s"
-    line += f", solved in {info['solve_ms']:.0f} ms"
-    if "phi_rad_per_m" in info:
-        line += f", phi {info['phi_rad_per_m']:.2f} rad/m"
-        line += f", largest violation of (7) {100 * info['max_violation_of_phi']:.2f}% of phi"
-    if "budget_px_per_frame" in info:
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from vsplam.datasets.fileio import check_output
+    from vsplam.planning.budget import budget_from_run_log, world_budget
+    from vsplam.planning.map_inputs import MapInputs
+    from vsplam.planning.plan import PlanLimits, Planner, plan
+    from vsplam.planning.plan_log import write_plan
+    from vsplam.planning.plan_plots import write_plan_plots
+    from vsplam.planning.space import load_space
+    from vsplam.tools.config import load_config
+
+    config = load_config(args.config)
+    planning = config.planning
+    if args.robot_radius is not None:
+        planning = dataclasses.replace(planning, robot_radius=args.robot_radius)
+    inputs = [Path(args.map), *([args.gt] if args.gt else [])]
+    check_output(args.output, args.overwrite, inputs=inputs)
+    if args.plots:
+        check_output(args.plots, args.overwrite, inputs=inputs, folder=True)
+    start = _pose(args.start, "start")
+    goal = None if args.goal == "auto" else _pose(args.goal, "goal")
+    space = load_space(args.map, planning.robot_radius, args.camera_height, args.gt)
+    if isinstance(space, MapInputs):
+        budget = budget_from_run_log(args.map, fps=args.fps, focal_px=args.focal)
+    else:
+        fps = planning.world_fps if args.fps is None else args.fps
+        budget = world_budget(fps, config.frontend.tracking.fine_radius, args.focal)
+    result = plan(
+        space,
+        start,
+        goal,
+        PlanLimits.of(budget, planning),
+        Planner(args.planner),
+        path_config=planning.path,
+        rrt=planning.rrt,
+    )
+    write_plan(args.output, result, args.overwrite)
+    if args.plots and result.path is not None:
+        write_plan_plots(args.plots, result, space, args.overwrite)
+    info = result.info
+    line = f"{args.output}: {info.planner} path {info.length_m:.2f} m in {info.duration_s:.2f} s"
+    line += f", solved in {info.solve_ms:.0f} ms"
+    if info.flat is not None:
+        line += f", phi {info.flat.phi_rad_per_m:.2f} rad/m"
+        line += f", largest violation of (7) {100 * info.flat.max_violation_of_phi:.2f}% of phi"
+    if info.budget is not None:
+        b = info.budget
         line += (
-            f"; tracker budget {info['budget_px_per_frame']:g} px/frame at "
-            f"{info['budget_fps']:.2f} frames/s, f = {info['budget_focal_px']:.1f} px"
+            f"; tracker budget {b.pixels_per_frame:g} px/frame at "
+            f"{b.fps:.2f} frames/s, f = {b.focal_px:.1f} px"
         )
     print(line)
     return 0

@@ -1,15 +1,43 @@
-"""The experiment's settings: the ``experiment:`` section of a vsplam config file."""
+"""The experiment's settings (the ``experiment:`` section of a vsplam config file) and the
+table it fills: the planners compared and the statistics of each run."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from vsplam.datasets.errors import InputError
+
+if TYPE_CHECKING:
+    from vsplam.tools.config import VsplamConfig
+
+PLANNERS = ("C", "U")
+"""C: the flatness planner with depth-driven limits; U: the RRT baseline."""
+
+METRICS = (
+    ("q1", "Q1", "{:.3f}", True),
+    ("q2", "Q2 (frames)", "{:.1f}", True),
+    ("q3", "Q3 (px)", "{:.1f}", True),
+    ("ate_cm", "ATE main (cm)", "{:.2f}", False),
+    ("ate_whole_cm", "ATE all segs (cm)", "{:.2f}", False),
+    ("breaks", "breaks", "{:.0f}", False),
+    ("tracked_after_init", "tracked after init", "{:.1%}", True),
+    ("main_coverage", "in main segment", "{:.1%}", True),
+    ("duration_s", "duration (s)", "{:.1f}", False),
+)
+"""The table's statistics: (key in a result row, column title, format, True when larger is
+better)."""
+
+AGG_FORMAT = {"breaks": "{:.2f}"}
+"""Formats of the aggregate rows where they differ from ``METRICS`` (integer statistics need
+decimals)."""
 
 
 @dataclass(frozen=True)
 class ExperimentConfig:
-    """What an experiment computes; the same config gives the same results.
+    """What an experiment computes; the same config gives the same results. The robot (its
+    limits and radius) is the ``planning:`` section's, the tracker and bundle adjustment the
+    ``frontend:`` and ``backend:`` sections' (:class:`vsplam.tools.config.VsplamConfig`).
 
     Attributes:
         worlds: number of random worlds (one start/goal pair each).
@@ -17,7 +45,6 @@ class ExperimentConfig:
         kind: simulator world kind (room, corridor, open).
         min_distance_m, max_distance_m: range of the start-goal distance.
         pair_attempts: start/goal pairs tried per world before it is skipped.
-        robot_radius: m, free-space margin of both planners.
         fps: frame rate of the rendered logs.
         warmup_m, warmup_speed: the straight drive before the start pose (m, m/s).
         noise_sigma: sensor noise of the rendered images (grey levels).
@@ -33,7 +60,6 @@ class ExperimentConfig:
     min_distance_m: float = 2.5
     max_distance_m: float = 5.0
     pair_attempts: int = 25
-    robot_radius: float = 0.25
     fps: float = 30.0
     warmup_m: float = 1.0
     warmup_speed: float = 0.3
@@ -52,3 +78,11 @@ class ExperimentConfig:
             raise InputError(
                 None, "need 0 < min_distance_m <= max_distance_m and pair_attempts >= 1"
             )
+
+
+def whole_config(config: VsplamConfig | ExperimentConfig) -> VsplamConfig:
+    """The whole config of an experiment: a bare ExperimentConfig is
+    ``VsplamConfig(experiment=config)`` (every other section at its default)."""
+    from vsplam.tools.config import VsplamConfig
+
+    return VsplamConfig(experiment=config) if isinstance(config, ExperimentConfig) else config

@@ -1,0 +1,304 @@
+"""The stages of one world: its start/goal pair and both plans (:func:`plan_world`, with the
+RRT baseline in a fresh process: :func:`rrt_child`), then per planner the warm-up drive, the
+rendered log, the vsplam run and its evaluation (:func:`run_planner`)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vsplam.datasets.config_io import from_dict, to_plain
+from vsplam.datasets.errors import InputError, PlanningError, VsplamError
+from vsplam.datasets.fileio import write_text_atomic
+from vsplam.planning.config import PlanningConfig
+from vsplam.planning.plan_log import read_plan_info
+from vsplam.tools.experiment.config import ExperimentConfig, whole_config
+
+if TYPE_CHECKING:
+    from vsplam.tools.config import VsplamConfig
+
+
+def world_rng(config: ExperimentConfig, index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([config.seed, index]))
+
+
+def world_dir(out: Path, index: int) -> Path:
+    return out / f"world_{index:03d}"
+
+
+# ---------------------------------------------------------------------------------------
+# Stage 1: a world and its two plans
+
+
+def _warmup_start(pose: tuple[float, float, float], config: ExperimentConfig) -> np.ndarray:
+    """(2,) where the warm-up drive begins: ``warmup_m`` behind the start pose."""
+    return np.array(pose[:2]) - config.warmup_m * np.array([math.cos(pose[2]), math.sin(pose[2])])
+
+
+def _sample_pair(
+    world, rng: np.random.Generator, config: ExperimentConfig, margin: float, radius: float
+):
+    """A start and goal (x, y, theta) at least ``margin`` inside the free space,
+    ``min_distance_m`` to ``max_distance_m`` apart, headings uniform, with room for the
+    warm-up drive (a robot of ``radius``)."""
+    from vsplam.planning.world_inputs import random_free_point
+
+    for _ in range(1000):
+        a, b = random_free_point(world, rng, margin), random_free_point(world, rng, margin)
+        start = (*a, float(rng.uniform(-math.pi, math.pi)))
+        goal = (*b, float(rng.uniform(-math.pi, math.pi)))
+        if not config.min_distance_m <= math.dist(a, b) <= config.max_distance_m:
+            continue
+        line = np.linspace(_warmup_start(start, config), a, 20)
+        if world.inside_free_space(line, radius).all():
+            return start, goal
+    raise InputError(None, "no start/goal pair at the asked distance fits in this world")
+
+
+def _rrt_subprocess(world_yaml: Path, start, goal, output: Path, planning: PlanningConfig) -> dict:
+    """The RRT plan in a fresh process (OMPL seeds its generator once per process, so each plan
+    gets the stream of a new process); writes the plan log and returns its info. The query
+    goes in as JSON, poses rounded to 6 decimals; :class:`PlanningError` when RRT finds no
+    path."""
+    request = {
+        "world": str(world_yaml),
+        "start": [float(f"{v:.6f}") for v in start],
+        "goal": [float(f"{v:.6f}") for v in goal],
+        "planning": to_plain(planning),
+        "output": str(output),
+    }
+    code = "from vsplam.tools.experiment.stages import rrt_child; rrt_child()"
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        input=json.dumps(request),
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=600,
+    )
+    try:
+        answer = json.loads(proc.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):  # a crash: not a property of the pair, do not resample
+        raise VsplamError(
+            f"the RRT process failed ({proc.returncode}): {proc.stderr.strip()}"
+        ) from None
+    if "no_path" in answer:
+        raise PlanningError(f"RRT: {answer['no_path']}")
+    return read_plan_info(output)
+
+
+def rrt_child() -> None:
+    """The RRT process of :func:`_rrt_subprocess`: a JSON query on stdin, a JSON answer (the
+    plan log written, or why there is no path) as the last line of stdout."""
+    from vsplam.datasets.sim.world import world_from_spec
+    from vsplam.planning.plan import PlanLimits, Planner, plan
+    from vsplam.planning.plan_log import write_plan
+
+    q = json.loads(sys.stdin.read())
+    planning = from_dict(PlanningConfig, q["planning"], "planning")
+    try:
+        world = world_from_spec(q["world"])
+        limits = PlanLimits.of(None, planning)  # the RRT ignores the tracker
+        result = plan(
+            world, tuple(q["start"]), tuple(q["goal"]), limits, Planner.RRT, rrt=planning.rrt
+        )
+    except (PlanningError, InputError) as exc:
+        print(json.dumps({"no_path": str(exc)}))
+        return
+    write_plan(Path(q["output"]), result, overwrite=True)
+    print(json.dumps({"written": q["output"]}))
+
+
+def plan_world(config: VsplamConfig | ExperimentConfig, index: int, out: Path) -> dict:
+    """Stage 1: world ``index``, a start/goal pair both planners solve, and both plan logs
+    (the robot of the ``planning`` section)."""
+    from vsplam.datasets.sim.world import World
+    from vsplam.planning.budget import world_budget
+    from vsplam.planning.plan import PlanLimits, Planner, plan
+    from vsplam.planning.plan_log import write_plan
+
+    whole = whole_config(config)
+    config, planning = whole.experiment, whole.planning
+    radius = planning.robot_radius
+    folder = world_dir(out, index)
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = world_rng(config, index)
+    world = World.random(rng, config.kind)
+    world_yaml = write_text_atomic(folder / "world.yaml", world.to_yaml(), overwrite=True)
+    budget = world_budget(config.fps, whole.frontend.tracking.fine_radius)
+    limits = PlanLimits.of(budget, planning)
+    margin = radius + 0.35
+    reasons: list[str] = []
+    for attempt in range(1, config.pair_attempts + 1):
+        start, goal = _sample_pair(world, rng, config, margin, radius)
+        try:
+            plan_c = plan(world, start, goal, limits, Planner.FLAT, path_config=planning.path)
+            info_u = _rrt_subprocess(world_yaml, start, goal, folder / "plan_U.mcap", planning)
+        except (InputError, PlanningError) as exc:
+            reasons.append(str(exc))
+            continue
+        write_plan(folder / "plan_C.mcap", plan_c, overwrite=True)
+        return {
+            "world": index,
+            "attempts": attempt,
+            "start": list(start),
+            "goal": list(goal),
+            "plan": {"C": _plain(plan_c.info.to_dict()), "U": _plain(info_u)},
+        }
+    return {
+        "world": index,
+        "attempts": config.pair_attempts,
+        "error": f"no start/goal pair both planners solve in {config.pair_attempts} attempts"
+        + (f" (last: {reasons[-1]})" if reasons else ""),
+    }
+
+
+def _plain(d: dict) -> dict:
+    return {k: (float(v) if isinstance(v, np.floating | float) else v) for k, v in d.items()}
+
+
+# ---------------------------------------------------------------------------------------
+# Stage 2: render, run, evaluate one planner's path
+
+
+def warmup_ns(config: ExperimentConfig) -> int:
+    """Duration of the warm-up drive: the planned motion starts this long after t = 0."""
+    return round(config.warmup_m / config.warmup_speed * 1e9)
+
+
+def robot_path_with_warmup(plan_log: Path, config: ExperimentConfig):
+    """The plan's robot path behind the straight warm-up drive (a RobotPath)."""
+    from vsplam.datasets.sim.robot import RobotPath, path_from_plan_log
+
+    plan = path_from_plan_log(plan_log)
+    start = (plan.xy[0, 0], plan.xy[0, 1], float(plan.theta[0]))
+    w0 = _warmup_start(start, config)
+    n = max(2, round(config.warmup_m / config.warmup_speed * 100))
+    s = np.linspace(0.0, 1.0, n, endpoint=False)
+    xy = w0 + s[:, None] * (plan.xy[0] - w0)
+    t_w = np.round(s * config.warmup_m / config.warmup_speed * 1e9).astype(np.int64)
+    shift = warmup_ns(config)
+    return RobotPath(
+        np.concatenate([t_w, plan.t_ns - plan.t_ns[0] + shift]),
+        np.concatenate([xy, plan.xy]),
+        np.concatenate([np.full(n, plan.theta[0]), plan.theta]),
+    )
+
+
+def run_planner(
+    config: VsplamConfig | ExperimentConfig, index: int, planner: str, out: Path
+) -> dict:
+    """Stage 2: render the planner's path, run vsplam on it (the ``frontend`` and ``backend``
+    sections) and evaluate the run."""
+    from vsplam.backend.backend import GtsamBackend
+    from vsplam.datasets.sim.render import RenderConfig
+    from vsplam.datasets.sim.robot import Mount
+    from vsplam.datasets.sim.simulate import SimConfig, simulate
+    from vsplam.datasets.sim.world import World
+    from vsplam.frontend.interface import NoBackend
+    from vsplam.tools.evaluate import evaluate, write_report
+    from vsplam.tools.run import run_log
+
+    whole = whole_config(config)
+    config = whole.experiment
+    folder = world_dir(out, index)
+    world = World.load(folder / "world.yaml")
+    path = robot_path_with_warmup(folder / f"plan_{planner}.mcap", config)
+    traj = path.camera_trajectory(Mount())
+    sim_log, run_out = folder / f"sim_{planner}.mcap", folder / f"run_{planner}.mcap"
+    t0 = time.perf_counter()
+    simulate(
+        world,
+        traj,
+        sim_log,
+        config=SimConfig(
+            fps=config.fps,
+            seed=int(np.random.SeedSequence([config.seed, index, 1]).generate_state(1)[0]),
+            render=RenderConfig(noise_sigma=config.noise_sigma),
+        ),
+        overwrite=True,
+        source={"world": str(folder / "world.yaml"), "trajectory": f"plan_{planner}.mcap"},
+    )
+    t1 = time.perf_counter()
+    rep = run_log(
+        sim_log,
+        run_out,
+        config=whole.frontend,
+        backend=GtsamBackend(whole.backend) if config.bundle_adjustment else NoBackend(),
+        overwrite=True,
+    )
+    t2 = time.perf_counter()
+    write_text_atomic(
+        folder / f"timings_{planner}.json",
+        json.dumps({"seconds_sim": t1 - t0, "seconds_run": t2 - t1}) + "\n",
+        overwrite=True,
+    )
+    duration = float((path.t_ns[-1] - path.t_ns[0] - warmup_ns(config)) * 1e-9)  # planned part
+    init_frame = _first_tracked_frame(run_out)
+    if init_frame is None:  # never initialised: a result (the worst), not an error
+        return {
+            "world": index,
+            "planner": planner,
+            "frames": rep.frames,
+            "initialized": False,
+            **{k: math.nan for k in ("q1", "q2", "q3", "ate_cm", "ate_whole_cm")},
+            "ate_percent_of_path": math.nan,
+            "breaks": 0,
+            "tracked": 0.0,
+            "init_frame": None,
+            "init_s": math.nan,
+            "tracked_after_init": 0.0,
+            "main_coverage": 0.0,
+            "duration_s": duration,
+            "keyframes": rep.keyframes,
+        }
+    t_from = int(path.t_ns[0]) + warmup_ns(config) if config.planned_only else None
+    ev = evaluate(run_out, sim_log, t_from_ns=t_from)
+    write_report(ev, folder / f"eval_{planner}", overwrite=True)
+    # frames the evaluation counts from the initialisation on (it may come after the start)
+    skipped = rep.frames - ev.frames  # frames before the evaluated part
+    after_init = ev.frames - max(0, init_frame - skipped)
+    main = ev.main
+    gt_len = main.gt_path_m if main and main.gt_path_m is not None else math.nan
+    row = {
+        "world": index,
+        "planner": planner,
+        "frames": ev.frames,
+        "initialized": True,
+        "q1": ev.q1,
+        "q2": ev.q2,
+        "q3": ev.q3,
+        "ate_cm": 100 * main.ate.rmse if main and main.ate else math.nan,
+        "ate_whole_cm": 100 * ev.whole.ate_rmse if ev.whole else math.nan,
+        "ate_percent_of_path": 100 * main.ate.rmse / gt_len
+        if main and main.ate and gt_len > 0
+        else math.nan,
+        "breaks": ev.breaks,
+        "tracked": ev.tracked / ev.frames if ev.frames else 0.0,
+        "init_frame": init_frame,
+        "init_s": init_frame / config.fps if init_frame is not None else math.nan,
+        "tracked_after_init": ev.tracked / after_init if after_init > 0 else 0.0,
+        "main_coverage": (main.poses if main else 0) / after_init if after_init > 0 else 0.0,
+        "duration_s": duration,
+        "keyframes": rep.keyframes,
+    }
+    return row
+
+
+def _first_tracked_frame(run_out: Path) -> int | None:
+    """Index of the first frame with a pose (the map's initialisation), or None."""
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.reader import LogReader
+
+    with LogReader(run_out) as r:
+        for k, m in enumerate(r.messages([topics.SLAM_TRACKING])):
+            if m.message.quality in ("good", "poor"):
+                return k
+    return None
