@@ -58,7 +58,7 @@ def budget_from_run_log(
 
 
 def world_budget(
-    fps: float, pixels_per_frame: float, focal_px: float | None = None
+    *, fps: float, pixels_per_frame: float, focal_px: float | None = None
 ) -> TrackerBudget:
     """The budget of a path planned on a simulator world: the fine search radius
     ``pixels_per_frame`` of the tracker that will track the rendered path (its

@@ -39,43 +39,13 @@ import casadi as ca
 import numpy as np
 
 from vsplam.datasets.errors import InputError
+from vsplam.planning.config import PathConfig
 from vsplam.planning.dubins import DubinsPath, FreeSpace, skeletons
 
 log = logging.getLogger(__name__)
 
 DEG_X, DEG_ZETA = 12, 5
 NP = 6  # NLP parameters before the obstacles
-
-
-@dataclass(frozen=True)
-class PathConfig:
-    """Settings of the path NLP and of the Dubins skeleton (lengths in metres)."""
-
-    constraint_points: int = 24  # n + 2 collocation points of constraint (7) per piece
-    dense_points: int = 2000  # grid per piece on which (7) is checked after solving
-    goal_tolerance_m: float = 0.02
-    min_dx: float = 1e-3  # x'(q) >= min_dx * D: forward along the piece's chord
-    split_cone_deg: float = 60.0  # a piece's Dubins heading stays within this of its chord
-    # Dubins radius 1 / (fraction * phi): slack for the polynomials; larger fractions are
-    # tried when no skeleton with that much slack fits in the free space
-    dubins_curvature_fractions: tuple[float, ...] = (0.8, 0.9, 0.95)
-    phi_margin: float = 0.02  # (7) is imposed at the points with phi * (1 - phi_margin)
-    violation_retries: int = 2  # re-solves of a piece with the margin its dense excess asks
-    max_words: int = 3  # Dubins words tried, shortest free ones first
-    max_bisections: int = 2  # a failing piece is halved (along the Dubins path) this deep
-    skeleton_tube_m: float = 0.15  # clearance of the Dubins skeleton inside the free space
-    # detour poses beside a circle blocking the direct Dubins path, this far (m) beyond its
-    # grown radius; 0 touches it: the least swerve, for a goal just past the obstacle
-    detours_m: tuple[float, ...] = (0.0, 0.3, 0.8)
-    max_total_iterations: int = 1500  # IPOPT iterations per plan before giving up
-    clearance_m: float = 0.1  # beyond the obstacle radius
-    near_obstacle_m: float = 0.3  # with a free-space test: circles this near a piece's skeleton
-    ipopt_max_iter: int = 50
-    # IPOPT's tol: the dense check of (7), the goal tolerance and the obstacle checks judge
-    # a solve; 1e-4 instead of 1e-6 saves the last barrier steps (about 0.5% on the length)
-    ipopt_tol: float = 1e-4
-    length_weight: float = 1e-2
-    max_violation: float = 0.01  # of phi on the dense grid, beyond which a solve is a failure
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,19 @@ obstacles).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 
 import numpy as np
+
+from vsplam.datasets.errors import InputError
+
+
+def _positive(obj: object, what: str) -> None:
+    for f in fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        if isinstance(value, int | float) and not (math.isfinite(value) and value > 0):
+            raise InputError(None, f"{what}.{f.name} must be a finite number > 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -25,6 +35,9 @@ class RobotLimits:
     v_near: float = 0.2  # m/s within ``near_distance`` of an obstacle
     near_distance: float = 0.6  # m
     omega_max: float = 1.0  # rad/s
+
+    def __post_init__(self) -> None:
+        _positive(self, "robot")
 
 
 @dataclass(frozen=True)
@@ -38,6 +51,9 @@ class TrackerBudget:
     pixels_per_frame: float
     fps: float
     focal_px: float
+
+    def __post_init__(self) -> None:
+        _positive(self, "tracker budget")
 
     @property
     def rate_per_s(self) -> float:

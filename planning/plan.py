@@ -20,7 +20,6 @@ path raises :class:`PlanningError`; a start or goal off the map or inside an obs
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 import time
 from collections.abc import Callable
@@ -30,9 +29,15 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from vsplam.datasets.errors import InputError, PlanningError
-from vsplam.planning.config import PlanningConfig, RRTConfig
-from vsplam.planning.flatness import Obstacle2D, PathConfig, PlannedPath, plan_path, same_pose
-from vsplam.planning.limits import RobotLimits, TrackerBudget, omega_max, v_max_from_depth
+from vsplam.planning.config import PathConfig, Planner, PlanningConfig, RRTConfig
+from vsplam.planning.flatness import Obstacle2D, PlannedPath, plan_path, same_pose
+from vsplam.planning.limits import (
+    RobotLimits,
+    TrackerBudget,
+    curvature_bound,
+    omega_max,
+    v_max_from_depth,
+)
 from vsplam.planning.map_inputs import MapInputs, plan_path_on_grid
 from vsplam.planning.timescale import Profile, time_scale
 from vsplam.planning.viewpoints import Viewpoint, find_viewpoints
@@ -50,11 +55,6 @@ AUTO_GOAL_CANDIDATES = 5
 """The best viewpoints tried as automatic goals; the first one a path reaches is the goal."""
 
 
-class Planner(enum.StrEnum):
-    FLAT = "flat"  # heading-constrained flatness NLP with depth-driven limits
-    RRT = "rrt"  # the unconstrained baseline
-
-
 @dataclass(frozen=True)
 class PlanLimits:
     """What bounds a plan.
@@ -63,7 +63,8 @@ class PlanLimits:
         budget: the tracker's pixel budget (sets v_max(Z), omega_max and so phi); the RRT
             baseline ignores it (None is allowed there).
         robot: the robot's own speed and turn-rate limits.
-        robot_radius: m, free-space margin (on a run's map the grid is built with it).
+        robot_radius: m, free-space margin on a simulator world; on a run's map the margin is
+            the one its obstacle grid was built with (``MapInputs.grid.robot_radius``).
         max_phi: rad/m, the largest heading rate per metre the robot turns.
     """
 
@@ -318,7 +319,8 @@ def line_limits(depth_at: DepthAt, start: Pose, goal: Pose, limits: PlanLimits) 
     z_med = float(np.median([depth_at(x, y, heading) for x, y in line]))
     w_max = omega_max(limits.budget, limits.robot)
     v_line = float(v_max_from_depth(np.array([z_med]), limits.budget, limits.robot)[0])
-    return LineLimits(z_med, w_max, v_line, min(w_max / v_line, limits.max_phi))
+    phi = curvature_bound(z_med, limits.budget, limits.robot)
+    return LineLimits(z_med, w_max, v_line, min(phi, limits.max_phi))
 
 
 def world_depth(world: World) -> DepthAt:
@@ -377,12 +379,11 @@ def _plan_flat_world(
     world: World, start: Pose, goal: Pose, limits: PlanLimits, config: PathConfig
 ) -> PlanResult:
     radius = limits.robot_radius
-    _check_world_pose(world, "start", start, radius)
     _check_world_pose(world, "goal", goal, radius)
 
     depth_at = world_depth(world)
     line = line_limits(depth_at, start, goal, limits)
-    phi = line[3]
+    phi = line.phi
     path = plan_path(
         start,
         goal,
@@ -410,14 +411,13 @@ def _plan_flat_world(
 def _plan_flat_map(
     mi: MapInputs, start: Pose, goal: Pose, limits: PlanLimits, config: PathConfig
 ) -> PlanResult:
-    _check_map_pose(mi, "start", start)
     _check_map_pose(mi, "goal", goal)
 
     def depth_at(x: float, y: float, theta: float) -> float:
         return mi.depth((float(x), float(y), float(theta))).median
 
     line = line_limits(depth_at, start, goal, limits)
-    phi = line[3]
+    phi = line.phi
     path, circles = plan_path_on_grid(start, goal, phi, mi.grid, config)
     if not path.success:
         raise PlanningError(
@@ -457,8 +457,10 @@ def _plan_rrt(
     if on_map:
         _check_map_pose(space, "goal", goal)  # type: ignore[arg-type]
         free_space = space.grid  # type: ignore[union-attr]
+        radius = space.grid.robot_radius  # type: ignore[union-attr]
     else:
-        _check_world_pose(space, "goal", goal, limits.robot_radius)  # type: ignore[arg-type]
+        radius = limits.robot_radius
+        _check_world_pose(space, "goal", goal, radius)  # type: ignore[arg-type]
         free_space = space
     if same_pose(start, goal):
         x, y, th = start
@@ -470,7 +472,7 @@ def _plan_rrt(
         free_space,
         start[:2],
         goal[:2],
-        limits.robot_radius,
+        radius,
         config.seed,
         max_iterations=config.max_iterations,
         step_m=config.step_m,

@@ -10,6 +10,7 @@ from vsplam.datasets.errors import InputError
 from vsplam.datasets.log import topics
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.sim.world import World, world_from_spec
+from vsplam.planning.config import PlanningConfig
 from vsplam.planning.map_inputs import (
     MapInputs,
     camera_height_from_sim_log,
@@ -48,7 +49,7 @@ def load_world(spec: str | Path) -> World:
 
 def load_map_inputs(
     spec: str | Path,
-    robot_radius: float,
+    robot_radius: float = PlanningConfig.robot_radius,
     camera_height: float | None = None,
     gt: str | Path | None = None,
 ) -> MapInputs:
@@ -70,7 +71,7 @@ def load_map_inputs(
 
 def load_space(
     spec: str | Path,
-    robot_radius: float,
+    robot_radius: float = PlanningConfig.robot_radius,
     camera_height: float | None = None,
     gt: str | Path | None = None,
 ) -> World | MapInputs:

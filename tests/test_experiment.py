@@ -328,4 +328,4 @@ def test_reproduce_command_names_the_config_only_when_needed() -> None:
         experiment=plain,
         planning=dataclasses.replace(VsplamConfig().planning, robot_radius=0.3),
     )
-    assert ex.reproduce_command(wider, "x").endswith(" --config x/config.yaml -o x")
+    assert ex.reproduce_command(wider, "x").endswith(" --config x/config.yaml -o x-repro")

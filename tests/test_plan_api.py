@@ -15,7 +15,7 @@ from vsplam.planning.plan import FlatFigures, PlanLimits, Planner, PlanResult, p
 from vsplam.planning.plan_log import read_plan_info, write_plan
 
 START, GOAL = (1.0, 1.0, 0.0), (6.5, 1.5, 0.8)
-BUDGET = world_budget(30.0, TrackingConfig().fine_radius)
+BUDGET = world_budget(fps=30.0, pixels_per_frame=TrackingConfig().fine_radius)
 
 
 @pytest.fixture(scope="module")
@@ -87,3 +87,62 @@ def test_plan_command_takes_the_budget_and_radius_of_a_config(tmp_path: Path, ca
     capsys.readouterr()
     assert main([*near_wall, "--config", str(cfg), "-o", str(tmp_path / "c.mcap")]) == 2
     assert "within 0.4 m of a wall" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("planning:\n  max_phi: 0\n", "max_phi must be a finite number > 0"),
+        ("planning:\n  robot:\n    v_max: 0\n", "robot.v_max must be a finite number > 0"),
+        ("planning:\n  rrt:\n    step_m: 0\n", "step_m > 0"),
+        ("experiment:\n  kind: cave\n", "unknown world kind 'cave'"),
+        ("frontend:\n  tracking:\n    fine_radius: 0\n", "pixels_per_frame must be a finite"),
+    ],
+)
+def test_bad_planning_settings_are_one_line_errors(
+    tmp_path: Path, capsys, text: str, message: str
+) -> None:
+    """Settings that would divide by zero deep in the planner are refused before any planning
+    (exit 2, one line; the file's own checks name the file)."""
+    from vsplam.tools.cli import main
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(text)
+    argv = ["plan", "demo", "--start", "1,1,0", "--goal", "6.5,1.5,0.8", "--config", str(cfg)]
+    assert main([*argv, "-o", str(tmp_path / "p.mcap")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "p.mcap").exists()
+
+
+def test_plan_refuses_its_config_as_output_and_rrt_plots(tmp_path: Path, capsys) -> None:
+    from vsplam.tools.cli import main
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("planning:\n  robot_radius: 0.3\n")
+    before = cfg.read_bytes()
+    argv = ["plan", "demo", "--start", "1,1,0", "--goal", "6.5,1.5,0.8", "--config", str(cfg)]
+    assert main([*argv, "-o", str(cfg), "--overwrite"]) == 2
+    assert cfg.read_bytes() == before
+    capsys.readouterr()
+    rrt = [*argv, "--planner", "rrt", "--plots", str(tmp_path / "figs")]
+    assert main([*rrt, "-o", str(tmp_path / "u.mcap")]) == 2
+    assert "the RRT has none" in capsys.readouterr().err
+    assert not (tmp_path / "u.mcap").exists() and not (tmp_path / "figs").exists()
+
+
+def test_resume_ignores_the_sim_section(tmp_path: Path) -> None:
+    """The experiment renders with its own frame rate and noise: a changed ``sim:`` section
+    does not change its results, so resume accepts it; a changed ``planning:`` does."""
+    import dataclasses
+
+    from vsplam.datasets.sim.simulate import SimConfig
+    from vsplam.tools.config import VsplamConfig
+    from vsplam.tools.experiment.executor import _same_config
+
+    saved = tmp_path / "config.yaml"
+    base = VsplamConfig()
+    saved.write_text(base.to_yaml())
+    assert _same_config(saved, dataclasses.replace(base, sim=SimConfig(fps=15.0)))
+    other = dataclasses.replace(base, planning=PlanningConfig(robot_radius=0.3))
+    assert not _same_config(saved, other)

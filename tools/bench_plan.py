@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vsplam.datasets.errors import InputError, PlanningError
+from vsplam.datasets.sim.simulate import SimConfig
 from vsplam.datasets.sim.world import World
 from vsplam.frontend.config import TrackingConfig
 from vsplam.planning.budget import world_budget
@@ -65,14 +66,16 @@ def run(
     topp: bool = True,
     config: PlanningConfig | None = None,
     fine_radius: float = TrackingConfig.fine_radius,
+    fps: float = SimConfig.fps,
 ) -> PlanBench:
     """The bench. Per pair: phi as :func:`vsplam.planning.plan.plan` sets it; whether the pair
     is certified feasible; the RRT (seeded with the pair's index); the flatness plan as
     ``vsplam plan`` makes it (success, times, violation, traversal times, ratios); TOPP-RA
-    under the plan's own speed limit. ``fine_radius``: the tracker's budget b (px/frame)."""
+    under the plan's own speed limit. ``fine_radius`` and ``fps``: the tracker's budget b (px/frame) at the rendered frame rate."""
     config = config or PlanningConfig()
     rng = np.random.default_rng(seed)
-    limits = PlanLimits.of(world_budget(config.world_fps, fine_radius), config)
+    budget = world_budget(fps=fps, pixels_per_frame=fine_radius)
+    limits = PlanLimits.of(budget, config)
     out = PlanBench()
     try:
         import toppra  # noqa: F401

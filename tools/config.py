@@ -6,7 +6,7 @@ section        settings of                                    read by
 frontend       the tracker and mapper (FrontendConfig)        run, plan, experiment
 backend        bundle adjustment (BAConfig)                   run, experiment
 planning       the planners and the robot (PlanningConfig)    plan, experiment
-sim            the simulated camera (SimConfig)               sim
+sim            the simulated camera (SimConfig)               sim, plan (its fps)
 experiment     the Table I experiment (ExperimentConfig)      experiment
 =============  =============================================  ==========================
 

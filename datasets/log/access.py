@@ -266,9 +266,8 @@ def snapshot_camera(reader: LogReader, t_ns: int, msg: Any = None) -> CameraMode
 
     The one rule for where a snapshot's camera lives:
 
-    1. a snapshot that carries its own camera (a non-empty ``camera_yaml``: logs written
-       before the camera left the snapshot, or a camera no CameraCalibration holds exactly)
-       is in that camera;
+    1. a snapshot that carries its own camera (a non-empty ``camera_yaml``, e.g. a camera no
+       CameraCalibration holds exactly) is in that camera;
     2. else the latest ``/slam/calibration`` (the backend's refined calibration) logged at or
        before ``t_ns``: ``vsplam run`` logs the final snapshot and then the refined
        calibration at the same log time, so the final snapshot is in the refined camera;

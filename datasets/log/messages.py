@@ -219,9 +219,8 @@ def map_snapshot_msg(snap: MapSnapshot) -> schemas.MapSnapshotMsg:
 
 
 def snapshot_msg_camera(msg: schemas.MapSnapshotMsg) -> CameraModel | None:
-    """The camera a snapshot message carries itself (``camera_yaml``: every snapshot of logs
-    written before the camera moved out of snapshots, and snapshots whose camera a
-    CameraCalibration cannot hold exactly), or None when it carries none."""
+    """The camera a snapshot message carries itself (a non-empty ``camera_yaml``, e.g. a
+    camera a CameraCalibration cannot hold exactly), or None when it carries none."""
     if not msg.camera_yaml:
         return None
     try:

@@ -47,8 +47,7 @@ _MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("timestamp_ns", "int64", False),
         # The camera lives in the log's CameraCalibration messages (access.snapshot_camera),
         # so this is written empty, except for a camera no CameraCalibration holds exactly
-        # (messages.calibration_is_exact). Read only from snapshots that carry it (also
-        # every snapshot of logs written before the camera left the snapshot).
+        # (messages.calibration_is_exact). Read from every snapshot that carries it.
         ("camera_yaml", "string", False),
         ("image_topic", "string", False),
         ("keyframe_ids", "int64", True),

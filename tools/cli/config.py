@@ -10,7 +10,7 @@ from pathlib import Path
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "config",
-        help="print the default config file, or check one (the --config of run and sim)",
+        help="print the default config file, or check one (the --config of run, plan, sim and experiment)",
         description="With --defaults: print the whole default config file (every section and "
         "setting; --config takes it back unchanged). With FILE: check it and print the "
         "resolved config (the file's settings and the defaults of the rest), or a one-line "

@@ -11,6 +11,7 @@ from vsplam.tools.options import NON_NEGATIVE_INT, bounded_int, scheduler_addres
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from vsplam.datasets.sim.world import WORLD_KINDS
     from vsplam.tools.experiment import ExperimentConfig
 
     p = sub.add_parser("experiment", help="the paper's experiments (Table I over many worlds)")
@@ -33,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--kind",
-        choices=("room", "corridor", "open"),
+        choices=WORLD_KINDS,
         help=f"simulator world kind (default: the config's, {ExperimentConfig.kind})",
     )
     p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")

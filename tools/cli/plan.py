@@ -11,7 +11,7 @@ from vsplam.tools.options import FRAME_RATE, between, comma_floats
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from vsplam.planning.config import PlanningConfig
+    from vsplam.planning.config import Planner, PlanningConfig
 
     p = sub.add_parser("plan", help="plan a SLAM-aware path and velocity profile")
     p.add_argument(
@@ -37,8 +37,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--planner",
-        default="flat",
-        choices=("flat", "rrt"),
+        default=str(Planner.FLAT),
+        choices=[str(p) for p in Planner],
         help="rrt: the unconstrained baseline (OMPL)",
     )
     p.add_argument("-o", "--output", type=Path, required=True, help="plan log (.mcap)")
@@ -46,7 +46,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--config",
         type=Path,
-        help="vsplam config file: its planning section (and, on a world, frontend.tracking)",
+        help="vsplam config file: its planning section (on a world also frontend.tracking's "
+        "fine_radius and sim.fps: the budget of the run that will track the rendered plan)",
     )
     p.add_argument(
         "--robot-radius",
@@ -56,8 +57,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--fps",
         type=FRAME_RATE,
-        help="frame rate of the tracker's budget (default: the run's, or the config's "
-        f"planning.world_fps, {PlanningConfig.world_fps:g}, on a world)",
+        help="frame rate of the tracker's budget (default: the run's; on a world the rate "
+        "`vsplam sim` renders the plan at, the config's sim.fps)",
     )
     p.add_argument(
         "--focal",
@@ -75,6 +76,7 @@ def _pose(text: str, what: str) -> tuple[float, float, float]:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from vsplam.datasets.errors import InputError
     from vsplam.datasets.fileio import check_output
     from vsplam.planning.budget import budget_from_run_log, world_budget
     from vsplam.planning.map_inputs import MapInputs
@@ -88,18 +90,23 @@ def run(args: argparse.Namespace) -> int:
     planning = config.planning
     if args.robot_radius is not None:
         planning = dataclasses.replace(planning, robot_radius=args.robot_radius)
-    inputs = [Path(args.map), *([args.gt] if args.gt else [])]
+    inputs = [Path(args.map), *(p for p in (args.gt, args.config) if p is not None)]
     check_output(args.output, args.overwrite, inputs=inputs)
     if args.plots:
         check_output(args.plots, args.overwrite, inputs=inputs, folder=True)
+    if args.plots and args.planner == Planner.RRT:
+        raise InputError(None, "--plots shows the flatness plan's figures; the RRT has none")
     start = _pose(args.start, "start")
     goal = None if args.goal == "auto" else _pose(args.goal, "goal")
     space = load_space(args.map, planning.robot_radius, args.camera_height, args.gt)
     if isinstance(space, MapInputs):
         budget = budget_from_run_log(args.map, fps=args.fps, focal_px=args.focal)
     else:
-        fps = planning.world_fps if args.fps is None else args.fps
-        budget = world_budget(fps, config.frontend.tracking.fine_radius, args.focal)
+        budget = world_budget(
+            fps=config.sim.fps if args.fps is None else args.fps,
+            pixels_per_frame=config.frontend.tracking.fine_radius,
+            focal_px=args.focal,
+        )
     result = plan(
         space,
         start,

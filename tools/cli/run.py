@@ -10,6 +10,8 @@ from vsplam.tools.options import POSITIVE_INT, READOUT
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from vsplam.backend.config import Intrinsics
+
     p = sub.add_parser("run", help="track and map a camera log (frontend + bundle adjustment)")
     p.add_argument("log", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True)
@@ -24,7 +26,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")
     p.add_argument(
         "--refine-intrinsics",
-        choices=("none", "focal", "focal_pp", "all"),
+        choices=[str(i) for i in Intrinsics],
         help="in the final global BA (default: the config's backend.refine_intrinsics)",
     )
     p.add_argument(

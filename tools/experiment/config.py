@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from vsplam.datasets.errors import InputError
+from vsplam.datasets.sim.world import WORLD_KINDS
 
 if TYPE_CHECKING:
     from vsplam.tools.config import VsplamConfig
@@ -42,7 +43,7 @@ class ExperimentConfig:
     Attributes:
         worlds: number of random worlds (one start/goal pair each).
         seed: seeds the worlds and pairs (world i uses SeedSequence([seed, i])).
-        kind: simulator world kind (room, corridor, open).
+        kind: simulator world kind (one of ``WORLD_KINDS``: room, corridor, open).
         min_distance_m, max_distance_m: range of the start-goal distance.
         pair_attempts: start/goal pairs tried per world before it is skipped.
         fps: frame rate of the rendered logs.
@@ -72,6 +73,10 @@ class ExperimentConfig:
             raise InputError(None, f"--worlds must be at least 1, got {self.worlds}")
         if self.seed < 0:
             raise InputError(None, f"--seed must be a non-negative integer, got {self.seed}")
+        if self.kind not in WORLD_KINDS:
+            raise InputError(
+                None, f"unknown world kind {self.kind!r}; valid: {', '.join(WORLD_KINDS)}"
+            )
         if self.warmup_m <= 0 or self.warmup_speed <= 0 or self.fps <= 0:
             raise InputError(None, "warmup_m, warmup_speed and fps must be positive")
         if not 0 < self.min_distance_m <= self.max_distance_m or self.pair_attempts < 1:

@@ -106,11 +106,13 @@ class ExperimentResult:
 
 def _resume_key(d: Any) -> str | None:
     """What fixes each world's results, of a config's plain data (``VsplamConfig.to_dict``):
-    everything but the experiment's ``worlds`` (which only says how many); None for data that
+    every section the experiment reads (all but ``sim``: it renders with its own frame rate and
+    noise) except the experiment's ``worlds`` (which only says how many); None for data that
     is not a whole config."""
     if not isinstance(d, dict) or not isinstance(d.get("experiment"), dict):
         return None
-    d = {**d, "experiment": {k: v for k, v in d["experiment"].items() if k != "worlds"}}
+    d = {k: v for k, v in d.items() if k != "sim"}
+    d["experiment"] = {k: v for k, v in d["experiment"].items() if k != "worlds"}
     return yaml.safe_dump(d, sort_keys=True)
 
 

@@ -184,7 +184,8 @@ def _savefig(fig, path: Path) -> None:
 
 def reproduce_command(config: VsplamConfig | ExperimentConfig, out: str) -> str:
     """The command line that reproduces an experiment (the CLI's options; ``--config`` with
-    the folder's ``config.yaml`` when a setting the options do not cover is not the default)."""
+    the folder's ``config.yaml``, and another output folder, when a setting the options do not
+    cover is not the default)."""
     whole = whole_config(config)
     c = whole.experiment
     cmd = f"vsplam experiment table1 --worlds {c.worlds} --seed {c.seed}"
@@ -197,8 +198,8 @@ def reproduce_command(config: VsplamConfig | ExperimentConfig, out: str) -> str:
         whole,
         experiment=dataclasses.replace(c, **{k: getattr(ExperimentConfig, k) for k in options}),
     )
-    if rest != type(whole)():
-        cmd += f" --config {out}/config.yaml"
+    if rest != type(whole)():  # the folder's config, into another folder
+        return cmd + f" --config {out}/config.yaml -o {out}-repro"
     return cmd + f" -o {out}"
 
 

@@ -132,7 +132,7 @@ def plan_world(config: VsplamConfig | ExperimentConfig, index: int, out: Path) -
     rng = world_rng(config, index)
     world = World.random(rng, config.kind)
     world_yaml = write_text_atomic(folder / "world.yaml", world.to_yaml(), overwrite=True)
-    budget = world_budget(config.fps, whole.frontend.tracking.fine_radius)
+    budget = world_budget(fps=config.fps, pixels_per_frame=whole.frontend.tracking.fine_radius)
     limits = PlanLimits.of(budget, planning)
     margin = radius + 0.35
     reasons: list[str] = []
