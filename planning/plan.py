@@ -309,6 +309,10 @@ class LineLimits(NamedTuple):
 
 LINE_SAMPLES = 20
 """Poses along the start-goal line whose depth sets phi."""
+DEPTH_STRIDE = 10
+"""The speed limit along a path comes from the depth seen at every this many-th sample."""
+FAR_DEPTH_M = 1e6
+"""The depth (m) of a pose that sees no structure, for the speed limit."""
 
 
 def line_limits(depth_at: DepthAt, start: Pose, goal: Pose, limits: PlanLimits) -> LineLimits:
@@ -335,11 +339,12 @@ def world_depth(world: World) -> DepthAt:
 def _speed_limit(
     s: dict[str, np.ndarray], depth_at: DepthAt, clearance_m: np.ndarray, limits: PlanLimits
 ) -> np.ndarray:
-    """(N,) m/s along a sampled path: from the depth seen every 10th sample (interpolated; no
-    depth counts as very far) and the clearance (N,)."""
-    idx = np.arange(0, len(s["x"]), 10)
+    """(N,) m/s along a sampled path: from the depth seen every :data:`DEPTH_STRIDE`-th
+    sample (interpolated; no depth, an infinite one, counts as :data:`FAR_DEPTH_M`) and the
+    clearance (N,)."""
+    idx = np.arange(0, len(s["x"]), DEPTH_STRIDE)
     depth = np.array([depth_at(s["x"][k], s["y"][k], s["theta"][k]) for k in idx])
-    depth = np.interp(np.arange(len(s["x"])), idx, np.minimum(depth, 1e6))
+    depth = np.interp(np.arange(len(s["x"])), idx, np.minimum(depth, FAR_DEPTH_M))
     return v_max_from_depth(depth, limits.budget, limits.robot, clearance_m)
 
 

@@ -27,13 +27,12 @@ def run(args: argparse.Namespace) -> int:
     # the default folder holding an earlier demo is refreshed without --overwrite
     overwrite = args.overwrite or (out == DEMO_OUTPUT and is_vsplam_folder(out))
     check_output(out, overwrite, folder=True)  # before the banner: an error is one line
+    config = ExperimentConfig(worlds=1, seed=args.seed)
     print(
         "vsplam demo: one random room, a start/goal pair, the constrained planner (C) and RRT (U);\n"
-        "both paths rendered at 30 frames/s, tracked and mapped by vsplam, evaluated against\n"
-        "the simulator's ground truth.",
+        f"both paths rendered at {config.fps:g} frames/s, tracked and mapped by vsplam, evaluated\n"
+        "against the simulator's ground truth.",
         file=sys.stderr,
     )
-    res = run_experiment(
-        ExperimentConfig(worlds=1, seed=args.seed), out, jobs=2, overwrite=overwrite, progress=say
-    )
+    res = run_experiment(config, out, jobs=2, overwrite=overwrite, progress=say)
     return report(res)

@@ -42,6 +42,10 @@ def _warmup_start(pose: tuple[float, float, float], config: ExperimentConfig) ->
     return np.array(pose[:2]) - config.warmup_m * np.array([math.cos(pose[2]), math.sin(pose[2])])
 
 
+PAIR_CLEARANCE_M = 0.35
+"""Start and goal lie this far (m) beyond the robot radius inside the free space."""
+
+
 def _sample_pair(
     world, rng: np.random.Generator, config: ExperimentConfig, margin: float, radius: float
 ):
@@ -134,7 +138,7 @@ def plan_world(config: VsplamConfig | ExperimentConfig, index: int, out: Path) -
     world_yaml = write_text_atomic(folder / "world.yaml", world.to_yaml(), overwrite=True)
     budget = world_budget(fps=config.fps, pixels_per_frame=whole.frontend.tracking.fine_radius)
     limits = PlanLimits.of(budget, planning)
-    margin = radius + 0.35
+    margin = radius + PAIR_CLEARANCE_M
     reasons: list[str] = []
     for attempt in range(1, config.pair_attempts + 1):
         start, goal = _sample_pair(world, rng, config, margin, radius)
