@@ -1,5 +1,6 @@
 """Exports for the ecosystem: TUM and KITTI trajectories (evo reads both), COLMAP models
-(through pycolmap) and PLY point clouds. Every export is written atomically.
+(through pycolmap), PLY point clouds, and the dense planar map as a PLY mesh and a PLY point
+cloud. Every export is written atomically.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import InputError
 from vsplam.datasets.fileio import atomic_path, write_text_atomic
 from vsplam.datasets.mapdata import MapSnapshot
+from vsplam.datasets.planes import DenseMap
 from vsplam.datasets.poses import invert_transform, xyz_quat_xyzw_from_transform
 from vsplam.datasets.trajectory import Trajectory
 
@@ -116,34 +118,76 @@ def export_colmap(snap: MapSnapshot, folder: str | Path, overwrite: bool = False
     return Path(folder)
 
 
-def format_ply(xyz: np.ndarray, rgb: np.ndarray | None = None) -> bytes:
-    """Binary little-endian PLY with float x, y, z and uchar red, green, blue."""
+_PLY_VERTEX = np.dtype([("p", "<f4", 3), ("c", "u1", 3)])
+_PLY_FACE = np.dtype([("n", "u1"), ("i", "<i4", 3)])
+
+
+def format_ply(
+    xyz: np.ndarray,
+    rgb: np.ndarray | None = None,
+    faces: np.ndarray | None = None,
+    comments: tuple[str, ...] = (),
+) -> bytes:
+    """Binary little-endian PLY with float x, y, z and uchar red, green, blue per vertex and,
+    with ``faces`` ((T, 3) vertex indices), a face element of ``vertex_indices`` lists (uchar
+    count, int indices): a triangle mesh."""
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     rgb = np.zeros((len(xyz), 3), np.uint8) if rgb is None else np.asarray(rgb, np.uint8)
-    rec = np.zeros(len(xyz), dtype=[("p", "<f4", 3), ("c", "u1", 3)])
+    rec = np.zeros(len(xyz), dtype=_PLY_VERTEX)
     rec["p"], rec["c"] = xyz, rgb
     header = (
         "ply\nformat binary_little_endian 1.0\n"
-        f"element vertex {len(xyz)}\n"
+        + "".join(f"comment {c}\n" for c in comments)
+        + f"element vertex {len(xyz)}\n"
         "property float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\n"
     )
-    return header.encode("ascii") + rec.tobytes()
+    body = rec.tobytes()
+    if faces is not None:
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(xyz)):
+            raise ValueError("face vertex indices out of range")
+        frec = np.zeros(len(faces), dtype=_PLY_FACE)
+        frec["n"], frec["i"] = 3, faces
+        header += f"element face {len(faces)}\nproperty list uchar int vertex_indices\n"
+        body += frec.tobytes()
+    return (header + "end_header\n").encode("ascii") + body
+
+
+def _ply_header(data: bytes, path: str | Path) -> tuple[int, dict[str, int]]:
+    """(offset of the body, {element name: count}) of a PLY written by :func:`format_ply`."""
+    marker = b"end_header\n"
+    if not data.startswith(b"ply\n") or marker not in data:
+        raise InputError(path, "not a PLY file (no ply header)")
+    end = data.index(marker) + len(marker)
+    counts = {}
+    for line in data[:end].decode("ascii", errors="replace").splitlines():
+        words = line.split()
+        if len(words) == 3 and words[0] == "element":
+            counts[words[1]] = int(words[2])
+    return end, counts
 
 
 def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read back a PLY written by :func:`format_ply`: (xyz (N, 3), rgb (N, 3))."""
+    """Read back a PLY written by :func:`format_ply`: (xyz (N, 3), rgb (N, 3)) of its
+    vertices (of a mesh too)."""
     data = Path(path).read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    n = int(
-        next(
-            line.split()[2]
-            for line in data[:end].decode().splitlines()
-            if line.startswith("element vertex")
-        )
-    )
-    rec = np.frombuffer(data[end:], dtype=[("p", "<f4", 3), ("c", "u1", 3)], count=n)
+    end, counts = _ply_header(data, path)
+    rec = np.frombuffer(data[end:], dtype=_PLY_VERTEX, count=counts.get("vertex", 0))
     return rec["p"].astype(np.float64), rec["c"].copy()
+
+
+def read_ply_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Read back a mesh written by :func:`format_ply` with faces: (xyz (N, 3), rgb (N, 3),
+    faces (T, 3) int64; no faces for a point cloud)."""
+    data = Path(path).read_bytes()
+    end, counts = _ply_header(data, path)
+    n, t = counts.get("vertex", 0), counts.get("face", 0)
+    rec = np.frombuffer(data[end:], dtype=_PLY_VERTEX, count=n)
+    frec = np.frombuffer(data[end + n * _PLY_VERTEX.itemsize :], dtype=_PLY_FACE, count=t)
+    if t and np.any(frec["n"] != 3):
+        raise InputError(path, "PLY faces are not all triangles")
+    return rec["p"].astype(np.float64), rec["c"].copy(), frec["i"].astype(np.int64)
 
 
 def export_ply(
@@ -152,3 +196,33 @@ def export_ply(
     with atomic_path(path, overwrite) as tmp:
         tmp.write_bytes(format_ply(xyz, rgb))
     return Path(path)
+
+
+def dense_cloud_path(path: str | Path) -> Path:
+    """Where :func:`export_dense_ply` writes the dense point cloud next to the mesh ``path``:
+    ``map.ply`` -> ``map.cloud.ply``."""
+    return Path(path).with_suffix(".cloud.ply")
+
+
+def export_dense_ply(
+    dense: DenseMap, path: str | Path, overwrite: bool = False
+) -> tuple[Path, Path]:
+    """The dense planar map as two PLY files, each written atomically: the mesh of its planes
+    (:func:`vsplam.datasets.log.messages.dense_mesh`: vertices with the rasters' colours and
+    triangles) at ``path``, and its dense points with their colours at
+    :func:`dense_cloud_path`. Both are in the map frame of ``map<segment>``, in map units.
+    Returns (mesh path, cloud path)."""
+    from vsplam.datasets.log.messages import dense_mesh
+
+    xyz, rgb, faces, _ = dense_mesh(dense)
+    scale = "unknown" if dense.metres_per_unit is None else f"{dense.metres_per_unit:.9g}"
+    notes = (
+        f"vsplam dense planar map, frame map{dense.segment}",
+        f"metres_per_unit {scale}",
+    )
+    cloud = dense_cloud_path(path)
+    with atomic_path(cloud, overwrite) as tmp:
+        tmp.write_bytes(format_ply(dense.points, dense.colors, comments=notes))
+    with atomic_path(path, overwrite) as tmp:
+        tmp.write_bytes(format_ply(xyz, rgb, faces, comments=notes))
+    return Path(path), cloud

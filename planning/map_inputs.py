@@ -120,8 +120,10 @@ def load_run_map(path: str | Path, gt_path: str | Path | None = None) -> RunMap:
     p = snap.points
     keep = np.isin(p.source_keyframe, kf_ids) & np.isfinite(p.xyz_world).all(axis=1)
     if not keep.all():
-        from vsplam.datasets.mapdata import MapPoints
+        from vsplam.datasets.mapdata import MapPoints, Observations
 
+        o = snap.observations
+        seen = np.isin(o.point_ids, p.ids[keep])
         snap = MapSnapshot(
             snap.t_ns,
             snap.camera,
@@ -134,6 +136,7 @@ def load_run_map(path: str | Path, gt_path: str | Path | None = None) -> RunMap:
                 p.source_uv[keep],
                 p.rgb[keep],
             ),
+            Observations(o.point_ids[seen], o.keyframe_ids[seen], o.uv[seen], o.level[seen]),
         )
     if len(snap.points) == 0:
         raise InputError(path, "the map has no map points: nothing to plan on")

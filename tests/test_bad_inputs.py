@@ -201,6 +201,7 @@ BASES = {
     "export": Base("", ("sim.mcap",), (("--format", "tum"), ("-o", "out.txt"))),
     "run": Base("", ("sim.mcap",), (("-o", "out.mcap"), ("--config", "config.yaml"))),
     "eval": Base("", ("run.mcap",), (("--gt", "sim.mcap"),)),
+    "dense": Base("", ("map.mcap",), (("--images", "sim.mcap"), ("-o", "out.mcap"))),
     "gtcheck": Base("", ("simd.mcap",), (("--run", "run.mcap"), ("--gap", "1"), ("--window", "2"))),
     "compare": Base("", ("run.mcap",), (("--gt", "sim.mcap"),)),
     "plan": Base(
@@ -263,6 +264,7 @@ CONTROL_BASES = (  # bases checked to succeed (exit 0), so that a case changes o
             "recover",
             "export",
             "run",
+            "dense",
             "eval",
             "gtcheck",
             "compare",
@@ -560,6 +562,7 @@ CORPUS_FILES = (
     "sim.mcap",
     "simd.mcap",
     "run.mcap",
+    "map.mcap",
     "calib.yaml",
     "config.yaml",
     "images",
@@ -659,11 +662,61 @@ def _nan_pose(topic: str, msg) -> bytes | None:
     return msg.SerializeToString()
 
 
+def _map_log(sim: Path, out: Path) -> None:
+    """A run output with a map: the ground-truth poses as keyframes and points on the demo
+    world's surfaces that the first keyframe sees, each observed wherever it projects."""
+    import numpy as np
+
+    from vsplam.datasets.log import messages, topics
+    from vsplam.datasets.log.access import read_camera, read_trajectory
+    from vsplam.datasets.log.reader import LogReader
+    from vsplam.datasets.log.writer import LogWriter
+    from vsplam.datasets.mapdata import Keyframes, MapPoints, MapSnapshot, Observations
+    from vsplam.datasets.sim.world import demo_world
+
+    with LogReader(sim) as r:
+        cam = read_camera(r)
+        gt = read_trajectory(r, topics.GT_POSE)
+    T = gt.T_world_cam
+    a, b = np.meshgrid(np.linspace(0.02, 0.98, 30), np.linspace(0.02, 0.98, 30))
+    P = np.concatenate(
+        [
+            np.asarray(sf.origin) + a.ravel()[:, None] * sf.u + b.ravel()[:, None] * sf.v
+            for sf in demo_world().surfaces()
+        ]
+    )
+    Pc = (P - T[0, :3, 3]) @ T[0, :3, :3]
+    uv, ok = cam.project(Pc)
+    P, uv = P[ok & (Pc[:, 2] > 0.1)], uv[ok & (Pc[:, 2] > 0.1)]
+    ids = np.arange(len(P))
+    obs = [(ids, np.zeros(len(P), np.int64), uv)]
+    for k in range(1, len(T)):
+        uv_k, ok_k = cam.project((P - T[k, :3, 3]) @ T[k, :3, :3])
+        obs.append((ids[ok_k], np.full(int(ok_k.sum()), k), uv_k[ok_k]))
+    snap = MapSnapshot(
+        int(gt.t_ns[-1]),
+        cam,
+        Keyframes(np.arange(len(T)), gt.t_ns, T, np.zeros(len(T), np.int64)),
+        MapPoints(ids, P, np.zeros(len(P), np.int64), np.zeros(len(P), np.int64), uv),
+        Observations(
+            np.concatenate([o[0] for o in obs]),
+            np.concatenate([o[1] for o in obs]),
+            np.concatenate([o[2] for o in obs]),
+            np.zeros(sum(len(o[0]) for o in obs), np.int64),
+        ),
+    )
+    meta = {topics.METADATA_SOURCE: {"kind": "run", "input": sim.name}}
+    with LogWriter(out, metadata=meta) as w:
+        w.write(topics.CALIBRATION, messages.calibration_msg(cam), int(gt.t_ns[0]))
+        w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(snap), snap.t_ns)
+
+
 def build_corpus(root: Path) -> None:
     """The valid inputs every case starts from (a few frames each: fast to read)."""
     _simulate(root / "sim.mcap", 0.3, depth=False)
     _simulate(root / "simd.mcap", 0.1, depth=True)
     _run_log(root / "sim.mcap", root / "run.mcap")
+    _map_log(root / "sim.mcap", root / "map.mcap")
     (root / "config.yaml").write_text("frontend:\n  seed: 0\n")
     (root / "calib.yaml").write_text(yaml.safe_dump({**CAMERA, "distortion": "none", "coeffs": []}))
     names = [f"{i:06d}.png" for i in range(3)]

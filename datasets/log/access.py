@@ -30,6 +30,7 @@ from vsplam.datasets.log.messages import (
 )
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.mapdata import MapSnapshot
+from vsplam.datasets.planes import DenseMap
 from vsplam.datasets.trajectory import Trajectory
 
 COMPRESSED_IMAGE_SCHEMAS = ("foxglove.CompressedImage", "sensor_msgs/msg/CompressedImage")
@@ -316,3 +317,40 @@ def read_map_snapshot(reader: LogReader) -> MapSnapshot | None:
         return None
     t_ns, msg = last
     return map_snapshot_from_msg(msg, snapshot_camera(reader, t_ns, msg))
+
+
+# ------------------------------------------------------------------- dense planar map
+PLANE_MAP_SCHEMA = "vsplam.PlaneMap"
+
+
+def read_dense_map(reader: LogReader) -> DenseMap | None:
+    """The dense planar map of a log: its last ``/slam/plane_map`` message, exactly as it was
+    written, or None if the log has none.
+
+    Raises LogError naming the file when the topic has another schema or the message is
+    damaged (it does not parse, or its arrays do not fit together)."""
+    from google.protobuf.message import DecodeError
+
+    from vsplam.datasets.log.messages import dense_map_from_msg
+    from vsplam.datasets.log.schemas import PlaneMap
+
+    topic = topics.SLAM_PLANE_MAP
+    schema = reader.schema_of(topic)
+    if schema is None:
+        return None
+    if schema != PLANE_MAP_SCHEMA:
+        raise LogError(reader.path, f"{topic} has schema {schema}, not {PLANE_MAP_SCHEMA}")
+    last = None
+    for m in reader.messages([topic], decode=False):
+        last = m
+    if last is None:
+        return None
+    where = f"the plane map on {topic} at log time {last.log_time_ns} ns"
+    try:
+        msg = PlaneMap.FromString(bytes(last.data))
+    except DecodeError as exc:
+        raise LogError(reader.path, f"{where} does not parse ({exc})") from None
+    try:
+        return dense_map_from_msg(msg)
+    except ValueError as exc:
+        raise LogError(reader.path, f"{where} is damaged: {exc}") from None

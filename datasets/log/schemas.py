@@ -88,6 +88,36 @@ _MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("format", "string", False),
         ("yaml", "string", False),
     ],
+    # The dense planar map (datasets/planes.py: DenseMap), exactly. Per-plane arrays are in
+    # plane order; variable-length parts are flat with per-item counts.
+    "PlaneMap": [
+        ("timestamp_ns", "int64", False),
+        ("segment", "int64", False),  # frame map<segment>
+        ("metres_per_unit", "double", False),  # 0: unknown
+        ("plane_ids", "int64", True),
+        ("plane_normal", "double", True),  # 3 per plane
+        ("plane_offset", "double", True),
+        ("plane_origin", "double", True),  # 3 per plane
+        ("plane_axes", "double", True),  # 6 per plane: (3, 2) row-major
+        ("plane_rms", "double", True),
+        ("plane_polygon_count", "uint32", True),  # polygons per plane
+        ("polygon_vertex_count", "uint32", True),  # vertices per polygon
+        ("polygon_uv", "double", True),  # 2 per vertex, in-plane coordinates
+        ("plane_point_count", "uint32", True),  # supporting point ids per plane
+        ("point_ids", "int64", True),
+        ("plane_keyframe_count", "uint32", True),  # keyframe ids per plane
+        ("keyframe_ids", "int64", True),
+        ("raster_plane_id", "int64", True),
+        ("raster_cell", "double", True),
+        ("raster_uv0", "double", True),  # 2 per raster
+        ("raster_height", "uint32", True),
+        ("raster_width", "uint32", True),
+        ("raster_color", "bytes", False),  # H*W*3 uint8 RGB per raster, row-major, concatenated
+        ("raster_coverage", "bytes", False),  # H*W little-endian uint16 per raster, concatenated
+        ("dense_xyz", "double", True),  # 3 per dense point
+        ("dense_rgb", "bytes", False),  # 3 per dense point
+        ("dense_plane", "int64", True),
+    ],
 }
 
 
@@ -122,11 +152,13 @@ MapSnapshotMsg = _CLASSES["MapSnapshot"]
 PlanProfile = _CLASSES["PlanProfile"]
 WorldDescription = _CLASSES["WorldDescription"]
 PoseCovariances = _CLASSES["PoseCovariances"]
+PlaneMap = _CLASSES["PlaneMap"]
 
 __all__ = [
     "FeatureTracks",
     "MapSnapshotMsg",
     "PlanProfile",
+    "PlaneMap",
     "PoseCovariances",
     "TrackingStats",
     "WorldDescription",

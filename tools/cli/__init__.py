@@ -32,6 +32,7 @@ COMMAND_NAMES = (
     "recover",
     "export",
     "run",
+    "dense",
     "eval",
     "gtcheck",
     "compare",

@@ -11,7 +11,7 @@ from vsplam.tools.options import between
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="compare a run with ground truth (ATE/RPE, Q1-Q3, map)")
-    p.add_argument("log", type=Path, help="output log of vsplam run")
+    p.add_argument("log", type=Path, help="output log of vsplam run (or of vsplam dense)")
     p.add_argument(
         "--gt", type=Path, required=True, help="log with /groundtruth/pose (the run's input)"
     )
@@ -36,8 +36,28 @@ def run(args: argparse.Namespace) -> int:
 
     if args.output:  # refuse an output that cannot be written before the work
         check_output(args.output, args.overwrite, inputs=[args.log, args.gt], folder=True)
+    from vsplam.tools.dense_eval import is_dense_log
+
+    if is_dense_log(args.log):
+        return _dense(args)
     res = evaluate(args.log, args.gt, args.align, from_start_s=args.t_from)
     print(format_eval(res))
     if args.output:
         print(write_report(res, args.output, args.overwrite))
+    return 0
+
+
+def _dense(args: argparse.Namespace) -> int:
+    """A dense log (``vsplam dense``): accuracy, completeness and plane errors."""
+    import json
+
+    from vsplam.datasets.fileio import atomic_path
+    from vsplam.tools.dense_eval import evaluate_dense
+
+    res = evaluate_dense(args.log, args.gt)
+    print(res.summary())
+    if args.output:
+        with atomic_path(args.output, args.overwrite, folder=True) as tmp:
+            (tmp / "dense_metrics.json").write_text(json.dumps(res.to_dict(), indent=2) + "\n")
+        print(args.output)
     return 0

@@ -10,14 +10,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("export", help="export trajectory or map (TUM, KITTI, COLMAP, PLY)")
     p.add_argument("log", type=Path)
     p.add_argument("--format", required=True, choices=("tum", "kitti", "colmap", "ply"))
-    p.add_argument("-o", "--output", type=Path, required=True, help="file (folder for colmap)")
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        help="file (folder for colmap; for the dense ply map the mesh, and the dense points "
+        "go to OUTPUT with suffix .cloud.ply)",
+    )
     p.add_argument("--topic", help="pose topic (default /slam/pose, else /groundtruth/pose)")
+    p.add_argument(
+        "--map",
+        choices=("auto", "sparse", "dense"),
+        default="auto",
+        help="the map --format ply writes: the dense planar map (mesh and dense points) or "
+        "the sparse map points (default auto: the dense map when the log has one)",
+    )
     p.add_argument("--overwrite", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsplam.tools.export import export_log
+    from vsplam.tools.export import export_log_files
 
-    out = export_log(args.log, args.format, args.output, topic=args.topic, overwrite=args.overwrite)
-    print(out)
+    written = export_log_files(
+        args.log,
+        args.format,
+        args.output,
+        topic=args.topic,
+        overwrite=args.overwrite,
+        map_kind=args.map,
+    )
+    for path in written:
+        print(path)
     return 0
