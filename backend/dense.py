@@ -51,6 +51,7 @@ accepted, so uniform areas of a plane stay empty.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Sequence
@@ -139,13 +140,18 @@ class DenseConfig:
             length at ``downsample`` 2).
         max_raster_cells: a plane's raster has at most this many cells; a larger plane gets a
             coarser cell (and a warning).
+        grow_passes: passes of region growing after the first (:func:`densify_grown`): each
+            extends every plane's polygons ``grow_margin_cells`` beyond the cells fused so far
+            and fuses again, so a plane reaches as far as its hypothesis holds in the images,
+            not only as far as its map points.
+        grow_margin_cells: raster cells a growing pass adds around the fused cells.
     """
 
     window: int = 7
     zncc_min: float = 0.7
     min_agree: int = 2
     min_std: float = 3.0
-    max_angle_deg: float = 75.0
+    max_angle_deg: float = 80.0
     min_baseline: float = 0.05
     max_neighbours: int = 4
     min_overlap: float = 0.2
@@ -155,6 +161,8 @@ class DenseConfig:
     cell_m: float = 0.015
     cell_per_depth: float = 0.005
     max_raster_cells: int = 4_000_000
+    grow_passes: int = 1
+    grow_margin_cells: int = 20
 
     def __post_init__(self) -> None:
         finite = all(math.isfinite(getattr(self, f)) for f in _FLOAT_FIELDS)
@@ -173,6 +181,8 @@ class DenseConfig:
             ("cell_m", self.cell_m > 0.0, "> 0"),
             ("cell_per_depth", self.cell_per_depth > 0.0, "> 0"),
             ("max_raster_cells", self.max_raster_cells >= 1, ">= 1"),
+            ("grow_passes", self.grow_passes >= 0, ">= 0"),
+            ("grow_margin_cells", self.grow_margin_cells >= 1, ">= 1"),
         ]
         if not finite:
             bad = [f for f in _FLOAT_FIELDS if not math.isfinite(getattr(self, f))]
@@ -830,3 +840,66 @@ def _dense_map(
         np.concatenate(colors) if colors else np.zeros((0, 3), np.uint8),
         np.concatenate(ids) if ids else np.zeros(0, np.int64),
     )
+
+
+def grown_planes(dense: DenseMap, margin_cells: int) -> tuple[PlaneSegment, ...]:
+    """The planes of ``dense`` with polygons that reach ``margin_cells`` raster cells beyond
+    the cells fused so far (and beyond their own polygons): the next pass of region growing,
+    in which :func:`densify` tests the plane hypothesis on pixels next to those that held it.
+
+    Each plane's new extent is the union of its polygons and its covered cells, dilated by
+    ``margin_cells`` (a disc), traced by ``cv2.findContours`` (outer outlines, in-plane
+    coordinates, counter-clockwise). A plane without a raster keeps its polygons."""
+    rasters = {r.plane_id: r for r in dense.rasters}
+    out = []
+    for plane in dense.planes:
+        r = rasters.get(plane.id)
+        if r is None or not r.coverage.any() or margin_cells <= 0:
+            out.append(plane)
+            continue
+        m = int(margin_cells)
+        h, w = r.coverage.shape
+        mask = np.zeros((h + 2 * m + 2, w + 2 * m + 2), np.uint8)
+        origin = r.uv0 - r.cell * (m + 1)  # in-plane coordinates of mask cell (0, 0)'s corner
+        mask[m + 1 : m + 1 + h, m + 1 : m + 1 + w] = r.coverage > 0
+        polys = [(p - origin) / r.cell - 0.5 for p in plane.polygons]
+        mask = np.maximum(mask, _fill(mask.shape, polys))
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))
+        mask = cv2.dilate(mask, disc)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        polygons = []
+        for c in contours:
+            c = cv2.approxPolyDP(c, 1.0, True).reshape(-1, 2).astype(np.float64)
+            if len(c) < 3:
+                continue
+            uv = origin + r.cell * (c + 0.5)
+            if _signed_area(uv) < 0:
+                uv = uv[::-1]
+            polygons.append(uv)
+        out.append(dataclasses.replace(plane, polygons=tuple(polygons or plane.polygons)))
+    return tuple(out)
+
+
+def _signed_area(p: np.ndarray) -> float:
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def densify_grown(
+    planes: Sequence[PlaneSegment],
+    keyframes: Sequence[KeyframeImage],
+    camera: CameraModel,
+    config: DenseConfig = DenseConfig(),
+    segment: int = 0,
+) -> DenseMap:
+    """:func:`densify`, then ``config.grow_passes`` passes of region growing
+    (:func:`grown_planes`): the planes' polygons become the extent their dense pixels reach.
+    The cell size of the first pass is kept for the later ones."""
+    dense = densify(planes, keyframes, camera, config, segment)
+    for _ in range(config.grow_passes):
+        if not dense.rasters:
+            break
+        cell = dense.rasters[0].cell if config.cell == 0 else config.cell
+        grown = grown_planes(dense, config.grow_margin_cells)
+        dense = densify(grown, keyframes, camera, dataclasses.replace(config, cell=cell), segment)
+    return dense

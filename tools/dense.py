@@ -130,7 +130,7 @@ def dense_from_run(
     overwrite: bool = False,
 ) -> DenseReport:
     """Planes and dense pixels of a run's final map, written to a new log ``output``."""
-    from vsplam.backend.dense import DenseConfig, densify
+    from vsplam.backend.dense import DenseConfig, densify_grown
     from vsplam.backend.planes import PlaneConfig, extract_planes
     from vsplam.datasets.log import messages
     from vsplam.planning.map_inputs import load_run_map
@@ -147,10 +147,10 @@ def dense_from_run(
     kf = snap.keyframes
     frames = keyframe_images(src, kf.t_ns, kf.T_world_cam, kf.ids)
     config = dense_config or DenseConfig()
-    if scale is not None and dense_config is None:
+    if scale is not None and config.cell == 0:  # a metric cell when the scale is known
         config = dataclasses.replace(config, cell=config.cell_m / scale)
     t2 = time.perf_counter()
-    dense = densify(planes, frames, snap.camera, config, segment=seg)
+    dense = densify_grown(planes, frames, snap.camera, config, segment=seg)
     dense = dataclasses.replace(dense, metres_per_unit=scale)
     t3 = time.perf_counter()
     frame_id = f"{topics.MAP_FRAME}{seg}"
