@@ -38,6 +38,7 @@ import numpy as np
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import InputError, LogError
 from vsplam.datasets.mapdata import MapSnapshot
+from vsplam.datasets.planes import DenseMap
 from vsplam.datasets.poses import Sim3
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.planning.flatness import Obstacle2D, PathConfig, PlannedPath, plan_path
@@ -625,6 +626,8 @@ class MapInputs:
             keyframes, ground frame, metres.
         camera_xy: (K, 2) keyframe camera positions on the floor, ground frame.
         grid: the obstacle grid.
+        dense_points: how many of ``points`` are thinned dense points of a dense planar map
+            (:func:`dense_points_ground`); 0 without one. They are the last rows of ``points``.
     """
 
     run: RunMap
@@ -632,6 +635,7 @@ class MapInputs:
     points: np.ndarray
     camera_xy: np.ndarray
     grid: OccupancyGrid
+    dense_points: int = 0
 
     @property
     def structure(self) -> np.ndarray:
@@ -649,14 +653,48 @@ class MapInputs:
         )
 
 
+DENSE_VOXEL_CELLS = 0.5
+"""Voxel side for thinning dense points, as a fraction of the grid's cell."""
+
+
+def dense_points_ground(
+    dense: DenseMap, ground: GroundFrame, voxel_m: float
+) -> np.ndarray:
+    """(M, 3) the dense points of a dense planar map in the ground frame, thinned to one per
+    ``voxel_m`` voxel (the first point of each voxel, in the map's order). Dense cells are 1-2 cm, so a wall gives tens of thousands of
+    points; at half a grid cell a 0.1 m grid cell of a wall still holds dozens of them
+    (``GridConfig.min_points`` is met wherever the wall has pixels) while the count stays
+    proportional to the planes' area at the grid's resolution."""
+    P = ground.to_ground(dense.points) if len(dense.points) else np.zeros((0, 3))
+    P = P[np.isfinite(P).all(axis=1)]
+    if len(P) == 0 or not voxel_m > 0:
+        return P
+    key = np.floor(P / voxel_m).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return P[np.sort(first)]
+
+
 def map_inputs(
     run: RunMap,
     robot_radius: float,
     camera_height_m: float | None = None,
     config: GridConfig | None = None,
+    dense: DenseMap | None = None,
 ) -> MapInputs:
     """Ground frame (ground truth when the run has it and no camera height is given, else the
-    camera height), ground-frame points and the obstacle grid."""
+    camera height), ground-frame points and the obstacle grid.
+
+    With ``dense`` (the dense planar map of the same segment, ``vsplam dense``), its dense
+    points go to the ground frame by the same similarity as the map points, thinned to one
+    per voxel of ``DENSE_VOXEL_CELLS`` grid cells (:func:`dense_points_ground`), and join the
+    map points for the grid and the depth query. Raises InputError when the dense map is of
+    another segment."""
+    if dense is not None and dense.segment != run.segment:
+        raise InputError(
+            run.path,
+            f"the dense map is of segment {dense.segment}, the run's largest segment is "
+            f"{run.segment}: make the dense map from this run (`vsplam dense`)",
+        )
     if camera_height_m is not None:
         g = ground_frame_from_height(run, camera_height_m)
     elif run.gt is not None:
@@ -680,8 +718,13 @@ def map_inputs(
         )
     P = g.to_ground(snap.points.xyz_world[well])
     cams = g.to_ground(run.camera_centres)[:, :2]
+    n_dense = 0
+    if dense is not None:
+        D = dense_points_ground(dense, g, DENSE_VOXEL_CELLS * config.resolution)
+        n_dense = len(D)
+        P = np.concatenate([P, D])
     grid = occupancy_grid(P, cams, robot_radius, config, run.path)
-    return MapInputs(run, g, P, cams, grid)
+    return MapInputs(run, g, P, cams, grid, n_dense)
 
 
 # ----------------------------------------------------------------------------- planning

@@ -9,6 +9,7 @@ from pathlib import Path
 from vsplam.datasets.errors import InputError
 from vsplam.datasets.log import topics
 from vsplam.datasets.log.reader import LogReader
+from vsplam.datasets.planes import DenseMap
 from vsplam.datasets.sim.world import World, world_from_spec
 from vsplam.planning.config import PlanningConfig
 from vsplam.planning.map_inputs import (
@@ -52,10 +53,12 @@ def load_map_inputs(
     robot_radius: float = PlanningConfig.robot_radius,
     camera_height: float | None = None,
     gt: str | Path | None = None,
+    dense: DenseMap | None = None,
 ) -> MapInputs:
     """Planning inputs of a run's output log: scale from ``gt`` (Sim(3)), else from the camera
     height (given, or the median ground-truth camera height of the run's input simulator
-    log)."""
+    log). ``dense``: the dense planar map of the run (``vsplam dense``), whose points join
+    the map points (:func:`~vsplam.planning.map_inputs.map_inputs`)."""
     run = load_run_map(spec, gt)
     if gt is None and camera_height is None:
         src = input_log_of(spec)
@@ -66,7 +69,7 @@ def load_map_inputs(
                 "the camera height is unknown (the run's input is not a simulator log here): give --camera-height (m) or --gt LOG",
             )
         log.info("camera height %.3f m from %s", camera_height, src)
-    return map_inputs(run, robot_radius, camera_height if gt is None else None)
+    return map_inputs(run, robot_radius, camera_height if gt is None else None, dense=dense)
 
 
 def load_space(
@@ -74,12 +77,14 @@ def load_space(
     robot_radius: float = PlanningConfig.robot_radius,
     camera_height: float | None = None,
     gt: str | Path | None = None,
+    dense: DenseMap | None = None,
 ) -> World | MapInputs:
     """The run's map (:func:`load_map_inputs`) when ``spec`` is a run's output log, else the
-    simulator world it names. ``camera_height`` and ``gt`` apply to a run's map only."""
+    simulator world it names. ``camera_height``, ``gt`` and ``dense`` apply to a run's map
+    only."""
     if is_run_log(spec):
-        return load_map_inputs(spec, robot_radius, camera_height, gt)
-    for option, value in (("--gt", gt), ("--camera-height", camera_height)):
+        return load_map_inputs(spec, robot_radius, camera_height, gt, dense)
+    for option, value in (("--gt", gt), ("--camera-height", camera_height), ("--dense", dense)):
         if value is not None:
             raise InputError(None, f"{option} applies to a run's map only, not to {spec}")
     return load_world(spec)

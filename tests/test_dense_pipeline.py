@@ -53,6 +53,9 @@ def test_demo_dense_map_matches_the_true_surfaces(tmp_path: Path) -> None:
     """The demo log through run, dense and eval: planes within 2 degrees and 2 cm of the
     walls and the floor, dense points within 1 cm (median) of the true surfaces, most of the
     seen surface covered, and the dense step within 1 s per keyframe."""
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.access import read_dense_map
+    from vsplam.datasets.log.reader import LogReader
     from vsplam.datasets.sim.specs import TrajectorySpec, simulate_from_specs
     from vsplam.tools.dense import dense_from_run
     from vsplam.tools.dense_eval import evaluate_dense
@@ -60,7 +63,13 @@ def test_demo_dense_map_matches_the_true_surfaces(tmp_path: Path) -> None:
 
     sim, run, dense = tmp_path / "sim.mcap", tmp_path / "run.mcap", tmp_path / "dense.mcap"
     simulate_from_specs("demo", TrajectorySpec("circle", radius=2.0, duration=10.0), sim)
-    run_log(sim, run)
+    report = run_log(sim, run, dense=True)  # vsplam run --dense: the planes in the run log
+    assert report.dense is not None and len(report.dense.planes) >= 3
+    with LogReader(run) as r:
+        back = read_dense_map(r)
+        assert [p.id for p in back.planes] == [p.id for p in report.dense.planes]
+        np.testing.assert_array_equal(back.points, report.dense.points)
+        assert r.schema_of(topics.SLAM_PLANES) and r.schema_of(topics.SLAM_DENSE_CLOUD)
     rep = dense_from_run(run, dense)
     assert (rep.plane_seconds + rep.dense_seconds) / rep.keyframes < 1.0
     ev = evaluate_dense(dense, sim)

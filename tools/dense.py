@@ -119,6 +119,49 @@ def map_scale(run_log: str | Path, gt: str | Path | None) -> float | None:
     return ground_frame_from_height(run, height).scale
 
 
+def largest_segment(snap):
+    """(the snapshot restricted to its largest segment, that segment)."""
+    segs, counts = np.unique(snap.keyframes.segment, return_counts=True)
+    seg = int(segs[np.argmax(counts)])
+    return snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg]), seg
+
+
+def dense_map_of(
+    snap,
+    segment: int,
+    frames,
+    *,
+    plane_config=None,
+    dense_config=None,
+    metres_per_unit: float | None = None,
+) -> tuple[DenseMap, float, float]:
+    """(dense map, plane seconds, dense seconds) of one segment of a map snapshot and the
+    keyframe images ``frames`` (``KeyframeImage``): planes, then dense pixels on them with a
+    metric cell (``DenseConfig.cell_m``) when ``metres_per_unit`` is known."""
+    from vsplam.backend.dense import DenseConfig, densify_grown
+    from vsplam.backend.planes import PlaneConfig, extract_planes
+
+    t0 = time.perf_counter()
+    planes = extract_planes(snap, segment, plane_config or PlaneConfig())
+    t1 = time.perf_counter()
+    config = dense_config or DenseConfig()
+    if metres_per_unit is not None and config.cell == 0:
+        config = dataclasses.replace(config, cell=config.cell_m / metres_per_unit)
+    dense = densify_grown(planes, frames, snap.camera, config, segment=segment)
+    dense = dataclasses.replace(dense, metres_per_unit=metres_per_unit)
+    return dense, t1 - t0, time.perf_counter() - t1
+
+
+def write_dense(writer: LogWriter, dense: DenseMap, t_ns: int) -> None:
+    """The dense map's three topics (frame ``map<segment>``) at log time ``t_ns``."""
+    from vsplam.datasets.log import messages
+
+    frame_id = f"{topics.MAP_FRAME}{dense.segment}"
+    writer.write(topics.SLAM_PLANES, messages.planes_scene_update(dense, t_ns, frame_id), t_ns)
+    writer.write(topics.SLAM_DENSE_CLOUD, messages.dense_cloud_msg(dense, t_ns, frame_id), t_ns)
+    writer.write(topics.SLAM_PLANE_MAP, messages.plane_map_msg(dense, t_ns), t_ns)
+
+
 def dense_from_run(
     run_log: str | Path,
     output: str | Path,
@@ -130,9 +173,6 @@ def dense_from_run(
     overwrite: bool = False,
 ) -> DenseReport:
     """Planes and dense pixels of a run's final map, written to a new log ``output``."""
-    from vsplam.backend.dense import DenseConfig, densify_grown
-    from vsplam.backend.planes import PlaneConfig, extract_planes
-    from vsplam.datasets.log import messages
     from vsplam.planning.map_inputs import load_run_map
 
     run_log, output = Path(run_log), Path(output)
@@ -140,26 +180,19 @@ def dense_from_run(
     check_output(output, overwrite, inputs=[run_log, src, *([Path(gt)] if gt else [])])
     run = load_run_map(run_log, gt)
     snap, seg = run.snapshot, run.segment
-    scale = map_scale(run_log, gt)
-    t0 = time.perf_counter()
-    planes = extract_planes(snap, seg, plane_config or PlaneConfig())
-    t1 = time.perf_counter()
     kf = snap.keyframes
     frames = keyframe_images(src, kf.t_ns, kf.T_world_cam, kf.ids)
-    config = dense_config or DenseConfig()
-    if scale is not None and config.cell == 0:  # a metric cell when the scale is known
-        config = dataclasses.replace(config, cell=config.cell_m / scale)
-    t2 = time.perf_counter()
-    dense = densify_grown(planes, frames, snap.camera, config, segment=seg)
-    dense = dataclasses.replace(dense, metres_per_unit=scale)
-    t3 = time.perf_counter()
-    frame_id = f"{topics.MAP_FRAME}{seg}"
+    dense, plane_s, dense_s = dense_map_of(
+        snap,
+        seg,
+        frames,
+        plane_config=plane_config,
+        dense_config=dense_config,
+        metres_per_unit=map_scale(run_log, gt),
+    )
     meta = {
         topics.METADATA_SOURCE: {"kind": "dense", "input": str(run_log), "images": str(src)},
     }
     with LogWriter(output, overwrite=overwrite, metadata=meta, inputs=[run_log, src]) as w:
-        t = int(snap.t_ns)
-        w.write(topics.SLAM_PLANES, messages.planes_scene_update(dense, t, frame_id), t)
-        w.write(topics.SLAM_DENSE_CLOUD, messages.dense_cloud_msg(dense, t, frame_id), t)
-        w.write(topics.SLAM_PLANE_MAP, messages.plane_map_msg(dense, t), t)
-    return DenseReport(output, dense, len(frames), t1 - t0, t3 - t2)
+        write_dense(w, dense, int(snap.t_ns))
+    return DenseReport(output, dense, len(frames), plane_s, dense_s)

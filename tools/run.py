@@ -31,6 +31,7 @@ from vsplam.datasets.log import messages, schemas, topics
 from vsplam.datasets.log.access import image_topic, iter_images, read_camera
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.log.writer import LogWriter
+from vsplam.datasets.planes import DenseMap
 from vsplam.frontend.config import FrontendConfig
 from vsplam.frontend.interface import KeyframeSink
 from vsplam.frontend.tracker import FrameResult, Frontend
@@ -50,16 +51,20 @@ class RunReport:
     stage_ms: dict[str, list[float]] = field(default_factory=dict)
     decode_ms: list[float] = field(default_factory=list)
     refined_camera: CameraModel | None = None  # the backend's final calibration, if refined
+    dense: DenseMap | None = None  # the dense planar map (``run_log(dense=True)``)
 
     @property
     def fps(self) -> float:
         return self.frames / self.seconds if self.seconds else 0.0
 
     def summary(self) -> str:
-        return (
+        line = (
             f"{self.output}: {self.frames} frames, {self.tracked} tracked, {self.keyframes} keyframes, "
             f"{self.points} map points, {self.segments} segment(s), {self.fps:.1f} frames/s"
         )
+        if self.dense is not None:
+            line += f"; {len(self.dense.planes)} planes, {len(self.dense.points)} dense points"
+        return line
 
 
 def _annotations(r: FrameResult) -> ImageAnnotations:
@@ -129,6 +134,30 @@ def _write_map(w: LogWriter, frontend: Frontend, t: int) -> None:
     w.write(topics.SLAM_MAP_SNAPSHOT, messages.map_snapshot_msg(snap), t)
 
 
+def _dense(
+    writer: LogWriter, frontend: Frontend, images: dict[int, np.ndarray], t: int
+) -> DenseMap | None:
+    """The dense planar map of the final map's largest segment, written at log time ``t``;
+    None (with a warning) for a map without keyframes."""
+    from vsplam.backend.dense import KeyframeImage
+    from vsplam.tools.dense import dense_map_of, largest_segment, write_dense
+
+    snap = frontend.map.snapshot(t)
+    if len(snap.keyframes) == 0:
+        log.warning("no keyframes: no dense map")
+        return None
+    snap, seg = largest_segment(snap)
+    kf = snap.keyframes
+    frames = [
+        KeyframeImage(int(k), T, images[int(k)])
+        for k, T in zip(kf.ids, kf.T_world_cam, strict=True)
+        if int(k) in images
+    ]
+    dense, _, _ = dense_map_of(snap, seg, frames)
+    write_dense(writer, dense, t)
+    return dense
+
+
 def run_log(
     src: str | Path,
     output: str | Path,
@@ -138,8 +167,11 @@ def run_log(
     overwrite: bool = False,
     max_frames: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    dense: bool = False,
 ) -> RunReport:
-    """Run the frontend over every image of ``src`` and write the results to ``output``."""
+    """Run the frontend over every image of ``src`` and write the results to ``output``;
+    with ``dense``, also the dense planar map of the final map's largest segment
+    (:func:`vsplam.tools.dense.dense_map_of`, on the keyframes' colour images)."""
     src, output = Path(src), Path(output)
     config = config or FrontendConfig()
     with LogReader(src) as reader:
@@ -159,6 +191,7 @@ def run_log(
             topics.METADATA_CONFIG: {"yaml": config.to_yaml()},
             topics.METADATA_SOURCE: {"kind": "run", "input": str(src)},
         }
+        keyframe_rgb: dict[int, np.ndarray] = {}  # keyframe id -> RGB image (dense only)
         start = time.perf_counter()
         with LogWriter(output, overwrite=overwrite, metadata=meta, inputs=[src]) as writer:
             writer.write(topics.CALIBRATION, messages.calibration_msg(camera, 0), 0)
@@ -181,6 +214,9 @@ def run_log(
                 _write_frame(writer, result, frontend.map.size(result.segment))
                 if result.new_keyframe is not None:
                     _write_map(writer, frontend, frame.t_ns)
+                    if dense:
+                        bgr = frame.decode(gray=False, source=f"{src}: frame {i}")
+                        keyframe_rgb[result.new_keyframe] = bgr[..., ::-1] if bgr.ndim == 3 else bgr
                 for k, v in result.stage_ms.items():
                     report.stage_ms.setdefault(k, []).append(v)
                 report.frames += 1
@@ -207,6 +243,8 @@ def run_log(
                     frame_id=f"{topics.MAP_FRAME}0",
                 )
                 writer.write(topics.SLAM_KEYFRAME_COVARIANCE, msg, t_end)
+            if dense and report.frames:
+                report.dense = _dense(writer, frontend, keyframe_rgb, t_end)
             for t, seg, T in frontend.refined_trajectory():
                 writer.write(
                     topics.SLAM_POSE_REFINED,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from vsplam.tools.options import POSITIVE_INT, READOUT, bounded_int
+from vsplam.tools.options import POSITIVE_INT, READOUT, between, bounded_int
 
 FRAMES = bounded_int(1, 10_000)
 REPEATS = bounded_int(1, 1000)
@@ -35,6 +35,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--step", type=POSITIVE_INT, default=2, help="COLMAP on every STEP-th frame")
     q.add_argument("--refine-focal", action="store_true", help="COLMAP refines the focal")
     q.add_argument("--rolling-shutter", type=READOUT, default=0.0, help="readout for vsplam run")
+    q = benches.add_parser(
+        "dense", help="dense planar map in random rooms: time, and the grid against the footprint"
+    )
+    q.add_argument("--rooms", type=bounded_int(1, 1000), default=10, help="random rooms")
+    q.add_argument("--seed", type=bounded_int(0, 2**31 - 1), default=0, help="picks the rooms")
+    q.add_argument(
+        "--duration",
+        type=between(0, 600, "s", lo_open=True),
+        default=10.0,
+        help="seconds of the circle simulated in each room",
+    )
 
 
 def _io(args: argparse.Namespace) -> str:
@@ -74,7 +85,22 @@ def _sfm(args: argparse.Namespace) -> str:
     return bench_sfm.format_result(result)
 
 
-BENCHES = {"io": _io, "sim": _sim, "run": _run, "ba": _ba, "plan": _plan, "sfm": _sfm}
+def _dense(args: argparse.Namespace) -> str:
+    from vsplam.tools import bench_dense
+
+    result = bench_dense.run(rooms=args.rooms, seed=args.seed, duration=args.duration)
+    return bench_dense.format_result(result)
+
+
+BENCHES = {
+    "io": _io,
+    "sim": _sim,
+    "run": _run,
+    "ba": _ba,
+    "plan": _plan,
+    "sfm": _sfm,
+    "dense": _dense,
+}
 """Benchmark name -> the function that runs it and formats its figures."""
 
 

@@ -36,6 +36,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="a log with ground truth (e.g. the run's input): scale and frame from a Sim(3) alignment",
     )
     p.add_argument(
+        "--dense",
+        type=Path,
+        help="the run's dense planar map (`vsplam dense`): its planes' dense points join the "
+        "map points for the obstacle grid and the depth query (run maps only)",
+    )
+    p.add_argument(
         "--planner",
         default=str(Planner.FLAT),
         choices=[str(p) for p in Planner],
@@ -90,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     planning = config.planning
     if args.robot_radius is not None:
         planning = dataclasses.replace(planning, robot_radius=args.robot_radius)
-    inputs = [Path(args.map), *(p for p in (args.gt, args.config) if p is not None)]
+    inputs = [Path(args.map), *(p for p in (args.gt, args.config, args.dense) if p is not None)]
     check_output(args.output, args.overwrite, inputs=inputs)
     if args.plots:
         check_output(args.plots, args.overwrite, inputs=inputs, folder=True)
@@ -98,7 +104,16 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(None, "--plots shows the flatness plan's figures; the RRT has none")
     start = _pose(args.start, "start")
     goal = None if args.goal == "auto" else _pose(args.goal, "goal")
-    space = load_space(args.map, planning.robot_radius, args.camera_height, args.gt)
+    dense = None
+    if args.dense is not None:
+        from vsplam.datasets.log.access import read_dense_map
+        from vsplam.datasets.log.reader import LogReader
+
+        with LogReader(args.dense) as reader:
+            dense = read_dense_map(reader)
+        if dense is None:
+            raise InputError(args.dense, "no /slam/plane_map: not an output log of `vsplam dense`")
+    space = load_space(args.map, planning.robot_radius, args.camera_height, args.gt, dense)
     if isinstance(space, MapInputs):
         budget = budget_from_run_log(args.map, fps=args.fps, focal_px=args.focal)
     else:

@@ -41,6 +41,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="rolling-shutter readout, fraction of the frame interval (0: global shutter)",
     )
     p.add_argument("--max-frames", type=POSITIVE_INT, help="stop after this many frames")
+    p.add_argument(
+        "--dense",
+        action="store_true",
+        help="also the dense planar map of the final map (/slam/planes, /slam/dense_cloud; "
+        "docs/dense.md)",
+    )
 
 
 def _backend(args: argparse.Namespace, backend_cfg):
@@ -94,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
             overwrite=args.overwrite,
             max_frames=args.max_frames,
             progress=progress,
+            dense=args.dense,
         )
     finally:
         if bar is not None:
