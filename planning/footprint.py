@@ -83,7 +83,9 @@ def footprint_errors(
     obst = (~free_sub.any(axis=1)).reshape(h, w)
     mixed = ~(free | obst)
     # obstacle cells next to (4-neighbours) free or mixed ones: the outline that keeps the robot out
-    near = cv2.dilate((~obst).astype(np.uint8), np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8))
+    near = cv2.dilate(
+        (~obst).astype(np.uint8), np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+    )
     outline = obst & near.astype(bool)
     known = grid.known
     blocked = grid.occupied | grid.enclosed

@@ -657,9 +657,7 @@ DENSE_VOXEL_CELLS = 0.5
 """Voxel side for thinning dense points, as a fraction of the grid's cell."""
 
 
-def dense_points_ground(
-    dense: DenseMap, ground: GroundFrame, voxel_m: float
-) -> np.ndarray:
+def dense_points_ground(dense: DenseMap, ground: GroundFrame, voxel_m: float) -> np.ndarray:
     """(M, 3) the dense points of a dense planar map in the ground frame, thinned to one per
     ``voxel_m`` voxel (the first point of each voxel, in the map's order). Dense cells are 1-2 cm, so a wall gives tens of thousands of
     points; at half a grid cell a 0.1 m grid cell of a wall still holds dozens of them

@@ -4,7 +4,6 @@ grid against a world's true footprint, and ``vsplam bench dense``."""
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -136,7 +135,9 @@ def test_footprint_errors_known_answer():
     assert e.mixed_cells == 0
     assert e.obstacle_cells == 6 * 8 - 6 * 4 + 4  # the ring and the box
     assert e.free_cells == 6 * 4 - 4
-    assert e.obstacle_as_free == pytest.approx((4 + 3) / 28)  # column 7 inside the ring, 3 box cells
+    assert e.obstacle_as_free == pytest.approx(
+        (4 + 3) / 28
+    )  # column 7 inside the ring, 3 box cells
     assert e.free_as_obstacle == pytest.approx(1 / 20)
     # every box cell is on its outline, so are the ring's cells next to the room
     assert e.outline_cells == 4 + 2 * 6 + 2 * 4
@@ -147,7 +148,7 @@ def test_footprint_errors_known_answer():
 @pytest.mark.slow
 def test_bench_dense_one_room(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "vsplam", "bench", "dense", "--rooms", "1", "--duration", "6"],
+        ["vsplam", "bench", "dense", "--rooms", "1", "--duration", "6"],
         capture_output=True,
         text=True,
         timeout=600,

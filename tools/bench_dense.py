@@ -172,7 +172,10 @@ def format_result(r: DenseBench) -> str:
             f"  dense step: median {per_kf:.2f} s per keyframe, plane fit {100 * share:.0f}% of it   "
             f"(target <= 1 s per keyframe; a pure-Python loop of 10^7 additions takes {r.loop_s:.2f} s here)",
         ]
-        for name, key in (("without the dense planes", "without"), ("with the dense planes", "with_dense")):
+        for name, key in (
+            ("without the dense planes", "without"),
+            ("with the dense planes", "with_dense"),
+        ):
             of = _stats(getattr(x, key).obstacle_as_free for x in r.rooms)
             ol = _stats(getattr(x, key).outline_as_free for x in r.rooms)
             fo = _stats(getattr(x, key).free_as_obstacle for x in r.rooms)
