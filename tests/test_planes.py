@@ -27,9 +27,21 @@ from vsplam.datasets.planes import PlaneSegment
 from vsplam.datasets.poses import Sim3
 
 CAMERA = CameraModel(640, 480, 320.0, 320.0, 319.5, 239.5)
-needs_open3d = pytest.mark.skipif(
-    importlib.util.find_spec("open3d") is None, reason="open3d is not installed (.[dense])"
-)
+
+
+def _open3d_problem() -> str | None:
+    """Why Open3D cannot be used here (not installed, or its libraries do not load), or None."""
+    if importlib.util.find_spec("open3d") is None:
+        return "open3d is not installed (pip install -e '.[dense]')"
+    try:
+        import open3d  # noqa: F401
+    except (ImportError, OSError) as exc:
+        return f"open3d does not import: {exc}"
+    return None
+
+
+_PROBLEM = _open3d_problem()
+needs_open3d = pytest.mark.skipif(_PROBLEM is not None, reason=_PROBLEM or "")
 
 
 @dataclass(frozen=True)
