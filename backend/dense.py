@@ -62,7 +62,7 @@ import numpy as np
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import ConfigError, InputError
-from vsplam.datasets.planes import DenseMap, PlaneRaster, PlaneSegment
+from vsplam.datasets.planes import DenseMap, PlaneRaster, PlaneSegment, polygon_signed_area
 from vsplam.datasets.poses import check_transform, invert_transform
 
 log = logging.getLogger(__name__)
@@ -873,16 +873,11 @@ def grown_planes(dense: DenseMap, margin_cells: int) -> tuple[PlaneSegment, ...]
             if len(c) < 3:
                 continue
             uv = origin + r.cell * (c + 0.5)
-            if _signed_area(uv) < 0:
+            if polygon_signed_area(uv) < 0:
                 uv = uv[::-1]
             polygons.append(uv)
         out.append(dataclasses.replace(plane, polygons=tuple(polygons or plane.polygons)))
     return tuple(out)
-
-
-def _signed_area(p: np.ndarray) -> float:
-    x, y = p[:, 0], p[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 def densify_grown(

@@ -66,7 +66,7 @@ from scipy.spatial import cKDTree
 
 from vsplam.datasets.errors import ConfigError, VsplamError
 from vsplam.datasets.mapdata import MapSnapshot
-from vsplam.datasets.planes import PlaneSegment, plane_frame
+from vsplam.datasets.planes import PlaneSegment, plane_frame, polygon_signed_area
 
 log = logging.getLogger(__name__)
 
@@ -250,8 +250,7 @@ def _polygons(uv: np.ndarray, cell: float, connect: int, tolerance: float) -> li
         if len(ap) < 3:
             continue
         poly = ((ap + 0.5) / 2 + c0) * cell
-        x, y = poly[:, 0], poly[:, 1]
-        signed = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+        signed = polygon_signed_area(poly)
         if abs(signed) <= 1e-9 * cell * cell:
             continue
         out.append(poly if signed > 0 else poly[::-1].copy())
@@ -261,8 +260,7 @@ def _polygons(uv: np.ndarray, cell: float, connect: int, tolerance: float) -> li
 
 
 def _area(p: np.ndarray) -> float:
-    x, y = p[:, 0], p[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    return abs(polygon_signed_area(p))
 
 
 @dataclass

@@ -175,6 +175,16 @@ class MapSnapshot:
             raise ValueError("a map point's source keyframe is unknown")
         return self
 
+    def largest_segment(self) -> int:
+        """The map segment with the most keyframes (the lowest of equals); the map must have
+        keyframes."""
+        segs, counts = np.unique(self.keyframes.segment, return_counts=True)
+        return int(segs[np.argmax(counts)])
+
+    def segment_part(self, segment: int) -> MapSnapshot:
+        """The part of the map seen from one segment's keyframes (:meth:`restricted`)."""
+        return self.restricted(self.keyframes.ids[self.keyframes.segment == segment])
+
     def restricted(self, keyframe_ids: np.ndarray) -> MapSnapshot:
         """The part of the map seen from some keyframes: those keyframes, their observations,
         and the points they observe."""

@@ -82,12 +82,13 @@ class PlaneSegment:
     @property
     def area(self) -> float:
         """Area of the plane's polygons (map units squared)."""
-        return float(sum(_polygon_area(p) for p in self.polygons))
+        return float(sum(abs(polygon_signed_area(p)) for p in self.polygons))
 
 
-def _polygon_area(p: np.ndarray) -> float:
+def polygon_signed_area(p: np.ndarray) -> float:
+    """Signed area of a simple polygon (K, 2) (shoelace): positive when counter-clockwise."""
     x, y = p[:, 0], p[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 def plane_frame(normal: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

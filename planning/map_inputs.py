@@ -114,10 +114,9 @@ def load_run_map(path: str | Path, gt_path: str | Path | None = None) -> RunMap:
         raise InputError(path, f"{topics.SLAM_MAP_SNAPSHOT} has no messages")
     if len(snap.keyframes) == 0:
         raise InputError(path, "the map has no keyframes")
-    segs, counts = np.unique(snap.keyframes.segment, return_counts=True)
-    seg = int(segs[np.argmax(counts)])
+    seg = snap.largest_segment()
     kf_ids = snap.keyframes.ids[snap.keyframes.segment == seg]
-    snap = snap.restricted(kf_ids)
+    snap = snap.segment_part(seg)
     p = snap.points
     keep = np.isin(p.source_keyframe, kf_ids) & np.isfinite(p.xyz_world).all(axis=1)
     if not keep.all():
@@ -320,12 +319,9 @@ def ground_frame_from_height(run: RunMap, camera_height_m: float) -> GroundFrame
     return GroundFrame(sim3, "camera_height", plane, d, support, camera_height_m, _pitch(T, R))
 
 
-def ground_frame_from_gt(run: RunMap) -> GroundFrame:
-    """Ground frame from a Sim(3) alignment of the keyframe centres with ground truth.
-
-    With a simulator's ground truth (z up, floor at z = 0) the ground frame is its world
-    frame; otherwise only the scale is taken from the alignment and the frame from the plane
-    and floor as in :func:`ground_frame_from_height`."""
+def keyframe_alignment(run: RunMap) -> tuple[Sim3, np.ndarray, np.ndarray]:
+    """The Sim(3) map -> ground truth of the keyframe centres (Umeyama) and the indices
+    (i, j) of the keyframes and ground-truth poses it pairs (nearest in time)."""
     from vsplam.datasets.metrics import MetricsError, associate, umeyama
 
     if run.gt is None:
@@ -336,6 +332,17 @@ def ground_frame_from_gt(run: RunMap) -> GroundFrame:
         S = umeyama(kf.T_world_cam[i, :3, 3], run.gt.positions[j])
     except MetricsError as exc:
         raise InputError(run.gt_path, f"cannot align the map with ground truth: {exc}") from None
+    return S, i, j
+
+
+def ground_frame_from_gt(run: RunMap) -> GroundFrame:
+    """Ground frame from a Sim(3) alignment of the keyframe centres with ground truth.
+
+    With a simulator's ground truth (z up, floor at z = 0) the ground frame is its world
+    frame; otherwise only the scale is taken from the alignment and the frame from the plane
+    and floor as in :func:`ground_frame_from_height`."""
+    S, _, _ = keyframe_alignment(run)
+    kf = run.snapshot.keyframes
     plane = fit_camera_plane(kf.T_world_cam, run.path)
     if run.gt_world_is_floor:
         height = float(np.median(S.apply(kf.T_world_cam[:, :3, 3])[:, 2]))

@@ -81,9 +81,7 @@ def seven_scenes_problem() -> MapSnapshot | None:
         run_log(log, Path(tmp) / "o.mcap", backend=NoBackend())
         with LogReader(Path(tmp) / "o.mcap") as r:
             snap = read_map_snapshot(r)
-    segs, counts = np.unique(snap.keyframes.segment, return_counts=True)
-    biggest = segs[np.argmax(counts)]  # without BA the run may break into segments
-    return snap.restricted(snap.keyframes.ids[snap.keyframes.segment == biggest])
+    return snap.segment_part(snap.largest_segment())  # without BA a run may break up
 
 
 @dataclass(frozen=True)

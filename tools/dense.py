@@ -119,13 +119,6 @@ def map_scale(run_log: str | Path, gt: str | Path | None) -> float | None:
     return ground_frame_from_height(run, height).scale
 
 
-def largest_segment(snap):
-    """(the snapshot restricted to its largest segment, that segment)."""
-    segs, counts = np.unique(snap.keyframes.segment, return_counts=True)
-    seg = int(segs[np.argmax(counts)])
-    return snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg]), seg
-
-
 def dense_map_of(
     snap,
     segment: int,

@@ -110,51 +110,30 @@ def is_dense_log(path: str | Path) -> bool:
 
 def _alignment(run_log: Path, gt_log: Path) -> tuple[Sim3, np.ndarray, np.ndarray]:
     """(Sim(3) map -> ground truth, keyframe times, their ground-truth poses (K, 4, 4))."""
-    from vsplam.datasets.metrics import MetricsError, associate, umeyama
-    from vsplam.planning.map_inputs import load_run_map
+    from vsplam.planning.map_inputs import keyframe_alignment, load_run_map
 
-    run = load_run_map(run_log, gt_log)
-    if run.gt is None:
-        raise InputError(gt_log, "no ground-truth poses (/groundtruth/pose)")
-    kf = run.snapshot.keyframes
-    i, j = associate(kf.t_ns, run.gt.t_ns)
-    try:
-        S = umeyama(kf.T_world_cam[i, :3, 3], run.gt.positions[j])
-    except MetricsError as exc:
-        raise InputError(gt_log, f"cannot align the map with ground truth: {exc}") from None
-    return S, kf.t_ns[i], run.gt.T_world_cam[j]
-
-
-def _back_project(depth: np.ndarray, camera, T_world_cam: np.ndarray, stride: int) -> np.ndarray:
-    vv, uu = np.mgrid[0 : camera.height : stride, 0 : camera.width : stride]
-    z = depth[::stride, ::stride].ravel()
-    ok = np.isfinite(z) & (z > 0)
-    uv = np.c_[uu.ravel()[ok], vv.ravel()[ok]].astype(float)
-    P = np.c_[camera.unproject(uv), np.ones(len(uv))] * z[ok, None]
-    return P @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
-
-
-def _thin(P: np.ndarray, voxel: float) -> np.ndarray:
-    if len(P) == 0:
-        return P
-    _, keep = np.unique(np.floor(P / voxel).astype(np.int64), axis=0, return_index=True)
-    return P[np.sort(keep)]
+    run = load_run_map(run_log, gt_log)  # raises when gt_log has no ground truth
+    S, i, j = keyframe_alignment(run)
+    return S, run.snapshot.keyframes.t_ns[i], run.gt.T_world_cam[j]
 
 
 def _seen_from_world(world, gt_reader: LogReader, T_gt: np.ndarray) -> np.ndarray:
     """Seen-surface samples: simulator depth rendered at the keyframes' true poses."""
     from vsplam.datasets.log.access import read_camera
     from vsplam.datasets.sim.render import Renderer
+    from vsplam.tools.evaluate import depth_points, depth_rays, voxel_thin
 
     cam = read_camera(gt_reader)
     renderer = Renderer(world, cam)
-    clouds = [_back_project(renderer.render(T).depth, cam, T, DEPTH_STRIDE_PX) for T in T_gt]
-    return _thin(np.concatenate(clouds), VOXEL_M)
+    rays = depth_rays(cam, DEPTH_STRIDE_PX)
+    clouds = [depth_points(renderer.render(T).depth, rays, DEPTH_STRIDE_PX, T) for T in T_gt]
+    return voxel_thin(np.concatenate(clouds), VOXEL_M)
 
 
 def _seen_from_depth(gt_reader: LogReader, t_kf: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     """Seen-surface samples: the log's depth images nearest the keyframe times."""
     from vsplam.datasets.log.access import decode_depth, depth_scale_m, read_camera
+    from vsplam.tools.evaluate import depth_points, depth_rays, voxel_thin
 
     if gt_reader.schema_of(topics.DEPTH) is None:
         raise InputError(
@@ -163,6 +142,7 @@ def _seen_from_depth(gt_reader: LogReader, t_kf: np.ndarray, T_gt: np.ndarray) -
     cam_topic = topics.DEPTH_CALIBRATION if gt_reader.schema_of(topics.DEPTH_CALIBRATION) else None
     cam = read_camera(gt_reader, cam_topic)
     scale = depth_scale_m(gt_reader)
+    rays = depth_rays(cam, DEPTH_STRIDE_PX)
     times = np.array(
         [m.log_time_ns for m in gt_reader.messages([topics.DEPTH], decode=False)], np.int64
     )
@@ -176,8 +156,8 @@ def _seen_from_depth(gt_reader: LogReader, t_kf: np.ndarray, T_gt: np.ndarray) -
             d = decode_depth(m.message, scale)
         except ValueError as exc:
             raise InputError(gt_reader.path, f"depth image at t={m.log_time_ns}: {exc}") from None
-        clouds.append(_back_project(d, cam, T_gt[k], DEPTH_STRIDE_PX))
-    return _thin(np.concatenate(clouds), VOXEL_M)
+        clouds.append(depth_points(d, rays, DEPTH_STRIDE_PX, T_gt[k]))
+    return voxel_thin(np.concatenate(clouds), VOXEL_M)
 
 
 def _plane_errors(dense: DenseMap, S: Sim3, world) -> tuple[PlaneError, ...]:

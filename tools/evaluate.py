@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import InputError
 from vsplam.datasets.fileio import atomic_path
 from vsplam.datasets.log import topics
@@ -652,6 +653,30 @@ def write_report(r: Evaluation, folder: str | Path, overwrite: bool = False) -> 
     return Path(folder)
 
 
+def depth_rays(camera: CameraModel, stride: int) -> np.ndarray:
+    """(N, 3) rays (z = 1, camera frame) of every ``stride``-th pixel of a depth image, in the
+    order of ``depth[::stride, ::stride].ravel()``."""
+    vv, uu = np.mgrid[0 : camera.height : stride, 0 : camera.width : stride]
+    uv = np.c_[uu.ravel(), vv.ravel()].astype(float)
+    return np.c_[camera.unproject(uv), np.ones(len(uv))]
+
+
+def depth_points(depth: np.ndarray, rays: np.ndarray, stride: int, T_world_cam) -> np.ndarray:
+    """(M, 3) world points of a z-depth image (H, W) at its ``depth_rays`` (0: no reading)."""
+    z = depth[::stride, ::stride].ravel()
+    ok = z > 0
+    P = rays[ok] * z[ok, None]
+    return P @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+
+
+def voxel_thin(P: np.ndarray, voxel: float) -> np.ndarray:
+    """The first point (N, 3) in each voxel of side ``voxel``, in their order."""
+    if len(P) == 0:
+        return P
+    _, keep = np.unique(np.floor(P / voxel).astype(np.int64), axis=0, return_index=True)
+    return P[np.sort(keep)]
+
+
 def depth_ground_truth(
     reader: LogReader, gt: Trajectory, stride: int = 4, voxel: float = 0.02
 ) -> np.ndarray | None:
@@ -666,27 +691,20 @@ def depth_ground_truth(
     cam_topic = topics.DEPTH_CALIBRATION if reader.schema_of(topics.DEPTH_CALIBRATION) else None
     cam = read_camera(reader, cam_topic)
     scale = depth_scale_m(reader)
-    vv, uu = np.mgrid[0 : cam.height : stride, 0 : cam.width : stride]
-    uv = np.c_[uu.ravel(), vv.ravel()].astype(float)
-    rays = np.c_[cam.unproject(uv), np.ones(len(uv))]
+    rays = depth_rays(cam, stride)
     clouds = []
     for m in reader.messages([topics.DEPTH]):
         try:
             d = decode_depth(m.message, scale)
         except ValueError as exc:
             raise InputError(reader.path, f"depth image at t={m.log_time_ns} ns: {exc}") from None
-        z = d[::stride, ::stride].ravel()
         T, inside = interpolate_poses(np.array([m.log_time_ns]), gt.t_ns, gt.T_world_cam)
         if len(inside) == 0:
             continue
-        ok = z > 0
-        P = rays[ok] * z[ok, None]
-        clouds.append(P @ T[0, :3, :3].T + T[0, :3, 3])
+        clouds.append(depth_points(d, rays, stride, T[0]))
     if not clouds:
         return None
-    P = np.concatenate(clouds)
-    _, keep = np.unique(np.floor(P / voxel).astype(np.int64), axis=0, return_index=True)
-    return P[np.sort(keep)]
+    return voxel_thin(np.concatenate(clouds), voxel)
 
 
 def compare_runs(

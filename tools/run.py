@@ -140,13 +140,14 @@ def _dense(
     """The dense planar map of the final map's largest segment, written at log time ``t``;
     None (with a warning) for a map without keyframes."""
     from vsplam.backend.dense import KeyframeImage
-    from vsplam.tools.dense import dense_map_of, largest_segment, write_dense
+    from vsplam.tools.dense import dense_map_of, write_dense
 
     snap = frontend.map.snapshot(t)
     if len(snap.keyframes) == 0:
         log.warning("no keyframes: no dense map")
         return None
-    snap, seg = largest_segment(snap)
+    seg = snap.largest_segment()
+    snap = snap.segment_part(seg)
     kf = snap.keyframes
     frames = [
         KeyframeImage(int(k), T, images[int(k)])
