@@ -1,6 +1,7 @@
 """How well an obstacle grid matches a simulator world's true 2D footprint.
 
-The truth is rasterised at the grid's cells over its *known* region: a cell is a true
+The truth is rasterised at the grid's cells over its *extent* (``OccupancyGrid.region``, the
+convex hull of the map, the same for a grid with and without a dense map): a cell is a true
 obstacle when ``World.inside_free_space`` (margin 0) is False at its centre (outside the
 rooms, or inside an obstacle's footprint), and truly free otherwise. A cell that a true
 boundary (a wall or an obstacle's side) crosses is *mixed*: ``subsamples`` x ``subsamples``
@@ -8,12 +9,15 @@ points spread over the cell disagree. Mixed cells are left out: the grid cannot 
 wrong about them at its resolution.
 
 The grid marks a cell as blocked when it is occupied or enclosed (``OccupancyGrid.occupied |
-OccupancyGrid.enclosed``, before inflation by the robot radius); every other known cell is
-free. The figures:
+OccupancyGrid.enclosed``, before inflation by the robot radius), as free when it is known and
+not blocked, and leaves the rest of the extent unknown (the planner does not go there; with
+``FreeSpace.HULL`` nothing in the extent is unknown). The figures:
 
 - ``obstacle_as_free``: the share of true obstacle cells the grid marks free (dangerous:
   the planner may drive there);
 - ``free_as_obstacle``: the share of truly free cells the grid blocks (wasteful);
+- ``free_as_unknown``: the share of truly free cells the grid leaves unknown (the planner
+  cannot use them either);
 - ``outline_as_free``: the share of the true obstacle cells on an obstacle's outline (next
   to a free or mixed cell) the grid marks free. The inside of a box or pillar is never seen,
   and the grid blocks it only when the box's outline is closed (``enclosed``): an outline
@@ -43,16 +47,18 @@ class FootprintErrors:
 
     Attributes:
         obstacle_as_free: share of true obstacle cells (known, not mixed) marked free.
-        free_as_obstacle: share of truly free cells (known, not mixed) marked blocked.
+        free_as_obstacle: share of truly free cells (in the extent, not mixed) marked blocked.
         outline_as_free: share of the true obstacle cells on the outline (a 4-neighbour is
             free or mixed) marked free: the cells that keep the robot out of an obstacle.
+        free_as_unknown: share of truly free cells (in the extent, not mixed) left unknown.
         obstacle_cells, free_cells, outline_cells: how many cells of each kind were compared.
-        mixed_cells: known cells a true boundary crosses (left out).
+        mixed_cells: cells of the extent a true boundary crosses (left out).
     """
 
     obstacle_as_free: float
     free_as_obstacle: float
     outline_as_free: float
+    free_as_unknown: float
     obstacle_cells: int
     free_cells: int
     outline_cells: int
@@ -65,7 +71,7 @@ def footprint_errors(
     ground_to_world: np.ndarray | None = None,
     subsamples: int = 3,
 ) -> FootprintErrors:
-    """The grid's errors against ``world``'s footprint over its known region. A share is nan
+    """The grid's errors against ``world``'s footprint over its extent. A share is nan
     when there is no cell of its kind."""
     T = np.eye(3) if ground_to_world is None else np.asarray(ground_to_world, float)
     h, w = grid.shape
@@ -87,20 +93,22 @@ def footprint_errors(
         (~obst).astype(np.uint8), np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
     )
     outline = obst & near.astype(bool)
-    known = grid.known
+    region = grid.region
     blocked = grid.occupied | grid.enclosed
-    obst, free, outline = obst & known, free & known, outline & known
+    marked_free = grid.known & ~blocked
+    obst, free, outline = obst & region, free & region, outline & region
 
     def share(kind: np.ndarray, wrong: np.ndarray) -> float:
         total = int(kind.sum())
         return float((kind & wrong).sum() / total) if total else float("nan")
 
     return FootprintErrors(
-        share(obst, ~blocked),
+        share(obst, marked_free),
         share(free, blocked),
-        share(outline, ~blocked),
+        share(outline, marked_free),
+        share(free, ~grid.known),
         int(obst.sum()),
         int(free.sum()),
         int(outline.sum()),
-        int((mixed & known).sum()),
+        int((mixed & region).sum()),
     )

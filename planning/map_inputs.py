@@ -22,14 +22,35 @@ occupied when at least ``GridConfig.min_points`` map points with a height in
 ``[min_height, max_height]`` fall in it. Clearance is the Euclidean distance transform of the
 occupied cells (cv2.distanceTransform), less half a cell; the inflated obstacles are the cells
 with clearance below the robot radius. Cells the robot itself drove over (within the robot
-radius of a keyframe camera) are never occupied. The *known* region is the convex hull of the map's
-floor-projected points and camera positions: outside it a position is "off the map".
+radius of a keyframe camera) are never occupied. The grid spans the points' extent less
+``trim_percent`` at each end, and always all keyframe cameras, plus ``margin``. The grid's
+*extent* is the convex hull of the map's floor-projected points and camera positions. Its *known* region, outside which a position
+is "off the map", depends on ``GridConfig.free_space``:
+
+- ``hull``: the whole extent. A cell no map point falls in is free, whether or not anything
+  showed it free: the inside of a box seen from one side, or the far side of a wall with gaps,
+  counts as free.
+- ``seen``: only where the map shows free floor: cells holding a map point within
+  ``floor_band`` of the floor (a visible floor point: anything standing there would hide it
+  from the cameras above) that a keyframe sees (:class:`FloorViews`: the cell centre is in
+  front of the camera and inside its image, and the sight line from the camera centre down
+  to it passes above every occupied cell on the way, at least one cell before it, by the
+  highest point of that cell); the cells those clear sight lines cross below ``min_height``
+  (an obstacle that counts would have hidden the floor beyond), the two closed by
+  ``floor_close_cells`` cells to bridge texture gaps; the cells the robot drove over; the
+  occupied cells. A floor point behind a box's face or beyond a wall (a face pixel taken for the
+  floor) fails the sight-line test. Everything else in the extent is
+  unknown; unknown cells are obstacles for the clearance, so the robot never drives where
+  nobody looked. A dense planar map's floor plane makes this the natural choice (``auto``:
+  ``seen`` with a dense map, ``hull`` without, :func:`map_inputs`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 
 import cv2
@@ -362,6 +383,14 @@ def ground_frame_from_gt(run: RunMap) -> GroundFrame:
 
 
 # ----------------------------------------------------------------------------- grid
+class FreeSpace(StrEnum):
+    """Which cells of the grid's extent are known (see the module's docstring)."""
+
+    HULL = "hull"
+    SEEN = "seen"
+    AUTO = "auto"  # SEEN with a dense planar map, HULL without (resolved by map_inputs)
+
+
 @dataclass(frozen=True)
 class GridConfig:
     """Obstacle grid settings (metres).
@@ -379,6 +408,11 @@ class GridConfig:
         margin: free border around the map's extent.
         trim_percent: percentiles of the point extent dropped at each end (far outliers).
         max_cells: largest grid side.
+        free_space: which cells are known (:class:`FreeSpace`); ``occupancy_grid`` takes
+            ``auto`` as ``hull``.
+        floor_band: with ``free_space`` ``seen``, a map point within this height of the
+            floor shows its cell free.
+        floor_close_cells: radius (cells) of the morphological closing of the seen floor.
     """
 
     resolution: float = 0.1
@@ -390,6 +424,18 @@ class GridConfig:
     margin: float = 0.5
     trim_percent: float = 0.5
     max_cells: int = 2000
+    free_space: FreeSpace = FreeSpace.AUTO
+    floor_band: float = 0.05
+    floor_close_cells: int = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "free_space", FreeSpace(self.free_space))
+        if not self.floor_band >= 0 or not self.floor_band < self.min_height:
+            raise ValueError(
+                f"floor_band must be in [0, min_height = {self.min_height:g}), got {self.floor_band}"
+            )
+        if self.floor_close_cells < 0:
+            raise ValueError(f"floor_close_cells must be >= 0, got {self.floor_close_cells}")
 
 
 @dataclass(frozen=True)
@@ -402,13 +448,18 @@ class OccupancyGrid:
         resolution: cell side, metres.
         counts: (H, W) int32 obstacle-band map points per cell.
         occupied: (H, W) bool, counts >= min_points.
-        known: (H, W) bool, inside the map's extent (convex hull of its floor-projected
-            points and cameras).
+        known: (H, W) bool, the cells the grid has an answer for (the extent with
+            ``free_space`` ``hull``; the seen floor, the driven cells and the occupied cells
+            with ``seen``; see the module's docstring).
         enclosed: (H, W) bool, known free cells the cameras cannot reach without crossing
             occupied cells (inside a box, behind a wall): blocked like occupied ones.
-        clearance: (H, W) float32 metres from the cell centre to the nearest occupied or
-            enclosed cell's edge (distance transform less half a cell; 0 on those cells).
+        clearance: (H, W) float32 metres from the cell centre to the nearest obstacle cell's
+            edge (distance transform less half a cell; 0 on those cells). Obstacle cells are
+            the occupied and enclosed ones, and with ``free_space`` ``seen`` the unknown ones.
         robot_radius: metres; ``inflated`` cells are closer than this to an obstacle.
+        extent: (H, W) bool, the convex hull of the map's floor-projected points and cameras
+            (``known`` is inside it). None: the same as ``known``.
+        free_space: how ``known`` was made.
     """
 
     origin: np.ndarray
@@ -419,6 +470,39 @@ class OccupancyGrid:
     enclosed: np.ndarray
     clearance: np.ndarray
     robot_radius: float
+    extent: np.ndarray | None = None
+    free_space: FreeSpace = FreeSpace.HULL
+
+    @property
+    def barrier(self) -> np.ndarray:
+        """(H, W) bool: the cells the clearance keeps the robot away from (occupied and
+        enclosed; with ``FreeSpace.SEEN`` also the unknown ones)."""
+        b = self.occupied | self.enclosed
+        return b | ~self.known if self.free_space == FreeSpace.SEEN else b
+
+    def with_robot_at(self, xy: tuple[float, float]) -> OccupancyGrid:
+        """The grid with the robot standing at ``xy`` (ground frame): with
+        ``FreeSpace.SEEN``, when that cell is known, the unknown cells of the robot's disc
+        (``robot_radius``) become known free, as its own footprint is (the blind zone in
+        front of a camera that looks down at the floor), so that the clearance there is at
+        least the robot radius unless an occupied cell is that close. Otherwise the grid
+        itself."""
+        r, c, inside = self.cell_of(np.asarray(xy, float).reshape(1, 2))
+        if self.free_space != FreeSpace.SEEN or not (inside[0] and self.known[r[0], c[0]]):
+            return self
+        # every cell whose centre is within the robot radius and half a cell of the start's
+        # cell centre: the clearance there is then above the robot radius
+        rows, cols = np.indices(self.shape)
+        d = np.hypot(rows - r[0], cols - c[0])
+        disc = d <= self.robot_radius / self.resolution + 0.5 + 1e-6
+        known = self.known | (disc & ~self.occupied)
+        grid = dataclasses.replace(self, known=known, extent=self.region | disc)
+        return dataclasses.replace(grid, clearance=_clearance(grid.barrier, self.resolution))
+
+    @property
+    def region(self) -> np.ndarray:
+        """(H, W) bool: the extent (``known`` when no extent was given)."""
+        return self.known if self.extent is None else self.extent
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -479,22 +563,47 @@ class OccupancyGrid:
         return self.on_map(xy) & (self.clearance_at(xy) > m)
 
 
+@dataclass(frozen=True)
+class FloorViews:
+    """The keyframes that may show a floor cell free (``FreeSpace.SEEN``).
+
+    Attributes:
+        T_ground_cam: (K, 4, 4) camera-to-ground poses, metres.
+        camera: the camera (its pinhole image bounds; distortion is ignored).
+    """
+
+    T_ground_cam: np.ndarray
+    camera: CameraModel
+
+
+_SIGHT_STEP_CELLS = 0.5
+"""Sight lines are sampled every this many cells."""
+_SIGHT_CHUNK = 2000
+"""Sight lines are tested this many at a time (memory: chunk x samples x 3 floats)."""
+
+
 def occupancy_grid(
     points_ground: np.ndarray,
     camera_xy: np.ndarray,
     robot_radius: float,
     config: GridConfig | None = None,
     path: Path | None = None,
+    views: FloorViews | None = None,
 ) -> OccupancyGrid:
-    """The obstacle grid of ground-frame points (N, 3) seen from cameras at (K, 2) xy."""
+    """The obstacle grid of ground-frame points (N, 3) seen from cameras at (K, 2) xy.
+    ``views`` (for ``FreeSpace.SEEN``) tests that a keyframe sees each floor cell; without
+    them every floor point counts."""
     config = config or GridConfig()
     P = np.asarray(points_ground, float).reshape(-1, 3)
     if len(P) == 0:
         raise InputError(path, "the map has no map points: nothing to plan on")
     cams = np.asarray(camera_xy, float).reshape(-1, 2)
     xy = np.concatenate([P[:, :2], cams])
-    lo = np.percentile(xy, config.trim_percent, axis=0) - config.margin
-    hi = np.percentile(xy, 100 - config.trim_percent, axis=0) + config.margin
+    lo = np.percentile(xy, config.trim_percent, axis=0)
+    hi = np.percentile(xy, 100 - config.trim_percent, axis=0)
+    if len(cams):  # the robot's own positions are never trimmed away
+        lo, hi = np.minimum(lo, cams.min(axis=0)), np.maximum(hi, cams.max(axis=0))
+    lo, hi = lo - config.margin, hi + config.margin
     res = config.resolution
     w = int(min(math.ceil((hi[0] - lo[0]) / res), config.max_cells))
     h = int(min(math.ceil((hi[1] - lo[1]) / res), config.max_cells))
@@ -508,47 +617,160 @@ def occupancy_grid(
     np.add.at(counts, (r[ok], c[ok]), 1)
     occupied = counts >= config.min_points
     carve = robot_radius if config.carve_radius is None else config.carve_radius
+    swept = np.zeros((h, w), np.uint8)
     if carve > 0 and len(cams):
-        swept = np.zeros((h, w), np.uint8)
         pc = np.round((cams - lo) / res - 0.5).astype(np.int32)
         rad = max(1, round(carve / res))
         for x, y in pc:
             cv2.circle(swept, (int(x), int(y)), rad, 1, -1)
         occupied &= ~swept.astype(bool)
-    # Known region: convex hull of what the map covers (trimmed points and the cameras).
+    # Extent: convex hull of what the map covers (trimmed points and the cameras).
     inner = (xy >= lo + config.margin).all(axis=1) & (xy <= hi - config.margin).all(axis=1)
+    inner[len(P) :] = True
     pix = np.floor((xy[inner] - lo) / res).astype(np.int32)
-    known = np.zeros((h, w), np.uint8)
+    hull = np.zeros((h, w), np.uint8)
     if len(pix) >= 3:
-        hull = cv2.convexHull(pix.reshape(-1, 1, 2))
-        cv2.fillConvexPoly(known, hull, 1)
+        cv2.fillConvexPoly(hull, cv2.convexHull(pix.reshape(-1, 1, 2)), 1)
+    extent = hull.astype(bool)
+    seen_mode = config.free_space == FreeSpace.SEEN
+    if seen_mode:
+        top = np.full((h, w), -np.inf)
+        np.maximum.at(top, (r[ok], c[ok]), P[band][ok, 2])
+        top[~occupied] = -np.inf
+        floor = _seen_floor(P, lo, (h, w), config, top, views)
+        known = floor | swept.astype(bool) | occupied
+        known &= extent
+    else:
+        known = extent
     # Free cells the cameras cannot reach without crossing occupied cells (the inside of a
-    # box seen from outside, the far side of a wall) are blocked too.
+    # box seen from outside, the far side of a wall) are blocked too. Unknown cells do not
+    # cut the way: only occupied ones do.
     enclosed = np.zeros((h, w), bool)
-    free_known = ~occupied & known.astype(bool)
+    free_known = ~occupied & known
     if occupied.any() and len(cams):
-        _, lab = cv2.connectedComponents(free_known.astype(np.uint8), connectivity=4)
+        _, lab = cv2.connectedComponents((~occupied & extent).astype(np.uint8), connectivity=4)
         pc = np.clip(np.floor((cams - lo) / res).astype(np.int64), 0, [w - 1, h - 1])
         reach = np.unique(lab[pc[:, 1], pc[:, 0]])
         enclosed = free_known & ~np.isin(lab, reach[reach > 0])
-    blocked = occupied | enclosed
-    if blocked.any():
-        dist = cv2.distanceTransform(
-            (~blocked).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
-        )
-        clearance = np.maximum(dist * res - 0.5 * res, 0.0).astype(np.float32)
-    else:
-        clearance = np.full((h, w), np.inf, np.float32)
+    barrier = occupied | enclosed
+    if seen_mode:
+        barrier = barrier | ~known
+    clearance = _clearance(barrier, res)
     return OccupancyGrid(
         lo,
         res,
         counts,
         occupied,
-        known.astype(bool),
+        known,
         enclosed,
         clearance,
         robot_radius,
+        extent,
+        FreeSpace.SEEN if seen_mode else FreeSpace.HULL,
     )
+
+
+def _clearance(barrier: np.ndarray, res: float) -> np.ndarray:
+    """(H, W) float32 metres from each cell centre to the nearest barrier cell's edge."""
+    if not barrier.any():
+        return np.full(barrier.shape, np.inf, np.float32)
+    dist = cv2.distanceTransform((~barrier).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.maximum(dist * res - 0.5 * res, 0.0).astype(np.float32)
+
+
+def _seen_floor(
+    points_ground: np.ndarray,
+    lo: np.ndarray,
+    shape: tuple[int, int],
+    config: GridConfig,
+    top: np.ndarray,
+    views: FloorViews | None,
+) -> np.ndarray:
+    """(H, W) bool: cells holding a point within ``floor_band`` of the floor that a view sees
+    over the occupied cells (``top``: (H, W) their highest point, -inf elsewhere), closed by
+    ``floor_close_cells`` cells."""
+    h, w = shape
+    res = config.resolution
+    F = points_ground[np.abs(points_ground[:, 2]) <= config.floor_band]
+    c = np.floor((F[:, 0] - lo[0]) / res).astype(np.int64)
+    r = np.floor((F[:, 1] - lo[1]) / res).astype(np.int64)
+    ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    seen = np.zeros((h, w), np.uint8)
+    seen[r[ok], c[ok]] = 1
+    if views is not None:
+        rows, cols = np.nonzero(seen)
+        centres = np.c_[lo[0] + (cols + 0.5) * res, lo[1] + (rows + 0.5) * res]
+        visible, low = _sighted(centres, lo, res, top, views, config.min_height)
+        seen[rows[~visible], cols[~visible]] = 0
+        seen[low & np.isinf(top)] = 1
+    k = int(config.floor_close_cells)
+    if k > 0:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+        seen = cv2.morphologyEx(seen, cv2.MORPH_CLOSE, kernel)
+    return seen.astype(bool)
+
+
+def _sighted(
+    cells_xy: np.ndarray,
+    lo: np.ndarray,
+    res: float,
+    top: np.ndarray,
+    views: FloorViews,
+    low_height: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Floor points (N, 2) at z = 0 that some view has in its image with a clear sight line
+    (N,) bool, and (H, W) bool the cells those clear sight lines cross below ``low_height``
+    (see the module's docstring)."""
+    cam = views.camera
+    X = np.c_[cells_xy, np.zeros(len(cells_xy))]
+    out = np.zeros(len(X), bool)
+    low = np.zeros(top.shape, bool)
+    for T in np.asarray(views.T_ground_cam, float).reshape(-1, 4, 4):
+        C = T[:3, 3]
+        Xc = (X - C) @ T[:3, :3]  # camera frame
+        z = Xc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = cam.fx * Xc[:, 0] / z + cam.cx
+            v = cam.fy * Xc[:, 1] / z + cam.cy
+        in_view = (z > 0) & (u >= -0.5) & (u <= cam.width - 0.5) & (v >= -0.5)
+        in_view &= v <= cam.height - 0.5
+        for idx in np.array_split(
+            np.flatnonzero(in_view), max(1, int(in_view.sum()) // _SIGHT_CHUNK)
+        ):
+            if len(idx):
+                clear = _clear_sight(C, X[idx], lo, res, top, low_height, low)
+                out[idx] |= clear
+    return out, low
+
+
+def _clear_sight(
+    C: np.ndarray,
+    X: np.ndarray,
+    lo: np.ndarray,
+    res: float,
+    top: np.ndarray,
+    low_height: float,
+    low: np.ndarray,
+) -> np.ndarray:
+    """(M,) bool: the sight lines from C (3,) to the floor points X (M, 3) pass above every
+    occupied cell (``top``) up to one cell short of the point. Marks in ``low`` (H, W) the
+    cells the clear ones cross below ``low_height``."""
+    h, w = top.shape
+    D = X - C
+    run_xy = np.hypot(D[:, 0], D[:, 1])
+    n = max(int(np.ceil(run_xy.max() / (_SIGHT_STEP_CELLS * res))), 1)
+    t = (np.arange(n) + 0.5) / n  # (n,) fractions of the way
+    stop = np.clip(1.0 - res / np.maximum(run_xy, 1e-9), 0.0, 1.0)  # (M,)
+    S = C + t[None, :, None] * D[:, None, :]  # (M, n, 3)
+    cc = np.floor((S[..., 0] - lo[0]) / res).astype(np.int64)
+    rr = np.floor((S[..., 1] - lo[1]) / res).astype(np.int64)
+    inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+    height = np.where(inside, top[np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], -np.inf)
+    blocked = (height >= S[..., 2]) & (t[None, :] < stop[:, None])
+    clear = ~blocked.any(axis=1)
+    under = clear[:, None] & inside & (S[..., 2] < low_height)
+    low[rr[under], cc[under]] = True
+    return clear
 
 
 # ----------------------------------------------------------------------------- depth
@@ -710,6 +932,9 @@ def map_inputs(
             "the camera height is unknown: give --camera-height (m) or a ground-truth log with --gt",
         )
     config = config or GridConfig()
+    if config.free_space == FreeSpace.AUTO:
+        resolved = FreeSpace.SEEN if dense is not None else FreeSpace.HULL
+        config = dataclasses.replace(config, free_space=resolved)
     snap = run.snapshot
     ids, n_obs = np.unique(snap.observations.point_ids, return_counts=True)
     seen = np.zeros(len(snap.points), np.int64)
@@ -728,7 +953,8 @@ def map_inputs(
         D = dense_points_ground(dense, g, DENSE_VOXEL_CELLS * config.resolution)
         n_dense = len(D)
         P = np.concatenate([P, D])
-    grid = occupancy_grid(P, cams, robot_radius, config, run.path)
+    views = FloorViews(g.sim3.apply_to_poses(snap.keyframes.T_world_cam), run.camera)
+    grid = occupancy_grid(P, cams, robot_radius, config, run.path, views)
     return MapInputs(run, g, P, cams, grid, n_dense)
 
 
@@ -767,22 +993,24 @@ def plan_path_on_grid(
     max_obstacle_radius: float = 1.0,
 ) -> tuple[PlannedPath, tuple[Obstacle2D, ...]]:
     """The flatness planner on an obstacle grid: solve, find where the path comes closer to
-    an occupied cell than the robot radius, add circles for those obstacles (a small
+    an occupied cell (with ``FreeSpace.SEEN``, a barrier cell: occupied, enclosed or
+    unknown) than the robot radius, add circles for those obstacles (a small
     connected obstacle as its enclosing circle, cells of a large one - a wall - one circle
     each, spaced at least a robot radius apart), re-solve; at most ``max_rounds`` solves and
     ``max_circles`` circles. Returns the last path (its ``success`` is False and its message
     says why when it still collides) and the circles used."""
     config = config or PathConfig()
-    _, labels = cv2.connectedComponents(grid.occupied.astype(np.uint8), connectivity=8)
+    obstacles = grid.barrier if grid.free_space == FreeSpace.SEEN else grid.occupied
+    _, labels = cv2.connectedComponents(obstacles.astype(np.uint8), connectivity=8)
     _, nearest = cv2.distanceTransformWithLabels(
-        (~grid.occupied).astype(np.uint8),
+        (~obstacles).astype(np.uint8),
         cv2.DIST_L2,
         cv2.DIST_MASK_PRECISE,
         labelType=cv2.DIST_LABEL_PIXEL,
     )
     # DIST_LABEL_PIXEL numbers the zero pixels (the occupied cells) 1, 2, ... in row-major
     # order, the order of np.argwhere: label k is the cell occ_rc[k - 1].
-    occ_rc = np.argwhere(grid.occupied)
+    occ_rc = np.argwhere(obstacles)
     circles: list[Obstacle2D] = []
     path = plan_path(start, goal, phi, config, ())
     for _ in range(max_rounds - 1):

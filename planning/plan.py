@@ -223,7 +223,8 @@ def plan(
     source = str(space.run.path) if on_map else None
     if not on_map:
         _check_world_pose(space, "start", start, limits.robot_radius)
-    else:
+    else:  # the robot stands at the start: its footprint is free (FreeSpace.SEEN)
+        space = dataclasses.replace(space, grid=space.grid.with_robot_at(start[:2]))
         _check_map_pose(space, "start", start)
     views: tuple[Viewpoint, ...] = ()
     if goal is not None:
@@ -282,6 +283,12 @@ def _check_map_pose(mi: MapInputs, name: str, p: Pose) -> None:
     xy = np.array([p[:2]])
     if not mi.grid.on_map(xy)[0]:
         x0, y0, x1, y1 = mi.grid.bounds()
+        r, c, inside = mi.grid.cell_of(xy)
+        if inside[0] and mi.grid.region[r[0], c[0]]:
+            raise InputError(
+                source,
+                f"{name} ({p[0]:.2f}, {p[1]:.2f}) is where the map shows no free floor (no keyframe saw the floor there, grid free space '{mi.grid.free_space}')",
+            )
         raise InputError(
             source,
             f"{name} ({p[0]:.2f}, {p[1]:.2f}) is off the map (the map covers x {x0:.1f}..{x1:.1f}, y {y0:.1f}..{y1:.1f} m)",

@@ -13,6 +13,8 @@ from vsplam.datasets.planes import DenseMap
 from vsplam.datasets.sim.world import World, world_from_spec
 from vsplam.planning.config import PlanningConfig
 from vsplam.planning.map_inputs import (
+    FreeSpace,
+    GridConfig,
     MapInputs,
     camera_height_from_sim_log,
     input_log_of,
@@ -54,11 +56,14 @@ def load_map_inputs(
     camera_height: float | None = None,
     gt: str | Path | None = None,
     dense: DenseMap | None = None,
+    *,
+    free_space: FreeSpace = FreeSpace.AUTO,
 ) -> MapInputs:
     """Planning inputs of a run's output log: scale from ``gt`` (Sim(3)), else from the camera
     height (given, or the median ground-truth camera height of the run's input simulator
     log). ``dense``: the dense planar map of the run (``vsplam dense``), whose points join
-    the map points (:func:`~vsplam.planning.map_inputs.map_inputs`)."""
+    the map points (:func:`~vsplam.planning.map_inputs.map_inputs`); ``free_space``: which
+    cells are free (:class:`~vsplam.planning.map_inputs.FreeSpace`)."""
     run = load_run_map(spec, gt)
     if gt is None and camera_height is None:
         src = input_log_of(spec)
@@ -69,7 +74,13 @@ def load_map_inputs(
                 "the camera height is unknown (the run's input is not a simulator log here): give --camera-height (m) or --gt LOG",
             )
         log.info("camera height %.3f m from %s", camera_height, src)
-    return map_inputs(run, robot_radius, camera_height if gt is None else None, dense=dense)
+    return map_inputs(
+        run,
+        robot_radius,
+        camera_height if gt is None else None,
+        GridConfig(free_space=free_space),
+        dense=dense,
+    )
 
 
 def load_space(
@@ -78,12 +89,14 @@ def load_space(
     camera_height: float | None = None,
     gt: str | Path | None = None,
     dense: DenseMap | None = None,
+    *,
+    free_space: FreeSpace = FreeSpace.AUTO,
 ) -> World | MapInputs:
     """The run's map (:func:`load_map_inputs`) when ``spec`` is a run's output log, else the
     simulator world it names. ``camera_height``, ``gt`` and ``dense`` apply to a run's map
     only."""
     if is_run_log(spec):
-        return load_map_inputs(spec, robot_radius, camera_height, gt, dense)
+        return load_map_inputs(spec, robot_radius, camera_height, gt, dense, free_space=free_space)
     for option, value in (("--gt", gt), ("--camera-height", camera_height), ("--dense", dense)):
         if value is not None:
             raise InputError(None, f"{option} applies to a run's map only, not to {spec}")

@@ -73,7 +73,9 @@ def _wall_dense(segment: int = 0, cell: float = 0.015) -> DenseMap:
 
 
 def _wall_column_blocked(grid: OccupancyGrid, ys: np.ndarray) -> np.ndarray:
-    r, c, inside = grid.cell_of(np.c_[np.full(len(ys), WALL_X), ys])
+    # just short of the wall: its points, at x = 4 up to rounding, fall in that cell when a
+    # cell boundary is at x = 4
+    r, c, inside = grid.cell_of(np.c_[np.full(len(ys), WALL_X - 1e-3), ys])
     assert inside.all()
     return (grid.occupied | grid.enclosed)[r, c]
 

@@ -6,13 +6,16 @@ round its centre (shrunk, then moved, until it clears the obstacles; camera pitc
 rad), ``duration`` seconds at ``fps`` frames/s rendered in colour, ``vsplam run``
 (:func:`vsplam.tools.run.run_log`), ``vsplam dense`` with the simulator log as ground truth
 (:func:`vsplam.tools.dense.dense_from_run`), and the planner's grid (ground frame = world
-frame, from the ground truth) without and with the dense planes, compared with the true
-footprint (:func:`vsplam.planning.footprint.footprint_errors`).
+frame, from the ground truth) without and with the dense planes, each with both free-space
+rules (``FreeSpace.HULL``: every empty cell of the map's extent is free; ``FreeSpace.SEEN``:
+only the floor a keyframe saw, the rest unknown), compared with the true footprint
+(:func:`vsplam.planning.footprint.footprint_errors`).
 
 Figures: seconds per keyframe of the dense step (plane fit + dense pixels over the keyframes)
 and the plane fit's share of it, medians over rooms, beside the time of a pure-Python loop of
-10^7 additions on this machine; the grid's true obstacle cells marked free and true free cells
-marked blocked, median and max over rooms, with and without the dense planes.
+10^7 additions on this machine; per grid, the true obstacle cells marked free (and those on
+an obstacle's outline), the truly free cells marked blocked and those left unknown, median and
+max over rooms.
 """
 
 from __future__ import annotations
@@ -31,6 +34,30 @@ from vsplam.datasets.errors import InputError, VsplamError
 log = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True)
+class GridCase:
+    """One way of building the planner's grid: with or without the dense planes, and its
+    free-space rule (a :class:`vsplam.planning.map_inputs.FreeSpace` value)."""
+
+    dense: bool
+    free_space: str
+
+    @property
+    def label(self) -> str:
+        planes = "with the dense planes" if self.dense else "without the dense planes"
+        return f"{planes}, free space '{self.free_space}'"
+
+
+GRID_CASES = (
+    GridCase(False, "hull"),
+    GridCase(True, "hull"),
+    GridCase(False, "seen"),
+    GridCase(True, "seen"),
+)
+"""The grids compared in every room; ``GridCase(True, "seen")`` is what ``vsplam plan
+--dense`` builds by default."""
+
+
 @dataclass
 class RoomResult:
     world_seed: int
@@ -39,8 +66,7 @@ class RoomResult:
     dense_points: int
     dense_s_per_kf: float
     plane_share: float
-    without: object  # FootprintErrors
-    with_dense: object  # FootprintErrors
+    grids: dict[GridCase, object]  # FootprintErrors per case
 
 
 @dataclass
@@ -93,7 +119,7 @@ def run(
     from vsplam.datasets.sim.world import World
     from vsplam.planning.config import PlanningConfig
     from vsplam.planning.footprint import footprint_errors
-    from vsplam.planning.map_inputs import load_run_map, map_inputs
+    from vsplam.planning.map_inputs import FreeSpace, GridConfig, load_run_map, map_inputs
     from vsplam.tools.dense import dense_from_run
     from vsplam.tools.run import run_log
 
@@ -125,12 +151,19 @@ def run(
                 run_log(sim, run_out, overwrite=True)
                 rep = dense_from_run(run_out, dense_out, gt=sim, overwrite=True)
                 run = load_run_map(run_out, sim)
-                plain = map_inputs(run, radius)
-                dense = map_inputs(run, radius, dense=rep.dense)
+                inputs = {
+                    case: map_inputs(
+                        run,
+                        radius,
+                        config=GridConfig(free_space=FreeSpace(case.free_space)),
+                        dense=rep.dense if case.dense else None,
+                    )
+                    for case in GRID_CASES
+                }
             except VsplamError as exc:
                 out.failures.append(f"{tag}: {exc}")
                 continue
-            if plain.ground.method != "ground_truth" or not run.gt_world_is_floor:
+            if inputs[GRID_CASES[0]].ground.method != "ground_truth" or not run.gt_world_is_floor:
                 out.failures.append(f"{tag}: the ground frame is not the world frame")
                 continue
             total = rep.plane_seconds + rep.dense_seconds
@@ -142,8 +175,7 @@ def run(
                     len(rep.dense.points),
                     total / max(rep.keyframes, 1),
                     rep.plane_seconds / total if total > 0 else math.nan,
-                    footprint_errors(plain.grid, world),
-                    footprint_errors(dense.grid, world),
+                    {case: footprint_errors(m.grid, world) for case, m in inputs.items()},
                 )
             )
             made += 1
@@ -172,20 +204,22 @@ def format_result(r: DenseBench) -> str:
             f"  dense step: median {per_kf:.2f} s per keyframe, plane fit {100 * share:.0f}% of it   "
             f"(target <= 1 s per keyframe; a pure-Python loop of 10^7 additions takes {r.loop_s:.2f} s here)",
         ]
-        for name, key in (
-            ("without the dense planes", "without"),
-            ("with the dense planes", "with_dense"),
-        ):
-            of = _stats(getattr(x, key).obstacle_as_free for x in r.rooms)
-            ol = _stats(getattr(x, key).outline_as_free for x in r.rooms)
-            fo = _stats(getattr(x, key).free_as_obstacle for x in r.rooms)
+        for case in GRID_CASES:
+            of = _stats(x.grids[case].obstacle_as_free for x in r.rooms)
+            ol = _stats(x.grids[case].outline_as_free for x in r.rooms)
+            fo = _stats(x.grids[case].free_as_obstacle for x in r.rooms)
+            fu = _stats(x.grids[case].free_as_unknown for x in r.rooms)
             lines.append(
-                f"  grid {name}: true obstacle cells marked free median {100 * of[0]:.1f}%, max "
-                f"{100 * of[1]:.1f}% (outline cells: median {100 * ol[0]:.1f}%, max "
+                f"  grid {case.label}: true obstacle cells marked free median {100 * of[0]:.1f}%, "
+                f"max {100 * of[1]:.1f}% (outline cells: median {100 * ol[0]:.1f}%, max "
                 f"{100 * ol[1]:.1f}%); true free cells marked blocked median {100 * fo[0]:.1f}%, "
-                f"max {100 * fo[1]:.1f}%"
+                f"max {100 * fo[1]:.1f}%, left unknown median {100 * fu[0]:.1f}%, "
+                f"max {100 * fu[1]:.1f}%"
             )
-        lines.append("  (target: true obstacle cells marked free <= 2% with the dense planes)")
+        lines.append(
+            "  (target: true obstacle cells marked free <= 2% with the dense planes; "
+            "`vsplam plan --dense` uses free space 'seen')"
+        )
     for f in r.failures[:8]:
         lines.append(f"  failure: {f}")
     return "\n".join(lines)

@@ -42,6 +42,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "map points for the obstacle grid and the depth query (run maps only)",
     )
     p.add_argument(
+        "--free-space",
+        default="auto",
+        choices=["auto", "hull", "seen"],
+        help="which cells of a run's map are free: hull = every cell of the map's extent "
+        "without map points; seen = only where a keyframe saw the floor (or the robot drove), "
+        "the rest unknown and avoided; auto (default) = seen with --dense, hull without",
+    )
+    p.add_argument(
         "--planner",
         default=str(Planner.FLAT),
         choices=[str(p) for p in Planner],
@@ -85,11 +93,11 @@ def run(args: argparse.Namespace) -> int:
     from vsplam.datasets.errors import InputError
     from vsplam.datasets.fileio import check_output
     from vsplam.planning.budget import budget_from_run_log, world_budget
-    from vsplam.planning.map_inputs import MapInputs
+    from vsplam.planning.map_inputs import FreeSpace, MapInputs
     from vsplam.planning.plan import PlanLimits, Planner, plan
     from vsplam.planning.plan_log import write_plan
     from vsplam.planning.plan_plots import write_plan_plots
-    from vsplam.planning.space import load_space
+    from vsplam.planning.space import is_run_log, load_space
     from vsplam.tools.config import load_config
 
     config = load_config(args.config)
@@ -113,7 +121,16 @@ def run(args: argparse.Namespace) -> int:
             dense = read_dense_map(reader)
         if dense is None:
             raise InputError(args.dense, "no /slam/plane_map: not an output log of `vsplam dense`")
-    space = load_space(args.map, planning.robot_radius, args.camera_height, args.gt, dense)
+    if args.free_space != "auto" and not is_run_log(args.map):
+        raise InputError(None, f"--free-space applies to a run's map only, not to {args.map}")
+    space = load_space(
+        args.map,
+        planning.robot_radius,
+        args.camera_height,
+        args.gt,
+        dense,
+        free_space=FreeSpace(args.free_space),
+    )
     if isinstance(space, MapInputs):
         budget = budget_from_run_log(args.map, fps=args.fps, focal_px=args.focal)
     else:
