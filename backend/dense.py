@@ -29,7 +29,11 @@ Method, for every plane:
    a viewing angle of at most ``max_angle_deg``, and the ZNCC is at least ``zncc_min``.
    A plane pixel with at least ``min_agree`` agreeing neighbours is *accepted*: under any
    other depth (an occluder in front of the plane, structure off the plane) the neighbours
-   see other texture at the warped position and disagree.
+   see other texture at the warped position and disagree. With ``planes_compete``, a
+   reference pixel accepted on several planes goes to the one whose agreeing neighbours
+   have the highest mean ZNCC (the first plane on a tie): near a corner or the foot of a
+   wall, where two hypotheses differ by less than the window can tell at first, a pixel
+   fits its own surface best.
 3. *Fusion.* The plane carries a raster of square cells (:class:`PlaneRaster`) over the
    bounding box of its polygons in its in-plane frame. Each cell centre inside the polygons
    and in front of the reference is mapped into the reference by the plane-to-image
@@ -140,11 +144,22 @@ class DenseConfig:
             length at ``downsample`` 2).
         max_raster_cells: a plane's raster has at most this many cells; a larger plane gets a
             coarser cell (and a warning).
-        grow_passes: passes of region growing after the first (:func:`densify_grown`): each
-            extends every plane's polygons ``grow_margin_cells`` beyond the cells fused so far
-            and fuses again, so a plane reaches as far as its hypothesis holds in the images,
-            not only as far as its map points.
+        grow_passes: at most this many passes of region growing after the first
+            (:func:`densify_grown`): each extends every plane's polygons
+            ``grow_margin_cells`` beyond the cells fused so far and fuses again, so a plane
+            reaches as far as its hypothesis holds in the images, not only as far as its map
+            points.
         grow_margin_cells: raster cells a growing pass adds around the fused cells.
+        grow_min_gain: growing stops after a pass that adds fewer dense points than this
+            fraction of those before it (the planes have reached their surfaces' ends).
+        grow_max_off: with the map points given to :func:`densify_grown`, a plane stops
+            growing (and keeps the extent of its previous pass) once more than this share of
+            the map points over the cells the pass added, within ``5 * grow_off_cells`` raster cells
+            of the plane, lie more than ``grow_off_cells`` cells off it: the plane has grown
+            over other structure that the photo-consistency could not tell from it.
+        grow_off_cells: raster cells; see ``grow_max_off``.
+        planes_compete: a reference pixel accepted on several planes is kept on the best
+            of them only (see the module's method).
     """
 
     window: int = 7
@@ -161,8 +176,12 @@ class DenseConfig:
     cell_m: float = 0.015
     cell_per_depth: float = 0.005
     max_raster_cells: int = 4_000_000
-    grow_passes: int = 1
+    grow_passes: int = 6
     grow_margin_cells: int = 20
+    grow_min_gain: float = 0.01
+    grow_max_off: float = 0.4
+    grow_off_cells: float = 6.0
+    planes_compete: bool = True
 
     def __post_init__(self) -> None:
         finite = all(math.isfinite(getattr(self, f)) for f in _FLOAT_FIELDS)
@@ -183,6 +202,9 @@ class DenseConfig:
             ("max_raster_cells", self.max_raster_cells >= 1, ">= 1"),
             ("grow_passes", self.grow_passes >= 0, ">= 0"),
             ("grow_margin_cells", self.grow_margin_cells >= 1, ">= 1"),
+            ("grow_min_gain", self.grow_min_gain >= 0.0, ">= 0"),
+            ("grow_max_off", 0.0 <= self.grow_max_off <= 1.0, "in [0, 1]"),
+            ("grow_off_cells", self.grow_off_cells > 0.0, "> 0"),
         ]
         if not finite:
             bad = [f for f in _FLOAT_FIELDS if not math.isfinite(getattr(self, f))]
@@ -204,6 +226,9 @@ _FLOAT_FIELDS = (
     "cell",
     "cell_m",
     "cell_per_depth",
+    "grow_min_gain",
+    "grow_max_off",
+    "grow_off_cells",
 )
 
 
@@ -474,8 +499,9 @@ def _agreement(
     other: _PlaneView,
     plane: PlaneSegment,
     ctx: _Context,
-) -> np.ndarray:
-    """(h, w) bool: the neighbour agrees with the reference under the plane's homography."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """(h, w) bool: the neighbour agrees with the reference under the plane's homography;
+    (h, w) float32: the ZNCC."""
     config, K, grid = ctx.config, ctx.work.K, ctx.grid
     rv, ov = ctx.views[ref.view], ctx.views[other.view]
     H = plane_homography(K, rv.T_world_cam, ov.T_world_cam, plane.normal, plane.offset)
@@ -510,7 +536,7 @@ def _agreement(
     dist_o = z_r * np.sqrt(mx * mx + my * my + mz * mz)
     seen = (mz > 0) & (np.float32(other.d_c) >= np.float32(ctx.cos_max) * dist_o)
     agree = seen & window_valid & stats.window_valid & textured
-    return agree & (zncc >= np.float32(config.zncc_min))
+    return agree & (zncc >= np.float32(config.zncc_min)), zncc
 
 
 def _accepted(
@@ -521,11 +547,24 @@ def _accepted(
     plane: PlaneSegment,
     ctx: _Context,
 ) -> np.ndarray:
-    """(h, w) bool: the reference's plane pixels at least ``min_agree`` neighbours agree on."""
+    """(h, w) bool: the reference's plane pixels at least ``min_agree`` neighbours agree on;
+    (h, w) float32: the mean ZNCC of the agreeing neighbours there (-inf elsewhere)."""
     votes = np.zeros(mask.shape, dtype=np.uint8)
+    total = np.zeros(mask.shape, dtype=np.float32)
     for other in neighbours:
-        votes += _agreement(ref, stats, other, plane, ctx)
-    return mask & (votes >= ctx.config.min_agree)
+        agree, zncc = _agreement(ref, stats, other, plane, ctx)
+        votes += agree
+        total += np.where(agree, zncc, np.float32(0.0))
+    accepted = mask & (votes >= ctx.config.min_agree)
+    score = np.full(mask.shape, -np.inf, np.float32)
+    score[accepted] = total[accepted] / votes[accepted]
+    return accepted, score
+
+
+def _compete(scores: list[np.ndarray]) -> np.ndarray:
+    """(h, w) int: for every pixel, the index of the best of the planes' scores (the first
+    on a tie); meaningful where some score is finite."""
+    return np.argmax(np.stack(scores), axis=0)
 
 
 # ---------------------------------------------------------------------------------- fusion
@@ -760,6 +799,7 @@ def densify(
     # Reference by reference, so that one keyframe's window statistics live at a time.
     for k, view in enumerate(ctx.views):
         stats = None
+        found: list[tuple[int, np.ndarray, np.ndarray]] = []  # plane index, accepted, score
         for i, plane in enumerate(planes):
             ref = next((pv for pv in seen[i] if pv.view == k), None)
             if rasters[i] is None or ref is None:
@@ -776,7 +816,11 @@ def densify(
                 )
                 continue
             stats = stats or _reference(view, config.window)
-            accepted = _accepted(ref, mask, stats, neighbours, plane, ctx)
+            found.append((i, *_accepted(ref, mask, stats, neighbours, plane, ctx)))
+        if config.planes_compete and len(found) > 1:
+            best = _compete([score for _, _, score in found])
+            found = [(i, acc & (best == j), score) for j, (i, acc, score) in enumerate(found)]
+        for i, accepted, _ in found:
             _fuse(rasters[i], accepted, view, ctx)
     return _dense_map(segment, planes, rasters, seen, config)
 
@@ -886,15 +930,97 @@ def densify_grown(
     camera: CameraModel,
     config: DenseConfig = DenseConfig(),
     segment: int = 0,
+    points: np.ndarray | None = None,
+    point_ids: np.ndarray | None = None,
 ) -> DenseMap:
-    """:func:`densify`, then ``config.grow_passes`` passes of region growing
+    """:func:`densify`, then up to ``config.grow_passes`` passes of region growing
     (:func:`grown_planes`): the planes' polygons become the extent their dense pixels reach.
-    The cell size of the first pass is kept for the later ones."""
+    Growing stops after a pass that adds fewer than ``grow_min_gain`` times the dense points
+    the growing planes had before it. With ``points`` (M, 3), the segment's map points (map
+    frame), a plane whose covered cells hold too many map points off it
+    (:func:`off_plane_share` over the cells the last pass added, above ``grow_max_off``)
+    stops growing and keeps its previous extent; with their ``point_ids`` (M,) too, the points that support another plane do not
+    count against a plane (where two planes meet, each one's points are near the other's
+    border, and the planes compete for those pixels). The cell size of the first pass is
+    kept for the later ones."""
     dense = densify(planes, keyframes, camera, config, segment)
-    for _ in range(config.grow_passes):
+    pts = None if points is None else np.asarray(points, float).reshape(-1, 3)
+    ids = np.full(0 if pts is None else len(pts), -1, np.int64)
+    if pts is not None and point_ids is not None:
+        ids = np.asarray(point_ids, np.int64).reshape(len(pts))
+    if pts is not None:
+        finite = np.isfinite(pts).all(axis=1)
+        pts, ids = pts[finite], ids[finite]
+    support = {p.id: p.point_ids for p in planes}
+    frozen: dict[int, PlaneSegment] = {}  # plane id -> the extent it keeps
+    used = {p.id: p for p in dense.planes}  # the extents of the last pass
+    previous = used  # and of the pass before it
+    earlier: dict[int, PlaneRaster] = {}  # the rasters of the pass before the last
+    for n in range(config.grow_passes):
         if not dense.rasters:
             break
         cell = dense.rasters[0].cell if config.cell == 0 else config.cell
+        if pts is not None and n > 0:
+            rasters = {r.plane_id: r for r in dense.rasters}
+            for pid, plane in used.items():
+                r = rasters.get(pid)
+                if pid in frozen or r is None:
+                    continue
+                others = [v for k, v in support.items() if k != pid]
+                mine = ~np.isin(ids, np.concatenate(others)) if others else np.ones(len(ids), bool)
+                share = off_plane_share(
+                    plane, r, pts[mine], config.grow_off_cells, earlier.get(pid)
+                )
+                if share > config.grow_max_off:
+                    frozen[pid] = previous[pid]
+                    log.debug("plane %d stops growing after pass %d", pid, n)
         grown = grown_planes(dense, config.grow_margin_cells)
+        grown = tuple(frozen.get(p.id, p) for p in grown)
+        previous, used = used, {p.id: p for p in grown}
+        active = [p.id for p in grown if p.id not in frozen]
+        if not active:
+            break
+        before = int(np.isin(dense.point_plane, active).sum())
+        earlier = {r.plane_id: r for r in dense.rasters}
         dense = densify(grown, keyframes, camera, dataclasses.replace(config, cell=cell), segment)
+        after = int(np.isin(dense.point_plane, active).sum())
+        log.debug(
+            "region growing pass %d: %d -> %d dense points on growing planes", n + 1, before, after
+        )
+        if after < (1.0 + config.grow_min_gain) * before:
+            break
     return dense
+
+
+def off_plane_share(
+    plane: PlaneSegment,
+    raster: PlaneRaster,
+    points: np.ndarray,
+    off_cells: float,
+    before: PlaneRaster | None = None,
+) -> float:
+    """The share of the map points (M, 3) over the raster's covered cells (and, with
+    ``before``, not over the cells covered there: the ring a growing pass added), within
+    ``5 * off_cells`` cells of the plane, that lie more than ``off_cells`` cells off it (0
+    when there is none)."""
+    tol = off_cells * raster.cell
+    s = points @ plane.normal + plane.offset
+    near = np.abs(s) < 5.0 * tol
+    uv = (points[near] - plane.origin) @ plane.axes
+    over = _covered(raster, uv)
+    if before is not None:
+        over &= ~_covered(before, uv)
+    if not over.any():
+        return 0.0
+    return float(np.mean(np.abs(s[near][over]) > tol))
+
+
+def _covered(raster: PlaneRaster, uv: np.ndarray) -> np.ndarray:
+    """(M,) bool: the in-plane points (M, 2) fall in covered cells of the raster."""
+    j = np.floor((uv[:, 0] - raster.uv0[0]) / raster.cell).astype(np.int64)
+    i = np.floor((uv[:, 1] - raster.uv0[1]) / raster.cell).astype(np.int64)
+    h, w = raster.coverage.shape
+    ok = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    out = np.zeros(len(uv), bool)
+    out[ok] = raster.coverage[i[ok], j[ok]] > 0
+    return out

@@ -9,6 +9,7 @@ completeness) and not where the box hides it (occlusion).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from vsplam.backend.dense import (
     DenseConfig,
     KeyframeImage,
     densify,
+    densify_grown,
     pinhole_canvas,
     plane_homography,
     plane_in_camera,
@@ -365,3 +367,79 @@ def test_figures_and_seconds_per_keyframe(downsample: float):
     )
     assert max(per_keyframe, per_keyframe_every) < MAX_SECONDS_PER_KEYFRAME
     assert completeness >= MIN_COMPLETENESS and shadow <= MAX_SHADOW_FILL
+
+
+def test_planes_compete_for_a_pixel(scene: Scene):
+    """A plane 10 cm in front of the wall passes the photo-consistency test on most of the
+    wall's pixels on its own (a few tenths of a pixel of parallax here); competing, the wall's
+    pixels go to the wall."""
+    wall = scene.planes[1]
+    fake = dataclasses.replace(wall, id=7, offset=wall.offset + 0.1)
+    alone = densify([wall, fake], scene.keyframes, scene.camera, DenseConfig(planes_compete=False))
+    both = densify([wall, fake], scene.keyframes, scene.camera)
+    n_wall = int((both.point_plane == WALL).sum())
+    assert (alone.point_plane == 7).sum() > 0.5 * n_wall
+    assert (both.point_plane == 7).sum() < 0.01 * n_wall
+    assert n_wall == pytest.approx((alone.point_plane == WALL).sum(), rel=0.01)
+
+
+def test_growing_stops_where_map_points_leave_the_plane(scene: Scene):
+    """The wall starts as its left half and grows over the rest; map points 20 cm in front of
+    the wall over its right half (structure the images cannot tell from the wall) stop it."""
+    wall = scene.planes[1]
+    (poly,) = wall.polygons
+    u0, u1 = poly[:, 0].min(), poly[:, 0].max()
+    half = poly.copy()
+    half[:, 0] = np.minimum(half[:, 0], 0.5 * (u0 + u1))
+    start = dataclasses.replace(wall, polygons=(half,))
+    config = DenseConfig(planes_compete=False)
+    v = np.linspace(poly[:, 1].min(), poly[:, 1].max(), 8)
+    u = np.linspace(0.5 * (u0 + u1), u1, 8)
+    U, V = np.meshgrid(u, v)
+    on = wall.origin + np.c_[U.ravel(), V.ravel()] @ wall.axes.T
+    off = on + 0.2 * wall.normal  # towards the cameras
+    free = densify_grown([start], scene.keyframes, scene.camera, config, points=on)
+    stopped = densify_grown([start], scene.keyframes, scene.camera, config, points=off)
+    first = densify([start], scene.keyframes, scene.camera, config)
+    assert len(free.points) > 1.5 * len(first.points)  # grown over the right half
+    assert len(first.points) <= len(stopped.points) < 0.8 * len(free.points)
+    # points of another plane do not count against this one
+    ids = np.arange(len(off))
+    other = dataclasses.replace(scene.planes[0], point_ids=ids)
+    both = densify_grown(
+        [start, other], scene.keyframes, scene.camera, config, points=off, point_ids=ids
+    )
+    assert (both.point_plane == WALL).sum() == pytest.approx(
+        (
+            densify_grown([start, other], scene.keyframes, scene.camera, config).point_plane == WALL
+        ).sum(),
+        rel=0.01,
+    )
+
+
+def test_off_plane_share_known_answer():
+    from vsplam.backend.dense import off_plane_share
+    from vsplam.datasets.planes import PlaneRaster
+
+    origin, axes = plane_frame([0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    plane = PlaneSegment(0, [0, 0, 1], 0.0, origin, axes, (square,), [], [])
+    cover = np.zeros((100, 100), np.uint16)
+    cover[:, :50] = 1  # covered: in-plane u in [0, 0.5)
+    raster = PlaneRaster(0, 0.01, (0.0, 0.0), np.zeros((100, 100, 3), np.uint8), cover)
+
+    def inplane(u: float, v: float, z: float) -> np.ndarray:
+        return origin + u * axes[:, 0] + v * axes[:, 1] + z * np.array([0.0, 0.0, 1.0])
+
+    pts = np.array(
+        [
+            inplane(0.2, 0.5, 0.0),  # on the plane, over a covered cell
+            inplane(0.3, 0.5, 0.03),  # 3 cm off (tol 6 cells = 6 cm): on
+            inplane(0.4, 0.5, 0.1),  # 10 cm off: off
+            inplane(0.1, 0.5, -0.2),  # 20 cm behind: off
+            inplane(0.2, 0.5, 0.5),  # beyond the 30 cm slab: ignored
+            inplane(0.8, 0.5, 0.1),  # over an uncovered cell: ignored
+        ]
+    )
+    assert off_plane_share(plane, raster, pts, 6.0) == pytest.approx(2 / 4)
+    assert off_plane_share(plane, raster, pts[:0], 6.0) == 0.0

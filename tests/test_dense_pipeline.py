@@ -51,8 +51,8 @@ def test_dense_refuses_what_is_not_a_run(tmp_path: Path, capsys) -> None:
 @pytest.mark.slow
 def test_demo_dense_map_matches_the_true_surfaces(tmp_path: Path) -> None:
     """The demo log through run, dense and eval: planes within 2 degrees and 2 cm of the
-    walls and the floor, dense points within 1 cm (median) of the true surfaces, most of the
-    seen surface covered, and the dense step within 1 s per keyframe."""
+    walls and the floor, dense points within 1 cm (median) of the true surfaces, 80% of the
+    seen surface within 2 cm, and the dense step within 1 s per keyframe."""
     from vsplam.datasets.log import topics
     from vsplam.datasets.log.access import read_dense_map
     from vsplam.datasets.log.reader import LogReader
@@ -78,4 +78,4 @@ def test_demo_dense_map_matches_the_true_surfaces(tmp_path: Path) -> None:
     assert np.median([p.normal_deg for p in ev.planes]) <= 2.0
     assert max(abs(p.offset_m) for p in ev.planes) <= 0.02
     assert ev.accuracy_median_m <= 0.01
-    assert dict(ev.completeness)[0.02] >= 0.75
+    assert dict(ev.completeness)[0.02] >= 0.8  # the issue's target (measured 0.802)

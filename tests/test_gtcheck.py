@@ -110,6 +110,7 @@ def test_cli_prints_windows_and_rejects_logs_without_depth(
         check_ground_truth(str(plain))
 
 
+@pytest.mark.slow  # 35 s: a rolling-shutter render at 640x480 with depth
 def test_a_rolling_shutter_does_not_bias_the_fitted_lengths(tmp_path: Path) -> None:
     """The fit models a global shutter; two frames of a fast turn (0.8 rad/s) read out over a
     whole frame interval share their skew, so their relative motion is still measured (at

@@ -209,9 +209,16 @@ def format_result(r: DenseBench) -> str:
             ol = _stats(x.grids[case].outline_as_free for x in r.rooms)
             fo = _stats(x.grids[case].free_as_obstacle for x in r.rooms)
             fu = _stats(x.grids[case].free_as_unknown for x in r.rooms)
+            cells = sum(x.grids[case].obstacle_cells for x in r.rooms)
+            wrong = sum(
+                x.grids[case].obstacle_as_free * x.grids[case].obstacle_cells
+                for x in r.rooms
+                if x.grids[case].obstacle_cells
+            )
+            pooled = 100 * wrong / cells if cells else math.nan
             lines.append(
                 f"  grid {case.label}: true obstacle cells marked free median {100 * of[0]:.1f}%, "
-                f"max {100 * of[1]:.1f}% (outline cells: median {100 * ol[0]:.1f}%, max "
+                f"max {100 * of[1]:.1f}%, all rooms' cells together {pooled:.1f}% (outline cells: median {100 * ol[0]:.1f}%, max "
                 f"{100 * ol[1]:.1f}%); true free cells marked blocked median {100 * fo[0]:.1f}%, "
                 f"max {100 * fo[1]:.1f}%, left unknown median {100 * fu[0]:.1f}%, "
                 f"max {100 * fu[1]:.1f}%"

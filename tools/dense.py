@@ -140,7 +140,17 @@ def dense_map_of(
     config = dense_config or DenseConfig()
     if metres_per_unit is not None and config.cell == 0:
         config = dataclasses.replace(config, cell=config.cell_m / metres_per_unit)
-    dense = densify_grown(planes, frames, snap.camera, config, segment=segment)
+    in_segment = snap.keyframes.ids[snap.keyframes.segment == segment]
+    mine = np.isin(snap.points.source_keyframe, in_segment)
+    dense = densify_grown(
+        planes,
+        frames,
+        snap.camera,
+        config,
+        segment=segment,
+        points=snap.points.xyz_world[mine],
+        point_ids=snap.points.ids[mine],
+    )
     dense = dataclasses.replace(dense, metres_per_unit=metres_per_unit)
     return dense, t1 - t0, time.perf_counter() - t1
 
