@@ -857,6 +857,7 @@ class MapInputs:
         grid: the obstacle grid.
         dense_points: how many of ``points`` are thinned dense points of a dense planar map
             (:func:`dense_points_ground`); 0 without one. They are the last rows of ``points``.
+        config: the grid's settings (``free_space`` resolved).
     """
 
     run: RunMap
@@ -865,11 +866,13 @@ class MapInputs:
     camera_xy: np.ndarray
     grid: OccupancyGrid
     dense_points: int = 0
+    config: GridConfig = GridConfig()
 
     @property
     def structure(self) -> np.ndarray:
-        """(M, 3) the points above the floor (obstacle band and higher), ground frame."""
-        return self.points[self.points[:, 2] >= GridConfig().min_height]
+        """(M, 3) the points above the floor (the obstacle band's bottom and higher), ground
+        frame."""
+        return self.points[self.points[:, 2] >= self.config.min_height]
 
     def depth(self, pose: tuple[float, float, float], structure_only: bool = False) -> DepthStats:
         """Depth statistics seen from a robot pose (see :func:`depth_stats`)."""
@@ -955,7 +958,7 @@ def map_inputs(
         P = np.concatenate([P, D])
     views = FloorViews(g.sim3.apply_to_poses(snap.keyframes.T_world_cam), run.camera)
     grid = occupancy_grid(P, cams, robot_radius, config, run.path, views)
-    return MapInputs(run, g, P, cams, grid, n_dense)
+    return MapInputs(run, g, P, cams, grid, n_dense, config)
 
 
 # ----------------------------------------------------------------------------- planning

@@ -174,3 +174,13 @@ def test_plan_on_the_seen_floor_refuses_an_unseen_goal():
     budget = world_budget(fps=30.0, pixels_per_frame=TrackingConfig().fine_radius)
     with pytest.raises(InputError, match="no keyframe saw the floor there"):
         plan(mi, (1.0, 0.0, 0.0), goal, PlanLimits(budget))
+
+
+def test_structure_follows_the_grid_config():
+    from vsplam.planning.map_inputs import GridConfig
+
+    high = map_inputs(_run(), 0.2, config=GridConfig(min_height=0.5))
+    assert high.config.min_height == 0.5
+    assert len(high.structure) and (high.structure[:, 2] >= 0.5).all()
+    low = map_inputs(_run(), 0.2)
+    assert len(low.structure) > len(high.structure)

@@ -86,9 +86,8 @@ def keyframe_images(images_log: str | Path, t_ns: np.ndarray, T_world_cam: np.nd
             k = want.get(int(frame.t_ns))
             if k is None:
                 continue
-            bgr = frame.decode(gray=False, source=f"{images_log}: image at t={frame.t_ns} ns")
-            rgb = bgr[..., ::-1] if bgr.ndim == 3 else bgr
-            out[k] = KeyframeImage(int(ids[k]), T_world_cam[k], np.ascontiguousarray(rgb))
+            rgb = frame.decode_rgb(source=f"{images_log}: image at t={frame.t_ns} ns")
+            out[k] = KeyframeImage(int(ids[k]), T_world_cam[k], rgb)
     missing = [int(ids[k]) for k, o in enumerate(out) if o is None]
     if len(missing) == len(out):
         raise InputError(images_log, "holds none of the run's keyframe images")

@@ -216,8 +216,9 @@ def run_log(
                 if result.new_keyframe is not None:
                     _write_map(writer, frontend, frame.t_ns)
                     if dense:
-                        bgr = frame.decode(gray=False, source=f"{src}: frame {i}")
-                        keyframe_rgb[result.new_keyframe] = bgr[..., ::-1] if bgr.ndim == 3 else bgr
+                        keyframe_rgb[result.new_keyframe] = frame.decode_rgb(
+                            source=f"{src}: frame {i}"
+                        )
                 for k, v in result.stage_ms.items():
                     report.stage_ms.setdefault(k, []).append(v)
                 report.frames += 1

@@ -61,6 +61,12 @@ class ImageFrame:
     step: int = 0
     big_endian: bool = False
 
+    def decode_rgb(self, source: str | None = None) -> np.ndarray:
+        """Pixels as the camera took them: (H, W, 3) uint8 RGB, or (H, W) uint8 for a grey
+        image; contiguous. Errors as :meth:`decode`."""
+        bgr = self.decode(gray=False, source=source)
+        return np.ascontiguousarray(bgr[..., ::-1]) if bgr.ndim == 3 else bgr
+
     def decode(self, gray: bool = True, source: str | None = None) -> np.ndarray:
         """Pixels: (H, W) uint8 grayscale, or (H, W, 3) uint8 BGR with ``gray=False``.
 
