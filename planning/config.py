@@ -11,6 +11,15 @@ from vsplam.datasets.errors import InputError
 from vsplam.planning.limits import RobotLimits
 
 
+class FreeSpaceRule(enum.StrEnum):
+    """Which cells of a run map's obstacle grid are known (``GridConfig.free_space``; see
+    :mod:`vsplam.planning.map_inputs`)."""
+
+    HULL = "hull"
+    SEEN = "seen"
+    AUTO = "auto"  # SEEN with a dense planar map, HULL without (resolved by map_inputs)
+
+
 class Planner(enum.StrEnum):
     """The planners of :func:`vsplam.planning.plan.plan`."""
 

@@ -11,7 +11,7 @@ wrong about them at its resolution.
 The grid marks a cell as blocked when it is occupied or enclosed (``OccupancyGrid.occupied |
 OccupancyGrid.enclosed``, before inflation by the robot radius), as free when it is known and
 not blocked, and leaves the rest of the extent unknown (the planner does not go there; with
-``FreeSpace.HULL`` nothing in the extent is unknown). The figures:
+``FreeSpaceRule.HULL`` nothing in the extent is unknown). The figures:
 
 - ``obstacle_as_free``: the share of true obstacle cells the grid marks free (dangerous:
   the planner may drive there);

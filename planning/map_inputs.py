@@ -50,7 +50,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from enum import StrEnum
 from pathlib import Path
 
 import cv2
@@ -62,6 +61,7 @@ from vsplam.datasets.mapdata import MapSnapshot
 from vsplam.datasets.planes import DenseMap
 from vsplam.datasets.poses import Sim3
 from vsplam.datasets.trajectory import Trajectory
+from vsplam.planning.config import FreeSpaceRule
 from vsplam.planning.flatness import Obstacle2D, PathConfig, PlannedPath, plan_path
 
 
@@ -383,14 +383,6 @@ def ground_frame_from_gt(run: RunMap) -> GroundFrame:
 
 
 # ----------------------------------------------------------------------------- grid
-class FreeSpace(StrEnum):
-    """Which cells of the grid's extent are known (see the module's docstring)."""
-
-    HULL = "hull"
-    SEEN = "seen"
-    AUTO = "auto"  # SEEN with a dense planar map, HULL without (resolved by map_inputs)
-
-
 @dataclass(frozen=True)
 class GridConfig:
     """Obstacle grid settings (metres).
@@ -408,7 +400,7 @@ class GridConfig:
         margin: free border around the map's extent.
         trim_percent: percentiles of the point extent dropped at each end (far outliers).
         max_cells: largest grid side.
-        free_space: which cells are known (:class:`FreeSpace`); ``occupancy_grid`` takes
+        free_space: which cells are known (:class:`FreeSpaceRule`); ``occupancy_grid`` takes
             ``auto`` as ``hull``.
         floor_band: with ``free_space`` ``seen``, a map point within this height of the
             floor shows its cell free.
@@ -424,12 +416,12 @@ class GridConfig:
     margin: float = 0.5
     trim_percent: float = 0.5
     max_cells: int = 2000
-    free_space: FreeSpace = FreeSpace.AUTO
+    free_space: FreeSpaceRule = FreeSpaceRule.AUTO
     floor_band: float = 0.05
     floor_close_cells: int = 1
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "free_space", FreeSpace(self.free_space))
+        object.__setattr__(self, "free_space", FreeSpaceRule(self.free_space))
         if not self.floor_band >= 0 or not self.floor_band < self.min_height:
             raise ValueError(
                 f"floor_band must be in [0, min_height = {self.min_height:g}), got {self.floor_band}"
@@ -471,24 +463,24 @@ class OccupancyGrid:
     clearance: np.ndarray
     robot_radius: float
     extent: np.ndarray | None = None
-    free_space: FreeSpace = FreeSpace.HULL
+    free_space: FreeSpaceRule = FreeSpaceRule.HULL
 
     @property
     def barrier(self) -> np.ndarray:
         """(H, W) bool: the cells the clearance keeps the robot away from (occupied and
-        enclosed; with ``FreeSpace.SEEN`` also the unknown ones)."""
+        enclosed; with ``FreeSpaceRule.SEEN`` also the unknown ones)."""
         b = self.occupied | self.enclosed
-        return b | ~self.known if self.free_space == FreeSpace.SEEN else b
+        return b | ~self.known if self.free_space == FreeSpaceRule.SEEN else b
 
     def with_robot_at(self, xy: tuple[float, float]) -> OccupancyGrid:
         """The grid with the robot standing at ``xy`` (ground frame): with
-        ``FreeSpace.SEEN``, when that cell is known, the unknown cells of the robot's disc
+        ``FreeSpaceRule.SEEN``, when that cell is known, the unknown cells of the robot's disc
         (``robot_radius``) become known free, as its own footprint is (the blind zone in
         front of a camera that looks down at the floor), so that the clearance there is at
         least the robot radius unless an occupied cell is that close. Otherwise the grid
         itself."""
         r, c, inside = self.cell_of(np.asarray(xy, float).reshape(1, 2))
-        if self.free_space != FreeSpace.SEEN or not (inside[0] and self.known[r[0], c[0]]):
+        if self.free_space != FreeSpaceRule.SEEN or not (inside[0] and self.known[r[0], c[0]]):
             return self
         # every cell whose centre is within the robot radius and half a cell of the start's
         # cell centre: the clearance there is then above the robot radius
@@ -565,7 +557,7 @@ class OccupancyGrid:
 
 @dataclass(frozen=True)
 class FloorViews:
-    """The keyframes that may show a floor cell free (``FreeSpace.SEEN``).
+    """The keyframes that may show a floor cell free (``FreeSpaceRule.SEEN``).
 
     Attributes:
         T_ground_cam: (K, 4, 4) camera-to-ground poses, metres.
@@ -591,7 +583,7 @@ def occupancy_grid(
     views: FloorViews | None = None,
 ) -> OccupancyGrid:
     """The obstacle grid of ground-frame points (N, 3) seen from cameras at (K, 2) xy.
-    ``views`` (for ``FreeSpace.SEEN``) tests that a keyframe sees each floor cell; without
+    ``views`` (for ``FreeSpaceRule.SEEN``) tests that a keyframe sees each floor cell; without
     them every floor point counts."""
     config = config or GridConfig()
     P = np.asarray(points_ground, float).reshape(-1, 3)
@@ -632,7 +624,7 @@ def occupancy_grid(
     if len(pix) >= 3:
         cv2.fillConvexPoly(hull, cv2.convexHull(pix.reshape(-1, 1, 2)), 1)
     extent = hull.astype(bool)
-    seen_mode = config.free_space == FreeSpace.SEEN
+    seen_mode = config.free_space == FreeSpaceRule.SEEN
     if seen_mode:
         top = np.full((h, w), -np.inf)
         np.maximum.at(top, (r[ok], c[ok]), P[band][ok, 2])
@@ -666,7 +658,7 @@ def occupancy_grid(
         clearance,
         robot_radius,
         extent,
-        FreeSpace.SEEN if seen_mode else FreeSpace.HULL,
+        FreeSpaceRule.SEEN if seen_mode else FreeSpaceRule.HULL,
     )
 
 
@@ -935,8 +927,8 @@ def map_inputs(
             "the camera height is unknown: give --camera-height (m) or a ground-truth log with --gt",
         )
     config = config or GridConfig()
-    if config.free_space == FreeSpace.AUTO:
-        resolved = FreeSpace.SEEN if dense is not None else FreeSpace.HULL
+    if config.free_space == FreeSpaceRule.AUTO:
+        resolved = FreeSpaceRule.SEEN if dense is not None else FreeSpaceRule.HULL
         config = dataclasses.replace(config, free_space=resolved)
     snap = run.snapshot
     ids, n_obs = np.unique(snap.observations.point_ids, return_counts=True)
@@ -996,14 +988,14 @@ def plan_path_on_grid(
     max_obstacle_radius: float = 1.0,
 ) -> tuple[PlannedPath, tuple[Obstacle2D, ...]]:
     """The flatness planner on an obstacle grid: solve, find where the path comes closer to
-    an occupied cell (with ``FreeSpace.SEEN``, a barrier cell: occupied, enclosed or
+    an occupied cell (with ``FreeSpaceRule.SEEN``, a barrier cell: occupied, enclosed or
     unknown) than the robot radius, add circles for those obstacles (a small
     connected obstacle as its enclosing circle, cells of a large one - a wall - one circle
     each, spaced at least a robot radius apart), re-solve; at most ``max_rounds`` solves and
     ``max_circles`` circles. Returns the last path (its ``success`` is False and its message
     says why when it still collides) and the circles used."""
     config = config or PathConfig()
-    obstacles = grid.barrier if grid.free_space == FreeSpace.SEEN else grid.occupied
+    obstacles = grid.barrier if grid.free_space == FreeSpaceRule.SEEN else grid.occupied
     _, labels = cv2.connectedComponents(obstacles.astype(np.uint8), connectivity=8)
     _, nearest = cv2.distanceTransformWithLabels(
         (~obstacles).astype(np.uint8),

@@ -223,7 +223,7 @@ def plan(
     source = str(space.run.path) if on_map else None
     if not on_map:
         _check_world_pose(space, "start", start, limits.robot_radius)
-    else:  # the robot stands at the start: its footprint is free (FreeSpace.SEEN)
+    else:  # the robot stands at the start: its footprint is free (FreeSpaceRule.SEEN)
         space = dataclasses.replace(space, grid=space.grid.with_robot_at(start[:2]))
         _check_map_pose(space, "start", start)
     views: tuple[Viewpoint, ...] = ()

@@ -11,9 +11,8 @@ from vsplam.datasets.log import topics
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.planes import DenseMap
 from vsplam.datasets.sim.world import World, world_from_spec
-from vsplam.planning.config import PlanningConfig
+from vsplam.planning.config import FreeSpaceRule, PlanningConfig
 from vsplam.planning.map_inputs import (
-    FreeSpace,
     GridConfig,
     MapInputs,
     camera_height_from_sim_log,
@@ -57,13 +56,13 @@ def load_map_inputs(
     gt: str | Path | None = None,
     dense: DenseMap | None = None,
     *,
-    free_space: FreeSpace = FreeSpace.AUTO,
+    free_space: FreeSpaceRule = FreeSpaceRule.AUTO,
 ) -> MapInputs:
     """Planning inputs of a run's output log: scale from ``gt`` (Sim(3)), else from the camera
     height (given, or the median ground-truth camera height of the run's input simulator
     log). ``dense``: the dense planar map of the run (``vsplam dense``), whose points join
     the map points (:func:`~vsplam.planning.map_inputs.map_inputs`); ``free_space``: which
-    cells are free (:class:`~vsplam.planning.map_inputs.FreeSpace`)."""
+    cells are free (:class:`~vsplam.planning.map_inputs.FreeSpaceRule`)."""
     run = load_run_map(spec, gt)
     if gt is None and camera_height is None:
         src = input_log_of(spec)
@@ -90,7 +89,7 @@ def load_space(
     gt: str | Path | None = None,
     dense: DenseMap | None = None,
     *,
-    free_space: FreeSpace = FreeSpace.AUTO,
+    free_space: FreeSpaceRule = FreeSpaceRule.AUTO,
 ) -> World | MapInputs:
     """The run's map (:func:`load_map_inputs`) when ``spec`` is a run's output log, else the
     simulator world it names. ``camera_height``, ``gt`` and ``dense`` apply to a run's map

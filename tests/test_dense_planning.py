@@ -163,11 +163,11 @@ def test_bench_dense_one_room(tmp_path):
 def test_plan_on_the_seen_floor_refuses_an_unseen_goal():
     from vsplam.frontend.config import TrackingConfig
     from vsplam.planning.budget import world_budget
-    from vsplam.planning.map_inputs import FreeSpace
+    from vsplam.planning.config import FreeSpaceRule
     from vsplam.planning.plan import PlanLimits, plan
 
     mi = map_inputs(_run(), 0.2, dense=_wall_dense())
-    assert mi.grid.free_space == FreeSpace.SEEN  # auto: seen with a dense map
+    assert mi.grid.free_space == FreeSpaceRule.SEEN  # auto: seen with a dense map
     goal = (0.5, 1.4, 0.0)  # beside the cameras, which look along +x: in no image
     r, c, _ = mi.grid.cell_of(np.array([goal[:2]]))
     assert mi.grid.region[r[0], c[0]] and not mi.grid.known[r[0], c[0]]

@@ -1,4 +1,4 @@
-"""The grid's free-space rules (``FreeSpace``): the seen floor with its sight-line test, the low
+"""The grid's free-space rules (``FreeSpaceRule``): the seen floor with its sight-line test, the low
 parts of clear sight lines, the robot's own footprint, and the footprint figures over the
 extent."""
 
@@ -9,10 +9,10 @@ import pytest
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.sim.world import Obstacle, World
+from vsplam.planning.config import FreeSpaceRule
 from vsplam.planning.footprint import footprint_errors
 from vsplam.planning.map_inputs import (
     FloorViews,
-    FreeSpace,
     GridConfig,
     camera_pose_ground,
     occupancy_grid,
@@ -40,7 +40,7 @@ def _points() -> np.ndarray:
     return np.concatenate([floor, face, wrong])
 
 
-def _grid(free_space: FreeSpace, views: bool = True):
+def _grid(free_space: FreeSpaceRule, views: bool = True):
     T = camera_pose_ground(*CAM_XY, 0.0, 0.6, 0.3)[None]
     return occupancy_grid(
         _points(),
@@ -62,15 +62,15 @@ def _free(grid, x: float, y: float) -> bool:
 
 
 def test_hull_marks_the_box_inside_and_its_shadow_free():
-    g = _grid(FreeSpace.HULL)
-    assert g.free_space == FreeSpace.HULL and g.known.all() == g.extent.all()
+    g = _grid(FreeSpaceRule.HULL)
+    assert g.free_space == FreeSpaceRule.HULL and g.known.all() == g.extent.all()
     assert _free(g, 3.25, 2.0)  # inside the box, where the wrong floor points are
     assert _free(g, 5.0, 2.0)  # behind the box, never seen
 
 
 def test_seen_floor_needs_a_clear_sight_line_inside_the_image():
-    g = _grid(FreeSpace.SEEN)
-    assert g.free_space == FreeSpace.SEEN
+    g = _grid(FreeSpaceRule.SEEN)
+    assert g.free_space == FreeSpaceRule.SEEN
     assert _free(g, 2.0, 2.0)  # in front of the box, in view
     assert _free(g, 2.5, 2.9)  # to the side, in view (24 degrees off the axis)
     assert not _free(g, 3.25, 2.0)  # the wrong floor points inside the box: behind its face
@@ -81,7 +81,7 @@ def test_seen_floor_needs_a_clear_sight_line_inside_the_image():
     assert g.clearance_at(np.array([[5.0, 2.0]]))[0] == 0.0
     assert not g.inside_free_space(np.array([[2.5, 2.9]]), 0.7)[0]
     # without views every floor point counts, the wrong ones too
-    assert _free(_grid(FreeSpace.SEEN, views=False), 3.25, 2.0)
+    assert _free(_grid(FreeSpaceRule.SEEN, views=False), 3.25, 2.0)
 
 
 def test_clear_sight_lines_show_the_floor_they_pass_low_over():
@@ -94,7 +94,7 @@ def test_clear_sight_lines_show_the_floor_they_pass_low_over():
         P[~gap],
         np.array([CAM_XY]),
         RADIUS,
-        GridConfig(free_space=FreeSpace.SEEN),
+        GridConfig(free_space=FreeSpaceRule.SEEN),
         views=FloorViews(T, CAMERA),
     )
     # the line to the floor just in front of the box's face (x = 2.975) is below 0.15 m
@@ -104,7 +104,7 @@ def test_clear_sight_lines_show_the_floor_they_pass_low_over():
 
 
 def test_the_robot_footprint_is_free_where_it_stands():
-    g = _grid(FreeSpace.SEEN)
+    g = _grid(FreeSpaceRule.SEEN)
     start = np.array([[0.7, 2.0]])  # the driven-over disc round the camera, blind zone ahead
     assert _known(g, 0.7, 2.0) and not _known(g, 0.85, 2.0)
     assert not g.inside_free_space(start)[0]
@@ -114,14 +114,14 @@ def test_the_robot_footprint_is_free_where_it_stands():
     assert (h.known & ~g.known).sum() > 0 and not (h.occupied ^ g.occupied).any()
     # an unknown cell stays unknown: the robot cannot claim space it was never near
     assert g.with_robot_at((5.0, 2.0)) is g
-    hull = _grid(FreeSpace.HULL)
+    hull = _grid(FreeSpaceRule.HULL)
     assert hull.with_robot_at((0.7, 2.0)) is hull
 
 
 def test_footprint_figures_over_the_extent():
     world = World(((0.0, 0.0, 6.0, 4.0),), obstacles=(Obstacle("box", (3.25, 2.0), (0.5, 1.0)),))
-    hull = footprint_errors(_grid(FreeSpace.HULL), world)
-    seen = footprint_errors(_grid(FreeSpace.SEEN), world)
+    hull = footprint_errors(_grid(FreeSpaceRule.HULL), world)
+    seen = footprint_errors(_grid(FreeSpaceRule.SEEN), world)
     # the same cells are compared under both rules
     assert (hull.obstacle_cells, hull.free_cells) == (seen.obstacle_cells, seen.free_cells)
     assert hull.obstacle_as_free > 0.1  # the wrong floor inside the box, the outside

@@ -7,7 +7,7 @@ rad), ``duration`` seconds at ``fps`` frames/s rendered in colour, ``vsplam run`
 (:func:`vsplam.tools.run.run_log`), ``vsplam dense`` with the simulator log as ground truth
 (:func:`vsplam.tools.dense.dense_from_run`), and the planner's grid (ground frame = world
 frame, from the ground truth) without and with the dense planes, each with both free-space
-rules (``FreeSpace.HULL``: every empty cell of the map's extent is free; ``FreeSpace.SEEN``:
+rules (``FreeSpaceRule.HULL``: every empty cell of the map's extent is free; ``FreeSpaceRule.SEEN``:
 only the floor a keyframe saw, the rest unknown), compared with the true footprint
 (:func:`vsplam.planning.footprint.footprint_errors`).
 
@@ -26,10 +26,15 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from vsplam.datasets.errors import InputError, VsplamError
+from vsplam.planning.config import FreeSpaceRule
+
+if TYPE_CHECKING:
+    from vsplam.planning.footprint import FootprintErrors
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +42,10 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class GridCase:
     """One way of building the planner's grid: with or without the dense planes, and its
-    free-space rule (a :class:`vsplam.planning.map_inputs.FreeSpace` value)."""
+    free-space rule."""
 
     dense: bool
-    free_space: str
+    free_space: FreeSpaceRule
 
     @property
     def label(self) -> str:
@@ -49,13 +54,13 @@ class GridCase:
 
 
 GRID_CASES = (
-    GridCase(False, "hull"),
-    GridCase(True, "hull"),
-    GridCase(False, "seen"),
-    GridCase(True, "seen"),
+    GridCase(False, FreeSpaceRule.HULL),
+    GridCase(True, FreeSpaceRule.HULL),
+    GridCase(False, FreeSpaceRule.SEEN),
+    GridCase(True, FreeSpaceRule.SEEN),
 )
-"""The grids compared in every room; ``GridCase(True, "seen")`` is what ``vsplam plan
---dense`` builds by default."""
+"""The grids compared in every room; ``GridCase(True, FreeSpaceRule.SEEN)`` is what
+``vsplam plan --dense`` builds by default."""
 
 
 @dataclass
@@ -66,7 +71,7 @@ class RoomResult:
     dense_points: int
     dense_s_per_kf: float
     plane_share: float
-    grids: dict[GridCase, object]  # FootprintErrors per case
+    grids: dict[GridCase, FootprintErrors]
 
 
 @dataclass
@@ -119,7 +124,7 @@ def run(
     from vsplam.datasets.sim.world import World
     from vsplam.planning.config import PlanningConfig
     from vsplam.planning.footprint import footprint_errors
-    from vsplam.planning.map_inputs import FreeSpace, GridConfig, load_run_map, map_inputs
+    from vsplam.planning.map_inputs import GridConfig, load_run_map, map_inputs
     from vsplam.tools.dense import dense_from_run
     from vsplam.tools.run import run_log
 
@@ -155,7 +160,7 @@ def run(
                     case: map_inputs(
                         run,
                         radius,
-                        config=GridConfig(free_space=FreeSpace(case.free_space)),
+                        config=GridConfig(free_space=case.free_space),
                         dense=rep.dense if case.dense else None,
                     )
                     for case in GRID_CASES

@@ -7,6 +7,8 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from vsplam.tools.export import PLY_MAPS
+
     p = sub.add_parser("export", help="export trajectory or map (TUM, KITTI, COLMAP, PLY)")
     p.add_argument("log", type=Path)
     p.add_argument("--format", required=True, choices=("tum", "kitti", "colmap", "ply"))
@@ -21,8 +23,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--topic", help="pose topic (default /slam/pose, else /groundtruth/pose)")
     p.add_argument(
         "--map",
-        choices=("auto", "sparse", "dense"),
-        default="auto",
+        choices=PLY_MAPS,
+        default=PLY_MAPS[0],
         help="the map --format ply writes: the dense planar map (mesh and dense points) or "
         "the sparse map points (default auto: the dense map when the log has one)",
     )

@@ -11,7 +11,7 @@ from vsplam.tools.options import FRAME_RATE, between, comma_floats
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from vsplam.planning.config import Planner, PlanningConfig
+    from vsplam.planning.config import FreeSpaceRule, Planner, PlanningConfig
 
     p = sub.add_parser("plan", help="plan a SLAM-aware path and velocity profile")
     p.add_argument(
@@ -43,8 +43,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--free-space",
-        default="auto",
-        choices=["auto", "hull", "seen"],
+        default=str(FreeSpaceRule.AUTO),
+        choices=[str(f) for f in FreeSpaceRule],
         help="which cells of a run's map are free: hull = every cell of the map's extent "
         "without map points; seen = only where a keyframe saw the floor (or the robot drove), "
         "the rest unknown and avoided; auto (default) = seen with --dense, hull without",
@@ -93,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
     from vsplam.datasets.errors import InputError
     from vsplam.datasets.fileio import check_output
     from vsplam.planning.budget import budget_from_run_log, world_budget
-    from vsplam.planning.map_inputs import FreeSpace, MapInputs
+    from vsplam.planning.config import FreeSpaceRule
+    from vsplam.planning.map_inputs import MapInputs
     from vsplam.planning.plan import PlanLimits, Planner, plan
     from vsplam.planning.plan_log import write_plan
     from vsplam.planning.plan_plots import write_plan_plots
@@ -121,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
             dense = read_dense_map(reader)
         if dense is None:
             raise InputError(args.dense, "no /slam/plane_map: not an output log of `vsplam dense`")
-    if args.free_space != "auto" and not is_run_log(args.map):
+    if args.free_space != FreeSpaceRule.AUTO and not is_run_log(args.map):
         raise InputError(None, f"--free-space applies to a run's map only, not to {args.map}")
     space = load_space(
         args.map,
@@ -129,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
         args.camera_height,
         args.gt,
         dense,
-        free_space=FreeSpace(args.free_space),
+        free_space=FreeSpaceRule(args.free_space),
     )
     if isinstance(space, MapInputs):
         budget = budget_from_run_log(args.map, fps=args.fps, focal_px=args.focal)
