@@ -73,6 +73,8 @@ def test_demo_dense_map_matches_the_true_surfaces(tmp_path: Path) -> None:
     rep = dense_from_run(run, dense)
     assert (rep.plane_seconds + rep.dense_seconds) / rep.keyframes < 1.0
     ev = evaluate_dense(dense, sim)
+    ev_run = evaluate_dense(run, sim)  # the run --dense log is evaluated as it is
+    assert ev_run.accuracy_median_m == pytest.approx(ev.accuracy_median_m, rel=0.2)
     names = {p.surface for p in ev.planes}
     assert {"floor0", "wall1", "wall2"} <= names
     assert np.median([p.normal_deg for p in ev.planes]) <= 2.0

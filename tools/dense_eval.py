@@ -194,9 +194,12 @@ def evaluate_dense(dense_log: str | Path, gt_log: str | Path) -> DenseEval:
         source = r.metadata.get(topics.METADATA_SOURCE, {})
     if dense is None:
         raise InputError(dense_log, f"no {topics.SLAM_PLANE_MAP}: not an output of `vsplam dense`")
-    if "input" not in source:
+    if source.get("kind") == "run":  # vsplam run --dense: the run log holds the planes
+        run_log = dense_log
+    elif "input" in source:
+        run_log = Path(source["input"])
+    else:
         raise InputError(dense_log, "its metadata does not name the run it was made from")
-    run_log = Path(source["input"])
     S, t_kf, T_gt = _alignment(run_log, gt_log)
     P = S.apply(dense.points) if len(dense.points) else np.zeros((0, 3))
     with LogReader(gt_log) as gt_reader:
