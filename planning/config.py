@@ -56,6 +56,10 @@ class PathConfig:
     ipopt_tol: float = 1e-4
     length_weight: float = 1e-2
     max_violation: float = 0.01  # of phi on the dense grid, beyond which a solve is a failure
+    # a robot that may reverse: skeleton chains are tried least camera rotation first, the
+    # shorter first among chains within this much rotation of each other (degrees)
+    rotation_tie_deg: float = 20.0
+    min_leg_m: float = 0.05  # a Reeds-Shepp end leg shorter than this is dropped (m)
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,9 @@ class PlanningConfig:
         robot_radius: m, the free-space margin of both planners.
         max_phi: rad/m, the largest heading rate per metre a wheeled robot turns (a 0.5 m
             turning radius): the bound phi of (7) is the tracker's, clipped to this.
+        allow_reverse: the robot may back up: the flatness planner's skeleton may reverse
+            (Reeds-Shepp), and it prefers the path that turns the camera least. False keeps
+            the forward-only planner (Dubins skeletons, shortest first).
         path: the flatness NLP and its Dubins skeleton.
         rrt: the RRT baseline.
     """
@@ -88,6 +95,7 @@ class PlanningConfig:
     robot: RobotLimits = field(default_factory=RobotLimits)
     robot_radius: float = 0.25
     max_phi: float = 2.0
+    allow_reverse: bool = True
     path: PathConfig = field(default_factory=PathConfig)
     rrt: RRTConfig = field(default_factory=RRTConfig)
 

@@ -24,6 +24,8 @@ TWO_PI = 2.0 * math.pi
 
 FreeSpace = Callable[[np.ndarray], np.ndarray]
 """A free-space test: (N, 2) world points (m) -> (N,) bool, True where the robot fits."""
+PathFamily = Callable[[tuple[float, float, float], tuple[float, float, float], float], list]
+"""Candidate paths between two poses with a turning radius (m), shortest first."""
 
 
 def _mod2pi(a: float) -> float:
@@ -32,11 +34,13 @@ def _mod2pi(a: float) -> float:
 
 @dataclass(frozen=True)
 class DubinsPath:
-    """A Dubins word from ``start`` with piece lengths (metres) and turning radius (m)."""
+    """A word of arcs and lines driven forward from ``start``: piece lengths (metres) and
+    turning radius (m). A Dubins path has three pieces; a leg of a Reeds-Shepp path
+    (:mod:`vsplam.planning.reeds_shepp`), in its direction of travel, has one to three."""
 
     start: tuple[float, float, float]
     word: str
-    lengths: tuple[float, float, float]  # metres per piece
+    lengths: tuple[float, ...]  # metres per piece, one per letter of ``word``
     radius: float
 
     @property
@@ -44,9 +48,14 @@ class DubinsPath:
         """Total length (m)."""
         return float(sum(self.lengths))
 
-    def curvatures(self) -> tuple[float, float, float]:
+    @property
+    def rotation(self) -> float:
+        """Total heading change (rad): the integral of |dtheta/ds| over the path."""
+        return float(sum(abs(k) * u for k, u in zip(self.curvatures(), self.lengths, strict=True)))
+
+    def curvatures(self) -> tuple[float, ...]:
         """Signed curvature (rad/m) of each piece."""
-        return tuple(_SIGN[c] / self.radius for c in self.word)  # type: ignore[return-value]
+        return tuple(_SIGN[c] / self.radius for c in self.word)
 
     def sample(self, s: np.ndarray) -> dict[str, np.ndarray]:
         """Exact poses at arc lengths ``s`` (m, clipped to [0, length]): x, y (m), theta
@@ -60,7 +69,7 @@ class DubinsPath:
         px, py, pth = (float(v) for v in self.start)
         s0 = 0.0
         for k, (seg_len, curv) in enumerate(zip(self.lengths, self.curvatures(), strict=True)):
-            last = k == 2
+            last = k == len(self.lengths) - 1
             in_seg = (s >= s0) & ((s < s0 + seg_len) | last)
             u = np.where(in_seg, s - s0, 0.0)
             ex, ey, eth = _advance(px, py, pth, u, curv)
@@ -90,18 +99,7 @@ class DubinsPath:
         circles (x, y, r; world frame, metres). With ``tube`` > 0 the samples offset by
         +-tube (m) across the path must pass ``free_space`` too: clearance for a path that
         follows this one closely but not exactly."""
-        n = max(2, math.ceil(self.length / step) + 1)
-        p = self.sample(np.linspace(0.0, self.length, n))
-        xy = np.c_[p["x"], p["y"]]
-        if free_space is not None:
-            if tube > 0:
-                nrm = np.c_[-np.sin(p["theta"]), np.cos(p["theta"])]
-                xy_all = np.r_[xy, xy + tube * nrm, xy - tube * nrm]
-            else:
-                xy_all = xy
-            if not np.all(free_space(xy_all)):
-                return False
-        return all(np.all(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) >= r) for cx, cy, r in circles)
+        return _free_words([self], free_space, circles, tube, step)[0]
 
 
 def _advance(
@@ -222,9 +220,13 @@ def skeletons(
     tube: float = 0.0,
     detour_m: tuple[float, ...] = (0.3, 0.8),
     limit: int | None = None,
+    family: PathFamily | None = None,
 ) -> tuple[list[list[DubinsPath]], str]:
     """Chains of Dubins paths from start to goal that stay in free space, shortest first,
-    and which test they pass.
+    and which test they pass. ``family`` gives the candidate paths between two poses,
+    shortest first (default :func:`dubins_paths`; the flatness planner adds Reeds-Shepp
+    paths when the robot may reverse: any path with ``length``, ``sample`` and
+    ``is_free`` serves).
 
     The free words of the direct Dubins path come first; when the shortest word (free or
     not) is blocked by a circle, chains through one intermediate pose beside each blocking
@@ -239,12 +241,15 @@ def skeletons(
     that has any (the same as the first ``limit`` without it: detour chains are checked in
     the order of a lower bound of their length, and no further once ``limit`` chains are
     known to be shorter than the next bound)."""
-    words = dubins_paths(start, goal, radius)
+    family = family or dubins_paths
+    words = family(start, goal, radius)
     tiers: list[tuple[str, tuple, float]] = [("circles+tube", circles, tube)]
     if free_space is not None:
         tiers += [("tube", (), tube), ("free", (), 0.0)]
     for name, circ, tb in tiers:
-        out = _chains(start, goal, radius, words, free_space, circ, tb, circles, detour_m, limit)
+        out = _chains(
+            start, goal, radius, words, free_space, circ, tb, circles, detour_m, limit, family
+        )
         if out:
             return out, name
     return [[w] for w in words][:limit], "none"
@@ -287,9 +292,11 @@ def _chains(
     blockers_of: tuple[tuple[float, float, float], ...],
     detour_m: tuple[float, ...],
     limit: int | None = None,
+    family: PathFamily | None = None,
 ) -> list[list[DubinsPath]]:
     """The free chains of one test of :func:`skeletons`, shortest first (the first
     ``limit`` of them)."""
+    family = family or dubins_paths
     free = _free_words(words, free_space, circ, tube)
     out: list[tuple[float, list[DubinsPath]]] = [
         (w.length, [w]) for w, f in zip(words, free, strict=True) if f
@@ -314,7 +321,7 @@ def _chains(
         # a lower bound of each detour chain's length: its legs' shortest words, free or not
         cands = []
         for via in vias:
-            first, second = dubins_paths(start, via, radius), dubins_paths(via, goal, radius)
+            first, second = family(start, via, radius), family(via, goal, radius)
             if first and second:
                 cands.append((first[0].length + second[0].length, first, second))
         cands.sort(key=lambda t: t[0])

@@ -30,6 +30,7 @@ change over the step: tan(phi * D * (q_{k+1} - q_k)) for a straight-line length 
 from __future__ import annotations
 
 import functools
+import itertools
 import logging
 import math
 import time
@@ -39,10 +40,15 @@ import casadi as ca
 import numpy as np
 
 from vsplam.datasets.errors import InputError
-from vsplam.planning.config import PathConfig
-from vsplam.planning.dubins import DubinsPath, FreeSpace, skeletons
+from vsplam.planning.config import PathConfig, PlanningConfig
+from vsplam.planning.dubins import DubinsPath, FreeSpace, PathFamily, dubins_paths, skeletons
+from vsplam.planning.reeds_shepp import ReedsSheppPath, legs_of, reeds_shepp_paths, trimmed
 
 log = logging.getLogger(__name__)
+
+Pose = tuple[float, float, float]
+Skeleton = DubinsPath | ReedsSheppPath
+"""A skeleton path: a Dubins word (forward) or a Reeds-Shepp path (legs of either direction)."""
 
 DEG_X, DEG_ZETA = 12, 5
 NP = 6  # NLP parameters before the obstacles
@@ -66,6 +72,7 @@ class PathSegment:
     origin: np.ndarray  # (2,) world position of the frame origin (the segment start)
     alpha: float  # rotation of the frame (world angle of its +x axis)
     length_guess: float
+    direction: int = 1  # +1 driven forward, -1 reversing (the polynomials: heading of travel)
 
 
 @dataclass(frozen=True)
@@ -82,10 +89,17 @@ class PlannedPath:
     iterations: int = 0
     stats: dict = field(default_factory=dict)
 
+    @property
+    def cusps(self) -> int:
+        """Where the direction of travel changes between consecutive pieces."""
+        d = [seg.direction for seg in self.segments]
+        return sum(a != b for a, b in itertools.pairwise(d))
+
     def sample(self, n_per_segment: int = 400) -> dict[str, np.ndarray]:
-        """Dense samples: q (global, segment k spans [k, k + 1]), x, y, theta (world),
-        ds/dq, dtheta/dq."""
-        out = {k: [] for k in ("q", "x", "y", "theta", "ds_dq", "dtheta_dq", "kappa")}
+        """Dense samples: q (global, segment k spans [k, k + 1]), x, y, theta (world; the
+        robot's heading), ds/dq, dtheta/dq, kappa, direction (+1 / -1)."""
+        keys = ("q", "x", "y", "theta", "ds_dq", "dtheta_dq", "kappa", "direction")
+        out: dict[str, list[np.ndarray]] = {k: [] for k in keys}
         for k, seg in enumerate(self.segments):
             last = k == len(self.segments) - 1
             q = np.linspace(0.0, 1.0, n_per_segment, endpoint=last)
@@ -109,7 +123,9 @@ def _y_coeffs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def evaluate(seg: PathSegment, q: np.ndarray) -> dict[str, np.ndarray]:
-    """Position, heading and derivatives of a segment at q (world frame)."""
+    """Position, heading and derivatives of a segment at q (world frame). ``theta`` is the
+    robot's heading: the heading of travel, plus pi on a reversing piece; dtheta/dq and the
+    curvature kappa (per metre travelled) are the same for both."""
     a, b = seg.a, seg.b
     x = _poly(a, q)
     y = _poly(_y_coeffs(a, b), q)
@@ -120,14 +136,16 @@ def evaluate(seg: PathSegment, q: np.ndarray) -> dict[str, np.ndarray]:
     ds = np.abs(dx) * np.sqrt(1 + z * z)
     dth = dz / (1 + z * z)
     c, s = math.cos(seg.alpha), math.sin(seg.alpha)
+    flip = math.pi if seg.direction < 0 else 0.0
     return {
         "q": q,
         "x": seg.origin[0] + c * x - s * y,
         "y": seg.origin[1] + s * x + c * y,
-        "theta": theta + seg.alpha,
+        "theta": theta + seg.alpha + flip,
         "ds_dq": ds,
         "dtheta_dq": dth,
         "kappa": np.where(ds > 1e-12, dth / np.maximum(ds, 1e-12), 0.0),
+        "direction": np.full(np.shape(q), float(seg.direction)),
     }
 
 
@@ -537,10 +555,19 @@ def plan_path(
     config: PathConfig | None = None,
     obstacles: tuple[Obstacle2D, ...] = (),
     free_space: FreeSpace | None = None,
+    reverse: bool = PlanningConfig.allow_reverse,
 ) -> PlannedPath:
     """A heading-constrained path from start to goal (x, y, theta; world frame, metres and
     radians) with |dtheta/ds| <= phi (rad/m), clear of the obstacle circles and, when
     ``free_space`` is given ((N, 2) world points -> (N,) bool), inside it.
+
+    With ``reverse`` the robot may back up: the shortest Reeds-Shepp path
+    (:mod:`vsplam.planning.reeds_shepp`) joins the Dubins words as a skeleton candidate, its
+    legs are cut at the cusps, and each piece is solved in the direction it is driven (the
+    NLP in the heading of travel, the same bound (7)). The candidate chains are then tried
+    in the order of their total heading change (the camera's rotation), shortest first
+    among those within ``rotation_tie_deg`` of each other. Without ``reverse`` the chains are
+    tried shortest first and every piece is driven forward.
 
     The skeleton is the shortest chain of Dubins paths (direct, or through one detour pose
     beside a blocking circle; :func:`vsplam.planning.dubins.skeletons`) with curvature
@@ -573,10 +600,18 @@ def plan_path(
     grown = tuple(
         (o.x, o.y, o.r + end_clearance(o, start, goal, config.clearance_m)) for o in obstacles
     )
+    # (chain, the test its skeleton search passed, its curvature fraction), in trial order
     chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown)
+    tagged = [(c, test, fraction) for c in chains[: config.max_words]]
+    if reverse:  # the forward chains and those that may reverse, least rotation first
+        chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown, True)
+        seen = {_key(c) for c, _, _ in tagged}
+        tagged += [(c, test, fraction) for c in chains[: config.max_words] if _key(c) not in seen]
+        order = by_rotation([c for c, _, _ in tagged], math.radians(config.rotation_tie_deg))
+        tagged = sorted(tagged, key=lambda t: next(i for i, c in enumerate(order) if c is t[0]))
     best = None
     budget = config.max_total_iterations
-    for k, chain in enumerate(chains[: config.max_words]):
+    for k, (chain, test, fraction) in enumerate(tagged):
         attempt = _solve_along(chain, start, goal, phi, config, obstacles, free_space, budget)
         budget -= attempt["iterations"]
         attempt["stats"]["words_tried"] = k + 1
@@ -616,15 +651,19 @@ def _skeleton(
     config: PathConfig,
     free_space: FreeSpace | None,
     grown: tuple[tuple[float, float, float], ...],
-) -> tuple[list[list[DubinsPath]], str, float]:
+    reverse: bool = False,
+) -> tuple[list[list[Skeleton]], str, float]:
     """Dubins chains for the pieces, the test they pass (see :func:`skeletons`) and their
     curvature as a fraction of phi: the most slack (the first fraction) that gives a chain
     with clearance. Else, at the last fraction, chains without: the ones in the free space
     alone, unless a shorter one out of the circles and in the free space passes through
     detour poses at more distances (``DENSE_DETOURS_M``: tight rooms, where ``detours_m``
-    miss the gap); without the former, the best of the latter. Else the direct words."""
+    miss the gap); without the former, the best of the latter. Else the direct words. With
+    ``reverse`` the shortest Reeds-Shepp path between two poses is a candidate beside the
+    Dubins words (:func:`skeleton_family`)."""
     fractions = config.dubins_curvature_fractions
     limit = config.max_words  # the planner tries no more chains than these
+    family = skeleton_family(config.min_leg_m) if reverse else dubins_paths
     for f in fractions:
         chains, test = skeletons(
             start,
@@ -635,27 +674,78 @@ def _skeleton(
             config.skeleton_tube_m,
             config.detours_m,
             limit,
+            family,
         )
         if test in ("circles+tube", "tube"):
             return chains, test, f
     # a tight room: at the least slack, detour poses closer to and farther from the circles
     # (``test``, ``chains``: those of the last fraction, in the free space at best)
     dense, dense_test = skeletons(
-        start, goal, 1.0 / (fractions[-1] * phi), free_space, grown, 0.0, DENSE_DETOURS_M, limit
+        start,
+        goal,
+        1.0 / (fractions[-1] * phi),
+        free_space,
+        grown,
+        0.0,
+        DENSE_DETOURS_M,
+        limit,
+        family,
     )
     if test == "free" and (dense_test != "circles+tube" or _length(chains[0]) <= _length(dense[0])):
         return chains, test, fractions[-1]
     if dense_test != "none":
         return dense, f"{dense_test} (no tube, dense detours)", fractions[-1]
     chains, test = skeletons(
-        start, goal, 1.0 / (fractions[0] * phi), None, grown, 0.0, config.detours_m, limit
+        start, goal, 1.0 / (fractions[0] * phi), None, grown, 0.0, config.detours_m, limit, family
     )
     return chains, test if test == "none" else "circles only", fractions[0]
 
 
-def _length(chain: list[DubinsPath]) -> float:
-    """Length (m) of a chain of Dubins paths."""
+def _length(chain: list[Skeleton]) -> float:
+    """Length (m) of a chain of skeleton paths."""
     return sum(d.length for d in chain)
+
+
+def _key(chain: list[Skeleton]) -> tuple:
+    """What tells two chains apart: their words, starts and lengths."""
+    return tuple((d.word, d.start, round(d.length, 9)) for d in chain)
+
+
+def _rotation(chain: list[Skeleton]) -> float:
+    """Total heading change (rad) along a chain of skeleton paths."""
+    return sum(d.rotation for d in chain)
+
+
+def skeleton_family(min_leg: float) -> PathFamily:
+    """The skeleton candidates of a robot that may reverse: the Dubins words and OMPL's
+    shortest Reeds-Shepp path when it reverses (without end legs shorter than ``min_leg``
+    metres: :func:`vsplam.planning.reeds_shepp.trimmed`), shortest first."""
+
+    def family(start: Pose, goal: Pose, radius: float) -> list[Skeleton]:
+        out: list[Skeleton] = list(dubins_paths(start, goal, radius))
+        for rs in reeds_shepp_paths(start, goal, radius):
+            cut = trimmed(rs, min_leg)
+            if cut is not None:
+                out.append(cut)
+        out.sort(key=lambda p: p.length)
+        return out
+
+    return family
+
+
+def by_rotation(chains: list[list[Skeleton]], tie: float) -> list[list[Skeleton]]:
+    """``chains`` in the order the planner tries them: least total heading change (the
+    camera's rotation) first; among chains within ``tie`` (rad) of the least one left, the
+    shorter first (stable: equal chains keep their order)."""
+    left = sorted(chains, key=_rotation)
+    out: list[list[Skeleton]] = []
+    while left:
+        least = _rotation(left[0])
+        near = [c for c in left if _rotation(c) <= least + tie]
+        near.sort(key=_length)
+        out += near
+        left = [c for c in left if _rotation(c) > least + tie]
+    return out
 
 
 DENSE_DETOURS_M = (0.15, 0.3, 0.45, 0.6, 0.8, 1.0, 1.3, 1.6)
@@ -702,6 +792,11 @@ def _within_cone(dub: DubinsPath, s0: float, s1: float, cone: float, step: float
     return bool(np.all(np.abs(_wrap_arr(p["theta"] - chord)) <= cone))
 
 
+def _travel(pose: Pose, direction: int) -> Pose:
+    """A robot pose in its heading of travel: turned by pi when reversing."""
+    return (pose[0], pose[1], pose[2] + math.pi) if direction < 0 else pose
+
+
 def _wrap_arr(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
@@ -731,7 +826,7 @@ def dub_clears(dub: DubinsPath, s0: float, s1: float, o: Obstacle2D) -> bool:
 
 
 def _solve_along(
-    chain: list[DubinsPath],
+    chain: list[Skeleton],
     start: tuple[float, float, float],
     goal: tuple[float, float, float],
     phi: float,
@@ -740,8 +835,15 @@ def _solve_along(
     free_space: FreeSpace | None,
     budget: int,
 ) -> dict:
-    """Pieces along a chain of Dubins paths; a failing piece is halved (see
+    """Pieces along a chain of skeleton paths; a failing piece is halved (see
     :func:`plan_path`) while the IPOPT iterations stay within ``budget``.
+
+    Every leg (a run driven in one direction: a Dubins word, or a Reeds-Shepp path between
+    its cusps) is cut by :func:`split_dubins` in its heading of travel, and each piece is
+    solved there: from the pose where the previous piece ended to the leg's pose at the cut,
+    both turned by pi on a reversing leg. The heading rate is continuous between pieces
+    driven the same way; at a cusp the robot stops, and the piece after it starts with the
+    leg's own curvature.
 
     Without ``free_space`` the circles are the obstacles: every circle near a piece is a
     constraint of its NLP and every circle is checked. With ``free_space`` (which then must
@@ -750,9 +852,10 @@ def _solve_along(
     test is the check; a piece is then solved without its circles first, and that solution
     kept when it clears them by the clearance the constraints would impose
     (:func:`end_clearance`; and passes the other checks)."""
+    legs = [leg for path in chain for leg in legs_of(path)]
     todo = []
-    for i, dub in enumerate(chain):
-        cuts = split_dubins(dub, config.split_cone_deg)
+    for i, leg in enumerate(legs):
+        cuts = split_dubins(leg.path, config.split_cone_deg)
         todo += [(i, cuts[k], cuts[k + 1], 0) for k in range(len(cuts) - 1)]
     segments, statuses = [], []
     iterations, bisections, failures, retries = 0, 0, 0, 0
@@ -761,12 +864,15 @@ def _solve_along(
     ok = True
     while todo:
         i, s0, s1, depth = todo.pop(0)
-        dub = chain[i]
-        last = i == len(chain) - 1 and s1 >= dub.length
-        # a piece starts where the previous one ended (its end meets the Dubins pose only
-        # to IPOPT's tolerance), so the path is exactly continuous
-        a = start if not segments else end_pose
-        b = goal if last else _pose_at(dub, s1)
+        dub, direction = legs[i].path, legs[i].direction
+        last = i == len(legs) - 1 and s1 >= dub.length
+        if segments and segments[-1].direction != direction:  # a cusp: from a standstill
+            kappa0 = float(dub.sample(np.array([s0]))["kappa"][0])
+        # a piece starts where the previous one ended (its end meets the skeleton's pose
+        # only to IPOPT's tolerance), so the path is exactly continuous; on a reversing leg
+        # the NLP runs in the heading of travel (the robot's heading + pi)
+        a = _travel(start if not segments else end_pose, direction)
+        b = _travel(goal, direction) if last else _pose_at(dub, s1)
         margin = config.clearance_m + max(0.5, 0.5 * (s1 - s0))
         if free_space is not None:
             # the free-space check catches the rest: constrain only the circles the skeleton
@@ -784,6 +890,7 @@ def _solve_along(
             # lazily: without the circles first (each one makes the NLP about twice as slow);
             # kept if it clears them by the clearance the constraints would impose
             seg, info = solve_segment(a, b, phi, cfg, (), kappa0, kappa1, (dub, s0, s1))
+            seg = replace(seg, direction=direction)
             iterations += info["iterations"]
             grown_near = tuple(
                 replace(o, r=o.r + end_clearance(o, a, b, config.clearance_m)) for o in near
@@ -791,6 +898,7 @@ def _solve_along(
             reason, _ = _piece_failure(seg, info, b, phi, config, grown_near, free_space)
         for _retry in range(config.violation_retries + 1 if reason else 0):
             seg, info = solve_segment(a, b, phi, cfg, near, kappa0, kappa1, (dub, s0, s1))
+            seg = replace(seg, direction=direction)
             iterations += info["iterations"]
             reason, excess = _piece_failure(seg, info, b, phi, config, checked, free_space)
             if reason != VIOLATION:
@@ -826,8 +934,9 @@ def _solve_along(
     for st in statuses:
         counts[st] = counts.get(st, 0) + 1
     words = "+".join(d.word for d in chain)
-    length = sum(d.length for d in chain)
-    message = f"Dubins {words} ({length:.2f} m), {len(segments)} pieces: " + ", ".join(
+    length = _length(chain)
+    kind = "Reeds-Shepp" if any(isinstance(d, ReedsSheppPath) for d in chain) else "Dubins"
+    message = f"{kind} {words} ({length:.2f} m), {len(segments)} pieces: " + ", ".join(
         f"{n} x {st}" if n > 1 else st for st, n in counts.items()
     )
     return {
@@ -840,6 +949,8 @@ def _solve_along(
         "stats": {
             "dubins_word": words,
             "dubins_length_m": length,
+            "skeleton_rotation_deg": math.degrees(_rotation(chain)),
+            "skeleton_cusps": sum(a.direction != b.direction for a, b in itertools.pairwise(legs)),
             "pieces": len(segments),
             "bisections": bisections,
             "failed_pieces": failures,

@@ -35,6 +35,7 @@ class RobotLimits:
     v_near: float = 0.2  # m/s within ``near_distance`` of an obstacle
     near_distance: float = 0.6  # m
     omega_max: float = 1.0  # rad/s
+    a_max: float = 0.5  # m/s^2, braking into and pulling out of a cusp (a reversal)
 
     def __post_init__(self) -> None:
         _positive(self, "robot")

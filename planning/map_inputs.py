@@ -61,7 +61,7 @@ from vsplam.datasets.mapdata import MapSnapshot
 from vsplam.datasets.planes import DenseMap
 from vsplam.datasets.poses import Sim3
 from vsplam.datasets.trajectory import Trajectory
-from vsplam.planning.config import FreeSpaceRule
+from vsplam.planning.config import FreeSpaceRule, PlanningConfig
 from vsplam.planning.flatness import Obstacle2D, PathConfig, PlannedPath, plan_path
 
 
@@ -986,6 +986,7 @@ def plan_path_on_grid(
     max_rounds: int = 6,
     max_circles: int = 24,
     max_obstacle_radius: float = 1.0,
+    reverse: bool = PlanningConfig.allow_reverse,
 ) -> tuple[PlannedPath, tuple[Obstacle2D, ...]]:
     """The flatness planner on an obstacle grid: solve, find where the path comes closer to
     an occupied cell (with ``FreeSpaceRule.SEEN``, a barrier cell: occupied, enclosed or
@@ -993,7 +994,8 @@ def plan_path_on_grid(
     connected obstacle as its enclosing circle, cells of a large one - a wall - one circle
     each, spaced at least a robot radius apart), re-solve; at most ``max_rounds`` solves and
     ``max_circles`` circles. Returns the last path (its ``success`` is False and its message
-    says why when it still collides) and the circles used."""
+    says why when it still collides) and the circles used. ``reverse``: as for
+    :func:`vsplam.planning.flatness.plan_path`."""
     config = config or PathConfig()
     obstacles = grid.barrier if grid.free_space == FreeSpaceRule.SEEN else grid.occupied
     _, labels = cv2.connectedComponents(obstacles.astype(np.uint8), connectivity=8)
@@ -1007,7 +1009,7 @@ def plan_path_on_grid(
     # order, the order of np.argwhere: label k is the cell occ_rc[k - 1].
     occ_rc = np.argwhere(obstacles)
     circles: list[Obstacle2D] = []
-    path = plan_path(start, goal, phi, config, ())
+    path = plan_path(start, goal, phi, config, (), reverse=reverse)
     for _ in range(max_rounds - 1):
         if not path.success:
             break
@@ -1034,7 +1036,7 @@ def plan_path_on_grid(
         if not new or len(circles) + len(new) > max_circles:
             break
         circles += new
-        path = plan_path(start, goal, phi, config, tuple(circles))
+        path = plan_path(start, goal, phi, config, tuple(circles), reverse=reverse)
     s = path.sample()
     xy = np.c_[s["x"], s["y"]]
     bad = grid.clearance_at(xy) < grid.robot_radius

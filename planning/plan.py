@@ -66,17 +66,21 @@ class PlanLimits:
         robot_radius: m, free-space margin on a simulator world; on a run's map the margin is
             the one its obstacle grid was built with (``MapInputs.grid.robot_radius``).
         max_phi: rad/m, the largest heading rate per metre the robot turns.
+        allow_reverse: the robot may back up (the flatness planner's cusps).
     """
 
     budget: TrackerBudget | None
     robot: RobotLimits = field(default_factory=RobotLimits)
     robot_radius: float = PlanningConfig.robot_radius
     max_phi: float = PlanningConfig.max_phi
+    allow_reverse: bool = PlanningConfig.allow_reverse
 
     @staticmethod
     def of(budget: TrackerBudget | None, config: PlanningConfig) -> PlanLimits:
         """The limits of a planning config with this budget."""
-        return PlanLimits(budget, config.robot, config.robot_radius, config.max_phi)
+        return PlanLimits(
+            budget, config.robot, config.robot_radius, config.max_phi, config.allow_reverse
+        )
 
 
 @dataclass(frozen=True)
@@ -89,6 +93,7 @@ class FlatFigures:
     median_depth_m: float  # along the start-goal line
     max_violation_of_phi: float  # largest excess over phi on the dense grid, fraction of phi
     segments: int  # pieces of the path
+    directions: tuple[int, ...] = ()  # of the pieces: +1 forward, -1 reversing
 
 
 @dataclass(frozen=True)
@@ -117,6 +122,8 @@ class PlanInfo:
     duration_s: float
     length_m: float
     goal: Pose
+    rotation_deg: float = 0.0  # the camera's total rotation, integral of |omega| dt
+    cusps: int = 0  # reversals of the direction of travel
     on_map: bool = False  # planned on a run's map (else on a simulator world)
     flat: FlatFigures | None = None
     map: MapFigures | None = None
@@ -133,6 +140,7 @@ class PlanInfo:
             d.update(_fields(self.map))
         if self.flat is None:
             d.update(solve_ms=self.solve_ms, duration_s=self.duration_s, length_m=self.length_m)
+            d.update(rotation_deg=self.rotation_deg, cusps=self.cusps)
         else:
             f = self.flat
             d.update(
@@ -145,6 +153,9 @@ class PlanInfo:
                 segments=f.segments,
                 duration_s=self.duration_s,
                 length_m=self.length_m,
+                rotation_deg=self.rotation_deg,
+                cusps=self.cusps,
+                directions=list(f.directions),
             )
         if self.waypoints is not None:
             d["waypoints"] = self.waypoints
@@ -371,14 +382,19 @@ def _flat_result(
     circles: tuple[Obstacle2D, ...] = (),
 ) -> PlanResult:
     z_med, w_max, v_line, phi = line
-    prof = time_scale(s, v_lim, w_max)
+    prof = time_scale(s, v_lim, w_max, a_max=limits.robot.a_max)
+    directions = tuple(seg.direction for seg in path.segments)
     info = PlanInfo(
         planner=Planner.FLAT,
         solve_ms=path.solve_ms,
         duration_s=prof.duration,
         length_m=_length(s["x"], s["y"]),
         goal=tuple(float(v) for v in goal),  # type: ignore[arg-type]
-        flat=FlatFigures(phi, w_max, v_line, z_med, path.max_violation, len(path.segments)),
+        rotation_deg=math.degrees(prof.rotation),
+        cusps=prof.cusps,
+        flat=FlatFigures(
+            phi, w_max, v_line, z_med, path.max_violation, len(path.segments), directions
+        ),
         on_map=map_figures is not None,
         map=map_figures,
         budget=limits.budget,
@@ -403,6 +419,7 @@ def _plan_flat_world(
         config,
         obstacle_circles(world, radius),
         free_space=lambda xy: world.inside_free_space(xy, radius),
+        reverse=limits.allow_reverse,
     )
     if not path.success:
         raise PlanningError(
@@ -430,7 +447,9 @@ def _plan_flat_map(
 
     line = line_limits(depth_at, start, goal, limits)
     phi = line.phi
-    path, circles = plan_path_on_grid(start, goal, phi, mi.grid, config)
+    path, circles = plan_path_on_grid(
+        start, goal, phi, mi.grid, config, reverse=limits.allow_reverse
+    )
     if not path.success:
         raise PlanningError(
             f"no path meets the heading-rate bound phi = {phi:.2f} rad/m around the map's obstacles ({path.message}, goal missed by {path.goal_error_m:.2f} m)",
@@ -499,6 +518,8 @@ def _plan_rrt(
         duration_s=prof.duration,
         length_m=float(np.sum(np.hypot(*np.diff(wp, axis=0).T))),
         goal=tuple(float(v) for v in goal),  # type: ignore[arg-type]
+        rotation_deg=math.degrees(prof.rotation),
+        cusps=prof.cusps,
         on_map=on_map,
         waypoints=len(wp),
     )

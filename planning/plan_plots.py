@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -31,13 +32,16 @@ def write_plan_plots(
     folder = Path(folder)
     with atomic_path(folder, overwrite, folder=True) as tmp:
         fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-        ax[0].plot(s["x"], s["y"], "b-", label="heading-constrained")
+        draw_path(ax[0], s, "heading-constrained")
         ax[0].plot(
             [start[0], goal[0]], [start[1], goal[1]], "r--", label="straight (unconstrained)"
         )
         ax[0].set_aspect("equal")
         ax[0].legend(fontsize=8)
-        ax[0].set_title("Fig. 2(a): path")
+        info = result.info
+        ax[0].set_title(
+            f"Fig. 2(a): path, camera rotation {info.rotation_deg:.0f} deg, {info.cusps} cusps"
+        )
         ax[1].plot(s["q"], np.abs(s["kappa"]), label="|dtheta/ds|")
         ax[1].axhline(phi, color="r", ls="--", label="phi")
         ax[1].set_xlabel("q")
@@ -67,6 +71,27 @@ def write_plan_plots(
     return folder
 
 
+def draw_path(ax: Any, s: dict[str, np.ndarray], label: str, lw: float = 1.5) -> None:
+    """A sampled path on matplotlib axes: driven forward solid blue, reversing dashed
+    orange, a cross at every cusp, and the robot's heading every ~10% of the samples."""
+    d = s.get("direction", np.ones_like(s["x"]))
+    fwd = np.where(d > 0, s["y"], np.nan)
+    back = np.where(d < 0, s["y"], np.nan)
+    # a run of one direction is drawn up to the sample where the next one starts
+    cusp = np.flatnonzero(d[1:] != d[:-1]) + 1
+    for k in cusp:
+        (fwd if d[k] < 0 else back)[k] = s["y"][k]
+    ax.plot(s["x"], fwd, "b-", lw=lw, label=label)
+    if (d < 0).any():
+        ax.plot(s["x"], back, "--", color="tab:orange", lw=lw, label="reversing")
+    if len(cusp):
+        ax.plot(s["x"][cusp], s["y"][cusp], "kx", ms=8, mew=2, label="cusp")
+    step = max(1, len(s["x"]) // 10)
+    for k in range(0, len(s["x"]), step):
+        c, n = math.cos(s["theta"][k]), math.sin(s["theta"][k])
+        ax.arrow(s["x"][k], s["y"][k], 0.12 * c, 0.12 * n, color="0.3", width=0.008)
+
+
 def plot_grid(png: Path, mi: MapInputs, result: PlanResult) -> None:
     """The obstacle grid (occupied dark, inflated orange, known light grey), the keyframe
     cameras, the obstacle circles the planner used, viewpoints and the path."""
@@ -90,7 +115,7 @@ def plot_grid(png: Path, mi: MapInputs, result: PlanResult) -> None:
     for v in result.viewpoints[:20]:
         ax.arrow(v.x, v.y, 0.3 * math.cos(v.theta), 0.3 * math.sin(v.theta), color="g", width=0.02)
     if s is not None:
-        ax.plot(s["x"], s["y"], "b-", lw=2, label="path")
+        draw_path(ax, s, "path", lw=2)
     ax.plot(*start[:2], "go", label="start")
     ax.plot(*goal[:2], "r*", ms=12, label="goal")
     ax.set_aspect("equal")

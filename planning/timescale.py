@@ -11,6 +11,12 @@ k1 = s1 exp(k2 q1)). Choosing every node value as the minimum of s_max over the 
 intervals that meet there keeps the exponential, which is monotone between s1 and s2, below
 s_max everywhere (eq. 15). Time follows in closed form: on an interval,
 t(q) = t1 + (exp(k2 q) - exp(k2 q1)) / (k1 k2)  (or (q - q1) / k1 when k2 = 0).
+
+Beyond the paper: on a path that reverses, the robot stops at every cusp. The speed is
+capped by sqrt(2 a_max d), d the distance (m, along the path) to the nearest cusp, so it
+brakes at a_max into the cusp and pulls away at a_max out of it; between samples where the
+cap holds the time is that of constant acceleration, dt = 2 ds / (v_i + v_(i+1)). The speed
+``v`` is signed: negative where the robot reverses.
 """
 
 from __future__ import annotations
@@ -40,12 +46,30 @@ class Profile:
     def duration(self) -> float:
         return float(self.t[-1])
 
+    @property
+    def rotation(self) -> float:
+        """The camera's total rotation (rad): the integral of |omega| dt, as the sum of the
+        heading changes between samples."""
+        return float(np.sum(np.abs(np.diff(np.unwrap(self.theta)))))
+
+    @property
+    def cusps(self) -> int:
+        """Where the robot reverses: changes of the sign of v."""
+        sign = np.sign(self.v[self.v != 0])
+        return int(np.sum(sign[1:] != sign[:-1]))
+
 
 def time_scale(
-    samples: dict[str, np.ndarray], v_max: np.ndarray, omega_max: float, intervals: int = 20
+    samples: dict[str, np.ndarray],
+    v_max: np.ndarray,
+    omega_max: float,
+    intervals: int = 20,
+    a_max: float | None = None,
 ) -> Profile:
     """Profile for dense path samples (from ``PlannedPath.sample``) and a speed limit per
-    sample (m/s); ``intervals`` sub-intervals of q carry one exponential each."""
+    sample (m/s); ``intervals`` sub-intervals of q carry one exponential each. Where the
+    samples' ``direction`` changes (a cusp) the robot stops, braking at ``a_max`` (m/s^2;
+    required then)."""
     q = samples["q"]
     ds = np.abs(samples["ds_dq"])
     dth = np.abs(samples["dtheta_dq"])
@@ -83,13 +107,30 @@ def time_scale(
         / (k1[idx] * np.where(np.abs(kk2) > 1e-12, kk2, 1.0)),
         (q - q1[idx]) / k1[idx],
     )
+    speed = scale * ds
+    direction = samples.get("direction", np.ones_like(q))
+    cusps = np.flatnonzero(direction[1:] != direction[:-1]) + 1  # the first sample after
+    if len(cusps):
+        if a_max is None or not a_max > 0:
+            raise ValueError("a path with cusps needs the braking acceleration a_max > 0")
+        step = np.hypot(np.diff(samples["x"]), np.diff(samples["y"]))
+        arc = np.r_[0.0, np.cumsum(step)]
+        to_cusp = np.min(np.abs(arc[:, None] - arc[cusps][None, :]), axis=1)
+        cap = np.sqrt(2.0 * a_max * to_cusp)
+        capped = cap < speed
+        speed = np.minimum(speed, cap)
+        dt = np.diff(t)
+        ramp = capped[1:] | capped[:-1]
+        dt[ramp] = 2.0 * step[ramp] / np.maximum(speed[1:] + speed[:-1], 1e-12)[ramp]
+        t = np.r_[0.0, np.cumsum(dt)]
+        scale = np.where(ds > 1e-12, speed / np.maximum(ds, 1e-12), scale)
     return Profile(
         q,
         t,
         samples["x"],
         samples["y"],
         samples["theta"],
-        scale * ds,
+        direction * speed,
         scale * samples["dtheta_dq"],
         scale,
         s_max,

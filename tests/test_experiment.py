@@ -74,6 +74,8 @@ def _row(world: int, planner: str, q1: float, breaks: int) -> dict:
         "tracked_after_init": 1.0 - 0.1 * breaks,
         "main_coverage": 1.0 - 0.2 * breaks,
         "duration_s": 10.0,
+        "rotation_deg": 120.0 if planner == "C" else 200.0,
+        "cusps": 1 if planner == "C" else 0,
     }
 
 

@@ -55,7 +55,15 @@ def test_rrt_plan_has_no_flat_figures(world) -> None:
     res = plan(world, START, GOAL, PlanLimits(BUDGET), Planner.RRT)
     assert res.info.flat is None and res.path is None and res.info.waypoints >= 2
     d = res.info.to_dict()
-    assert set(d) == {"planner", "solve_ms", "duration_s", "length_m", "waypoints"}
+    assert set(d) == {
+        "planner",
+        "solve_ms",
+        "duration_s",
+        "length_m",
+        "rotation_deg",
+        "cusps",
+        "waypoints",
+    }
 
 
 def test_limits_follow_the_config(world) -> None:

@@ -127,16 +127,16 @@ def test_far_off_headings_split_along_a_dubins_path(start, goal, phi) -> None:
 
 def test_path_stays_in_the_free_space_it_is_given() -> None:
     """A free-space test forbidding y < -0.2: the skeleton and the pieces keep to y >= -0.2
-    (the unconstrained shortest path to a goal behind the start dips below)."""
+    (the unconstrained shortest forward path to a goal behind the start dips below)."""
 
     def free(xy: np.ndarray) -> np.ndarray:
         return xy[:, 1] >= -0.2
 
     start, goal, phi = (0.0, 0.0, 0.0), (1.0, 0.5, math.pi), 1.2
-    unconstrained = plan_path(start, goal, phi)
+    unconstrained = plan_path(start, goal, phi, reverse=False)
     assert unconstrained.success
     assert unconstrained.sample()["y"].min() < -0.2  # the test is not vacuous
-    path = plan_path(start, goal, phi, PathConfig(), (), free)
+    path = plan_path(start, goal, phi, PathConfig(), (), free, reverse=False)
     assert path.success, path.message
     assert path.sample()["y"].min() >= -0.2
     assert path.max_violation <= 0.01

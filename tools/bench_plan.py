@@ -6,8 +6,12 @@ with curvature phi, direct or through one detour pose beside an obstacle, lies i
 space at the robot radius: a path the planner is asked for exists), solve time (wall clock
 and CPU time of the process, median and 95th percentile; the machine may be shared), the
 largest violation of (7) on the dense grid, the traversal time of the time scaling (13)-(16)
-against TOPP-RA's time-optimal profile under the same limits, and path length and traversal
-time against RRT.
+against TOPP-RA's time-optimal profile under the same limits (on paths without cusps:
+TOPP-RA has no stop at a reversal), and path length and traversal time against RRT.
+
+The peer in the same run: the forward-only planner (``allow_reverse`` false, Dubins
+skeletons, shortest first) on the same pairs; the camera's total rotation (the integral of
+|omega| dt), the cusps and the traversal time of both, and the per-pair ratio of rotations.
 """
 
 from __future__ import annotations
@@ -44,6 +48,17 @@ class PlanBench:
     topp_ratio: list[float] = field(default_factory=list)  # ours / TOPP-RA traversal time
     topp_note: str = ""
     failures: list[str] = field(default_factory=list)
+    # the planner as configured (reversals allowed by default) against the forward-only peer
+    reverse: bool = True  # the configured planner may reverse
+    fwd_ok: int = 0  # forward-only peer successes
+    fwd_ok_certified: int = 0
+    rotation_deg: list[float] = field(default_factory=list)  # successful plans
+    duration_s: list[float] = field(default_factory=list)
+    cusps: list[int] = field(default_factory=list)
+    fwd_rotation_deg: list[float] = field(default_factory=list)  # successful peer plans
+    fwd_duration_s: list[float] = field(default_factory=list)
+    both: list[tuple[float, float, float, float]] = field(default_factory=list)
+    """Pairs both solved: (rotation, peer rotation, duration, peer duration)."""
 
 
 def certified_feasible(world: World, start, goal, phi: float, robot_radius: float) -> bool:
@@ -76,7 +91,8 @@ def run(
     rng = np.random.default_rng(seed)
     budget = world_budget(fps=fps, pixels_per_frame=fine_radius)
     limits = PlanLimits.of(budget, config)
-    out = PlanBench()
+    forward = dataclasses.replace(limits, allow_reverse=False)
+    out = PlanBench(reverse=limits.allow_reverse)
     try:
         import toppra  # noqa: F401
 
@@ -106,12 +122,27 @@ def run(
         except (InputError, PlanningError):
             rrt = None
         try:
+            peer = plan(world, start, goal, forward, Planner.FLAT, path_config=config.path).info
+            out.fwd_ok += 1
+            out.fwd_ok_certified += cert
+            out.fwd_rotation_deg.append(peer.rotation_deg)
+            out.fwd_duration_s.append(peer.duration_s)
+        except (InputError, PlanningError):
+            peer = None
+        try:
             res = plan(world, start, goal, limits, Planner.FLAT, path_config=config.path)
         except (InputError, PlanningError) as exc:
             out.failures.append(f"{tag}: {exc}")
             continue
         out.flat_ok += 1
         out.flat_ok_certified += cert
+        out.rotation_deg.append(res.info.rotation_deg)
+        out.duration_s.append(res.info.duration_s)
+        out.cusps.append(res.info.cusps)
+        if peer is not None:
+            out.both.append(
+                (res.info.rotation_deg, peer.rotation_deg, res.info.duration_s, peer.duration_s)
+            )
         assert res.path is not None and res.samples is not None and res.info.flat is not None
         out.solve_ms.append(res.path.solve_ms)
         out.cpu_ms.append(res.path.stats["cpu_ms"])
@@ -119,7 +150,7 @@ def run(
         if rrt is not None:
             out.length_ratio.append(res.info.length_m / rrt.length_m)
             out.duration_ratio.append(res.info.duration_s / rrt.duration_s)
-        if topp:
+        if topp and res.info.cusps == 0:
             try:
                 ref = toppra_profile(res.samples, res.speed_limit, res.info.flat.omega_max)
             except RuntimeError as exc:
@@ -145,6 +176,16 @@ def format_result(r: PlanBench) -> str:
         f"  solve time (successful plans): wall median {np.median(ms):.0f} ms, 95th percentile {np.percentile(ms, 95):.0f} ms; CPU median {np.median(cpu):.0f} ms, 95th percentile {np.percentile(cpu, 95):.0f} ms   (target median <= 50 ms)",
         f"  violation of (7) on the dense grid: max {100 * np.max(v):.2f}% of phi, median {100 * np.median(v):.2f}%   (target <= 1%)",
     ]
+    if r.both:
+        b = np.array(r.both)
+        kind = "with reversals" if r.reverse else "forward only (allow_reverse false)"
+        lines += [
+            f"  the planner {kind} against the forward-only peer (same pairs, same process):",
+            f"    success all pairs {_pct(r.flat_ok, r.pairs)} vs {_pct(r.fwd_ok, r.pairs)}; certified pairs {_pct(r.flat_ok_certified, r.certified)} vs {_pct(r.fwd_ok_certified, r.certified)}",
+            f"    camera rotation (integral of |omega| dt), successful plans: median {np.median(r.rotation_deg):.0f} deg vs {np.median(r.fwd_rotation_deg):.0f} deg; on the {len(b)} pairs both solved: median {np.median(b[:, 0]):.0f} vs {np.median(b[:, 1]):.0f} deg ({100 * (1 - np.median(b[:, 0]) / max(np.median(b[:, 1]), 1e-9)):.0f}% less), per-pair ratio median {np.median(b[:, 0] / np.maximum(b[:, 1], 1e-9)):.2f}   (target >= 30% less)",
+            f"    traversal time: median {np.median(r.duration_s):.1f} s vs {np.median(r.fwd_duration_s):.1f} s; on the pairs both solved {np.median(b[:, 2]):.1f} vs {np.median(b[:, 3]):.1f} s   (target: no longer)",
+            f"    cusps per path: mean {np.mean(r.cusps):.2f}, {int(np.sum(np.array(r.cusps) > 0))} of {len(r.cusps)} paths reverse",
+        ]
     if r.length_ratio:
         lines.append(
             f"  path length flat / RRT: median {np.median(r.length_ratio):.2f}   traversal time flat / RRT: median {np.median(r.duration_ratio):.2f}"
@@ -152,7 +193,7 @@ def format_result(r: PlanBench) -> str:
     if r.topp_ratio:
         tr = np.array(r.topp_ratio)
         lines.append(
-            f"  traversal time, time scaling (13)-(16) / TOPP-RA time-optimal (same v_max(s), omega_max): median {np.median(tr):.3f}, min {tr.min():.3f}, max {tr.max():.3f} ({len(tr)} paths)"
+            f"  traversal time, time scaling (13)-(16) / TOPP-RA time-optimal (same v_max(s), omega_max): median {np.median(tr):.3f}, min {tr.min():.3f}, max {tr.max():.3f} ({len(tr)} paths without cusps)"
         )
     if r.topp_note:
         lines.append(f"  TOPP-RA: {r.topp_note}")

@@ -36,6 +36,7 @@ world's stages), :mod:`.executor` (the output folder, the pool, :func:`run_exper
 
 from vsplam.tools.experiment.config import (
     AGG_FORMAT,
+    DESCRIPTIVE,
     METRICS,
     PLANNERS,
     ExperimentConfig,
@@ -60,6 +61,7 @@ from vsplam.tools.experiment.statistics import aggregate, holm, paired_stats
 
 __all__ = [
     "AGG_FORMAT",
+    "DESCRIPTIVE",
     "METRICS",
     "PLANNERS",
     "TOP_LEVEL_OUTPUTS",

@@ -25,11 +25,17 @@ METRICS = (
     ("tracked_after_init", "tracked after init", "{:.1%}", True),
     ("main_coverage", "in main segment", "{:.1%}", True),
     ("duration_s", "duration (s)", "{:.1f}", False),
+    ("rotation_deg", "rotation (deg)", "{:.0f}", False),
+    ("cusps", "cusps", "{:.0f}", False),
 )
 """The table's statistics: (key in a result row, column title, format, True when larger is
 better)."""
 
-AGG_FORMAT = {"breaks": "{:.2f}"}
+DESCRIPTIVE = ("duration_s", "rotation_deg", "cusps")
+"""Statistics of the planned path itself (its duration, the camera's total rotation, the
+cusps): tested, but outside the Holm family of the tracking outcomes."""
+
+AGG_FORMAT = {"breaks": "{:.2f}", "cusps": "{:.2f}"}
 """Formats of the aggregate rows where they differ from ``METRICS`` (integer statistics need
 decimals)."""
 

@@ -15,6 +15,7 @@ import numpy as np
 from vsplam.datasets.fileio import atomic_path, write_text_atomic
 from vsplam.tools.experiment.config import (
     AGG_FORMAT,
+    DESCRIPTIVE,
     METRICS,
     PLANNERS,
     ExperimentConfig,
@@ -48,7 +49,8 @@ def format_table(res: ExperimentResult) -> str:
     for c, u in pairs:
         cells = []
         for key, _t, fmt, _ in METRICS:
-            cells += [_fmt(fmt, c[key]), _fmt(fmt, u[key])]
+            # rows of an older run may lack a statistic
+            cells += [_fmt(fmt, c.get(key, math.nan)), _fmt(fmt, u.get(key, math.nan))]
         lines.append(f"| {c['world']} | " + " | ".join(cells) + " |")
     agg = aggregate(res)
     lines += [
@@ -56,7 +58,8 @@ def format_table(res: ExperimentResult) -> str:
         f"Aggregate over {len(pairs)} worlds (n: worlds where both values exist; mean ± "
         "standard deviation; paired difference C − U; 'better' counts the worlds where one "
         "planner's value is the better one; Wilcoxon signed-rank test, two-sided, and "
-        f"Holm's adjustment over the {len(METRICS) - 1} statistics; a run that never initialised has no "
+        f"Holm's adjustment over the {len(METRICS) - len(DESCRIPTIVE)} tracking statistics "
+        "(not the path's duration, rotation and cusps); a run that never initialised has no "
         "Q1-Q3 or ATE):",
         "",
         "| statistic | n | C | U | C − U (mean) | C better / U better | p | p (Holm) |",
@@ -115,7 +118,7 @@ def _plot_paired(res: ExperimentResult) -> str:
     import matplotlib.pyplot as plt
 
     pairs = res.paired()
-    keys = [m for m in METRICS if m[0] != "duration_s"]
+    keys = [m for m in METRICS if m[0] not in DESCRIPTIVE]
     fig, axes = plt.subplots(1, len(keys), figsize=(2.3 * len(keys), 3.4))
     for ax, (key, title, *_) in zip(axes, keys, strict=True):
         c = np.array([p[0][key] for p in pairs], float)

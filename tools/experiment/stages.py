@@ -207,6 +207,7 @@ def run_planner(
     from vsplam.datasets.sim.simulate import SimConfig, simulate
     from vsplam.datasets.sim.world import World
     from vsplam.frontend.interface import NoBackend
+    from vsplam.planning.plan_log import read_plan_info
     from vsplam.tools.evaluate import evaluate, write_report
     from vsplam.tools.run import run_log
 
@@ -245,6 +246,8 @@ def run_planner(
         overwrite=True,
     )
     duration = float((path.t_ns[-1] - path.t_ns[0] - warmup_ns(config)) * 1e-9)  # planned part
+    info = read_plan_info(folder / f"plan_{planner}.mcap")
+    motion = {"rotation_deg": float(info["rotation_deg"]), "cusps": int(info["cusps"])}
     init_frame = _first_tracked_frame(run_out)
     if init_frame is None:  # never initialised: a result (the worst), not an error
         return {
@@ -261,6 +264,7 @@ def run_planner(
             "tracked_after_init": 0.0,
             "main_coverage": 0.0,
             "duration_s": duration,
+            **motion,
             "keyframes": rep.keyframes,
         }
     t_from = int(path.t_ns[0]) + warmup_ns(config) if config.planned_only else None
@@ -291,6 +295,7 @@ def run_planner(
         "tracked_after_init": ev.tracked / after_init if after_init > 0 else 0.0,
         "main_coverage": (main.poses if main else 0) / after_init if after_init > 0 else 0.0,
         "duration_s": duration,
+        **motion,
         "keyframes": rep.keyframes,
     }
     return row

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vsplam.tools.experiment.config import METRICS
+from vsplam.tools.experiment.config import DESCRIPTIVE, METRICS
 
 if TYPE_CHECKING:
     from vsplam.tools.experiment.executor import ExperimentResult
@@ -57,15 +57,17 @@ def holm(p: list[float]) -> list[float]:
 
 def aggregate(res: ExperimentResult) -> dict[str, dict]:
     """:func:`paired_stats` of every statistic of ``METRICS`` over the worlds with both runs,
-    with Holm's adjustment over all but the duration (``p_holm``)."""
+    with Holm's adjustment over the tracking outcomes (``p_holm``; NaN for the
+    ``DESCRIPTIVE`` statistics of the path)."""
     pairs = res.paired()
     agg = {}
     for key, *_ in METRICS:
-        c = np.array([p[0][key] for p in pairs], float)
-        u = np.array([p[1][key] for p in pairs], float)
+        c = np.array([p[0].get(key, math.nan) for p in pairs], float)
+        u = np.array([p[1].get(key, math.nan) for p in pairs], float)
         agg[key] = paired_stats(c, u)
-    tested = [k for k, *_ in METRICS if k != "duration_s"]
+    tested = [k for k, *_ in METRICS if k not in DESCRIPTIVE]
     for k, q in zip(tested, holm([agg[k]["p_wilcoxon"] for k in tested]), strict=True):
         agg[k]["p_holm"] = q
-    agg["duration_s"]["p_holm"] = math.nan
+    for k in DESCRIPTIVE:
+        agg[k]["p_holm"] = math.nan
     return agg
