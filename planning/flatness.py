@@ -601,12 +601,15 @@ def plan_path(
         (o.x, o.y, o.r + end_clearance(o, start, goal, config.clearance_m)) for o in obstacles
     )
     # (chain, the test its skeleton search passed, its curvature fraction), in trial order
-    chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown)
+    chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown, reverse)
     tagged = [(c, test, fraction) for c in chains[: config.max_words]]
-    if reverse:  # the forward chains and those that may reverse, least rotation first
-        chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown, True)
-        seen = {_key(c) for c, _, _ in tagged}
-        tagged += [(c, test, fraction) for c in chains[: config.max_words] if _key(c) not in seen]
+    if reverse:
+        # Reversing chains can pass a stricter test (or at more slack) than any forward one,
+        # and the search then stops before it finds a forward chain: search forward only too
+        # (a forward chain among the found ones means the forward search stops there also).
+        if all(_reverses(c) for c, _, _ in tagged):
+            chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown)
+            tagged += [(c, test, fraction) for c in chains[: config.max_words]]
         order = by_rotation([c for c, _, _ in tagged], math.radians(config.rotation_tie_deg))
         tagged = sorted(tagged, key=lambda t: next(i for i, c in enumerate(order) if c is t[0]))
     best = None
@@ -706,9 +709,9 @@ def _length(chain: list[Skeleton]) -> float:
     return sum(d.length for d in chain)
 
 
-def _key(chain: list[Skeleton]) -> tuple:
-    """What tells two chains apart: their words, starts and lengths."""
-    return tuple((d.word, d.start, round(d.length, 9)) for d in chain)
+def _reverses(chain: list[Skeleton]) -> bool:
+    """Whether some leg of the chain is driven backwards."""
+    return any(leg.direction < 0 for path in chain for leg in legs_of(path))
 
 
 def _rotation(chain: list[Skeleton]) -> float:

@@ -133,7 +133,15 @@ def legs_of(path: DubinsPath | ReedsSheppPath) -> tuple[Leg, ...]:
 def reeds_shepp_path(start: Pose, goal: Pose, radius: float) -> ReedsSheppPath | None:
     """OMPL's shortest Reeds-Shepp path from ``start`` to ``goal`` (world poses) with turning
     radius ``radius`` (m); None when its pieces cannot be recovered to 1e-6 m of the goal.
-    Raises ImportError (naming the extra) without OMPL."""
+    Raises ImportError (naming the extra) without OMPL. Results are cached (the skeleton
+    search asks for the same pairs at every tier of its test)."""
+    return _reeds_shepp_path(
+        tuple(float(v) for v in start), tuple(float(v) for v in goal), float(radius)
+    )
+
+
+@functools.lru_cache(maxsize=4096)
+def _reeds_shepp_path(start: Pose, goal: Pose, radius: float) -> ReedsSheppPath | None:
     if radius <= 0:
         raise ValueError("the turning radius must be positive")
     space = _space(float(radius))
@@ -151,7 +159,7 @@ def reeds_shepp_path(start: Pose, goal: Pose, radius: float) -> ReedsSheppPath |
         space.interpolate(a, b, min(max(t, 0.0), 1.0), c)
         return c.getX(), c.getY(), c.getYaw()
 
-    for n in (256, 4096):  # a piece shorter than 1/256 of the path can hide between samples
+    for n in (64, 4096):  # a piece shorter than 1/64 of the path can hide between samples
         path = _recover(pose, start, length, float(radius), n)
         e = path.end()
         if math.hypot(e[0] - goal[0], e[1] - goal[1]) <= 1e-6 * max(radius, 1.0) and (

@@ -23,7 +23,6 @@ from __future__ import annotations
 import logging
 import math
 import tempfile
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -32,6 +31,7 @@ import numpy as np
 
 from vsplam.datasets.errors import InputError, VsplamError
 from vsplam.planning.config import FreeSpaceRule
+from vsplam.tools.machine import python_loop_seconds
 
 if TYPE_CHECKING:
     from vsplam.planning.footprint import FootprintErrors
@@ -81,15 +81,6 @@ class DenseBench:
     loop_s: float = math.nan  # pure-Python 10^7 additions
     duration: float = 0.0
     fps: float = 0.0
-
-
-def python_loop_seconds() -> float:
-    """Seconds of a pure-Python loop of 10^7 additions (the machine's speed)."""
-    t0 = time.perf_counter()
-    total = 0
-    for i in range(10**7):
-        total += i
-    return time.perf_counter() - t0
 
 
 def room_trajectory(world, duration: float):

@@ -31,6 +31,7 @@ from vsplam.planning.config import PlanningConfig
 from vsplam.planning.dubins import skeletons
 from vsplam.planning.plan import PlanLimits, Planner, line_limits, plan, world_depth
 from vsplam.planning.world_inputs import obstacle_circles, random_free_point
+from vsplam.tools.machine import python_loop_seconds
 
 
 @dataclass
@@ -59,6 +60,7 @@ class PlanBench:
     fwd_duration_s: list[float] = field(default_factory=list)
     both: list[tuple[float, float, float, float]] = field(default_factory=list)
     """Pairs both solved: (rotation, peer rotation, duration, peer duration)."""
+    loop_s: float = math.nan  # pure-Python 10^7 additions (the machine's speed)
 
 
 def certified_feasible(world: World, start, goal, phi: float, robot_radius: float) -> bool:
@@ -92,7 +94,7 @@ def run(
     budget = world_budget(fps=fps, pixels_per_frame=fine_radius)
     limits = PlanLimits.of(budget, config)
     forward = dataclasses.replace(limits, allow_reverse=False)
-    out = PlanBench(reverse=limits.allow_reverse)
+    out = PlanBench(reverse=limits.allow_reverse, loop_s=python_loop_seconds())
     try:
         import toppra  # noqa: F401
 
@@ -173,7 +175,7 @@ def format_result(r: PlanBench) -> str:
         f"  certified feasible: {r.certified}/{r.pairs} pairs (a Dubins path with curvature phi, direct or through one detour pose, lies in the free space)",
         f"  flatness planner (as vsplam plan runs it): success all pairs {_pct(r.flat_ok, r.pairs)}; certified pairs {_pct(r.flat_ok_certified, r.certified)}   (target >= 95% where a feasible path exists)",
         f"  RRT success {_pct(r.rrt_ok, r.pairs)}",
-        f"  solve time (successful plans): wall median {np.median(ms):.0f} ms, 95th percentile {np.percentile(ms, 95):.0f} ms; CPU median {np.median(cpu):.0f} ms, 95th percentile {np.percentile(cpu, 95):.0f} ms   (target median <= 50 ms)",
+        f"  solve time (successful plans): wall median {np.median(ms):.0f} ms, 95th percentile {np.percentile(ms, 95):.0f} ms; CPU median {np.median(cpu):.0f} ms, 95th percentile {np.percentile(cpu, 95):.0f} ms   (target median <= 50 ms; a pure-Python loop of 10^7 additions takes {r.loop_s:.2f} s here)",
         f"  violation of (7) on the dense grid: max {100 * np.max(v):.2f}% of phi, median {100 * np.median(v):.2f}%   (target <= 1%)",
     ]
     if r.both:

@@ -155,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
     info = result.info
     line = f"{args.output}: {info.planner} path {info.length_m:.2f} m in {info.duration_s:.2f} s"
     line += f", solved in {info.solve_ms:.0f} ms"
+    line += f", camera rotation {info.rotation_deg:.0f} deg, {info.cusps} cusps"
     if info.flat is not None:
         line += f", phi {info.flat.phi_rad_per_m:.2f} rad/m"
         line += f", largest violation of (7) {100 * info.flat.max_violation_of_phi:.2f}% of phi"
