@@ -60,6 +60,10 @@ class PathConfig:
     # shorter first among chains within this much rotation of each other (degrees)
     rotation_tie_deg: float = 20.0
     min_leg_m: float = 0.05  # a Reeds-Shepp end leg shorter than this is dropped (m)
+    # the longest leg driven backwards (m): a reversal is a manoeuvre. Backing into space the
+    # camera has not seen, the map must grow at the image borders faster than its keyframes
+    # add points (Table I with unbounded reversals: C lost tracking on long reversing legs)
+    max_reverse_m: float = 1.0
 
 
 @dataclass(frozen=True)

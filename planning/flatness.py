@@ -666,7 +666,7 @@ def _skeleton(
     Dubins words (:func:`skeleton_family`)."""
     fractions = config.dubins_curvature_fractions
     limit = config.max_words  # the planner tries no more chains than these
-    family = skeleton_family(config.min_leg_m) if reverse else dubins_paths
+    family = skeleton_family(config.min_leg_m, config.max_reverse_m) if reverse else dubins_paths
     for f in fractions:
         chains, test = skeletons(
             start,
@@ -719,16 +719,19 @@ def _rotation(chain: list[Skeleton]) -> float:
     return sum(d.rotation for d in chain)
 
 
-def skeleton_family(min_leg: float) -> PathFamily:
+def skeleton_family(min_leg: float, max_reverse: float) -> PathFamily:
     """The skeleton candidates of a robot that may reverse: the Dubins words and OMPL's
     shortest Reeds-Shepp path when it reverses (without end legs shorter than ``min_leg``
-    metres: :func:`vsplam.planning.reeds_shepp.trimmed`), shortest first."""
+    metres: :func:`vsplam.planning.reeds_shepp.trimmed`) and no leg driven backwards longer
+    than ``max_reverse`` metres, shortest first."""
 
     def family(start: Pose, goal: Pose, radius: float) -> list[Skeleton]:
         out: list[Skeleton] = list(dubins_paths(start, goal, radius))
         for rs in reeds_shepp_paths(start, goal, radius):
             cut = trimmed(rs, min_leg)
-            if cut is not None:
+            if cut is not None and all(
+                leg.path.length <= max_reverse for leg in cut.legs if leg.direction < 0
+            ):
                 out.append(cut)
         out.sort(key=lambda p: p.length)
         return out

@@ -12,7 +12,8 @@ intervals that meet there keeps the exponential, which is monotone between s1 an
 s_max everywhere (eq. 15). Time follows in closed form: on an interval,
 t(q) = t1 + (exp(k2 q) - exp(k2 q1)) / (k1 k2)  (or (q - q1) / k1 when k2 = 0).
 
-Beyond the paper: on a path that reverses, the robot stops at every cusp. The speed is
+Beyond the paper: on a path that reverses, the robot stops at every cusp (and starts from
+rest when it backs up first). The speed is
 capped by sqrt(2 a_max d), d the distance (m, along the path) to the nearest cusp, so it
 brakes at a_max into the cusp and pulls away at a_max out of it; between samples where the
 cap holds the time is that of constant acceleration, dt = 2 ds / (v_i + v_(i+1)). The speed
@@ -110,6 +111,8 @@ def time_scale(
     speed = scale * ds
     direction = samples.get("direction", np.ones_like(q))
     cusps = np.flatnonzero(direction[1:] != direction[:-1]) + 1  # the first sample after
+    if len(direction) and direction[0] < 0:  # a robot that backs up first starts from rest
+        cusps = np.r_[0, cusps]
     if len(cusps):
         if a_max is None or not a_max > 0:
             raise ValueError("a path with cusps needs the braking acceleration a_max > 0")

@@ -75,18 +75,18 @@ def test_a_goal_straight_behind_is_reached_by_backing_up() -> None:
     assert fwd.info.rotation_deg > 300.0 and fwd.info.cusps == 0
     assert back.info.rotation_deg < 30.0
     assert back.info.flat is not None and set(back.info.flat.directions) == {-1}
-    assert np.all(back.profile.v[1:-1] < 0)
+    assert back.profile.v[0] == 0.0 and np.all(back.profile.v[1:-1] < 0)  # from rest
     assert back.info.length_m == pytest.approx(1.0, abs=0.05)
     assert back.info.duration_s < fwd.info.duration_s
     assert abs(back.profile.x[-1] - goal[0]) < 0.02 and abs(back.profile.y[-1] - goal[1]) < 0.02
 
 
 def test_a_goal_behind_and_turned_takes_cusps_and_less_rotation() -> None:
-    """A goal beside and facing back: the forward planner turns through 540 degrees here;
-    the reversing plan turns the 180 degrees it must, stops at each cusp (speed zero, braking
-    within the robot's a_max) and keeps (7)."""
+    """A goal beside and facing back: the forward planner loops round; the reversing plan (a
+    three-point turn) turns the 180 degrees it must, stops at each cusp (speed zero, braking
+    at the robot's a_max) and keeps (7)."""
     world = demo_world()
-    goal = (2.0, 1.0, math.pi)
+    goal = (2.0, 2.8, math.pi)
     limits = PlanLimits(BUDGET)
     res = plan(world, DEMO_START, goal, limits, Planner.FLAT)
     fwd = plan(world, DEMO_START, goal, PlanLimits(BUDGET, allow_reverse=False), Planner.FLAT)
@@ -116,9 +116,9 @@ def test_a_goal_behind_and_turned_takes_cusps_and_less_rotation() -> None:
 def test_a_cusp_in_an_obstacle_margin_is_rejected() -> None:
     """A circle on the cusp of the shortest Reeds-Shepp path: the plan keeps out of it (the
     cusp's piece fails the obstacle check like any other)."""
-    start, goal, phi = (0.0, 0.0, 0.0), (0.2, 0.8, -1.5), 1.5
+    start, goal, phi = (0.0, 0.0, 0.0), (0.5, 0.5, 2.5), 1.5
     rs = reeds_shepp_path(start, goal, 1.0 / (0.8 * phi))
-    assert rs is not None and rs.cusps == 1
+    assert rs is not None and rs.cusps >= 1
     cx, cy, _ = rs.legs[1].body_pose(0.0)
     circle = Obstacle2D(cx, cy, 0.15)
     free = plan_path(start, goal, phi)
@@ -133,10 +133,9 @@ def test_a_cusp_in_an_obstacle_margin_is_rejected() -> None:
 
 
 def test_forward_only_keeps_the_forward_planner() -> None:
-    """``allow_reverse: false``: Dubins skeletons only, every piece forward, positive speed,
-    and the same plan as plan_path without reversals."""
+    """``allow_reverse: false``: Dubins skeletons only, every piece forward, positive speed."""
     world = demo_world()
-    goal = (2.0, 1.0, math.pi)
+    goal = (2.0, 2.8, math.pi)
     config = PlanningConfig(allow_reverse=False)
     res = plan(world, DEMO_START, goal, PlanLimits.of(BUDGET, config), Planner.FLAT)
     assert res.path is not None and res.info.flat is not None
@@ -148,13 +147,13 @@ def test_forward_only_keeps_the_forward_planner() -> None:
 def test_time_scaling_stops_at_a_cusp() -> None:
     """Samples with a direction change: the speed is zero at the cusp and capped by
     sqrt(2 a_max d) around it; away from it the paper's scaling is unchanged."""
-    path = plan_path((0.0, 0.0, 0.0), (0.2, 0.8, -1.5), 1.5)
-    assert path.success and path.cusps == 1
+    path = plan_path((0.0, 0.0, 0.0), (0.5, 0.5, 2.5), 1.5)
+    assert path.success and path.cusps >= 1
     s = path.sample()
     v_lim = np.full(len(s["q"]), 0.4)
     prof = time_scale(s, v_lim, 1.0, a_max=0.5)
     k = int(np.flatnonzero(s["direction"][1:] != s["direction"][:-1])[0]) + 1
-    assert prof.v[k] == 0.0 and prof.cusps == 1
+    assert prof.v[k] == 0.0 and prof.cusps == path.cusps
     arc = np.r_[0.0, np.cumsum(np.hypot(np.diff(s["x"]), np.diff(s["y"])))]
     assert np.all(np.abs(prof.v) <= np.sqrt(2 * 0.5 * np.abs(arc - arc[k])) + 1e-12)
     assert np.all(np.sign(prof.v[prof.v != 0]) == s["direction"][prof.v != 0])
@@ -170,7 +169,7 @@ def test_the_plan_log_carries_directions_and_the_simulator_backs_up(tmp_path: Pa
     from vsplam.planning.plan_plots import write_plan_plots
 
     world = demo_world()
-    res = plan(world, DEMO_START, (2.0, 1.0, math.pi), PlanLimits(BUDGET), Planner.FLAT)
+    res = plan(world, DEMO_START, (2.0, 2.8, math.pi), PlanLimits(BUDGET), Planner.FLAT)
     log = write_plan(tmp_path / "plan.mcap", res)
     info = read_plan_info(log)
     assert info["directions"] == list(res.info.flat.directions) and -1 in info["directions"]
@@ -181,6 +180,22 @@ def test_the_plan_log_carries_directions_and_the_simulator_backs_up(tmp_path: Pa
     assert (along < -1e-6).any() and (along > 1e-6).any()
     figs = write_plan_plots(tmp_path / "figs", res)
     assert (figs / "fig2_path.png").stat().st_size > 0
+
+
+def test_long_reversals_are_not_candidates() -> None:
+    """No leg driven backwards is longer than ``path.max_reverse_m``: a goal 3 m straight
+    behind is not reached by backing up 3 m, and a longer limit allows it."""
+    start, goal, phi = (0.0, 0.0, 0.0), (-3.0, 0.0, 0.0), 1.5
+    path = plan_path(start, goal, phi)
+    assert path.success and all(seg.direction > 0 for seg in path.segments)
+    far = plan_path(start, goal, phi, PathConfig(max_reverse_m=3.5))
+    assert far.success and all(seg.direction < 0 for seg in far.segments)
+
+
+def test_a_robot_that_backs_up_first_starts_from_rest() -> None:
+    world = demo_world()
+    res = plan(world, DEMO_START, (1.0, 2.0, 0.0), PlanLimits(BUDGET), Planner.FLAT)
+    assert res.profile.v[0] == 0.0 and np.all(res.profile.v[1:-1] < 0)
 
 
 def test_config_file_sets_allow_reverse(tmp_path: Path) -> None:
