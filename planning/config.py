@@ -56,9 +56,14 @@ class PathConfig:
     ipopt_tol: float = 1e-4
     length_weight: float = 1e-2
     max_violation: float = 0.01  # of phi on the dense grid, beyond which a solve is a failure
-    # a robot that may reverse: skeleton chains are tried least camera rotation first, the
-    # shorter first among chains within this much rotation of each other (degrees)
-    rotation_tie_deg: float = 20.0
+    # A robot that may reverse: the forward chains first, the reversing ones (least camera
+    # rotation first) when none of those gives a path (the paper's reversals "when
+    # conventional maneuvers do not satisfy the orientation constraints") or when one turns
+    # the camera at least this much less (degrees) than every forward chain. On Table I,
+    # reversing chains tried first whatever they saved broke tracking more often than the
+    # forward paths (docs/planning.md).
+    reverse_saving_deg: float = 180.0
+    rotation_tie_deg: float = 20.0  # chains within this rotation (deg): the shorter first
     min_leg_m: float = 0.05  # a Reeds-Shepp end leg shorter than this is dropped (m)
     # the longest leg driven backwards (m): a reversal is a manoeuvre. Backing into space the
     # camera has not seen, the map must grow at the image borders faster than its keyframes

@@ -561,13 +561,15 @@ def plan_path(
     radians) with |dtheta/ds| <= phi (rad/m), clear of the obstacle circles and, when
     ``free_space`` is given ((N, 2) world points -> (N,) bool), inside it.
 
-    With ``reverse`` the robot may back up: the shortest Reeds-Shepp path
-    (:mod:`vsplam.planning.reeds_shepp`) joins the Dubins words as a skeleton candidate, its
-    legs are cut at the cusps, and each piece is solved in the direction it is driven (the
-    NLP in the heading of travel, the same bound (7)). The candidate chains are then tried
-    in the order of their total heading change (the camera's rotation), shortest first
-    among those within ``rotation_tie_deg`` of each other. Without ``reverse`` the chains are
-    tried shortest first and every piece is driven forward.
+    With ``reverse`` the robot may back up: chains with the shortest Reeds-Shepp path
+    (:mod:`vsplam.planning.reeds_shepp`) between two poses are candidates too; their legs are
+    cut at the cusps, and each piece is solved in the direction it is driven (the NLP in the
+    heading of travel, the same bound (7)). The forward chains (Dubins, shortest first) are
+    tried first, and the reversing ones (least camera rotation first, the shorter first
+    within ``rotation_tie_deg``) when none of them gives a path, unless the least-rotation
+    reversing chain turns the camera at least ``reverse_saving_deg`` less than every forward
+    chain: then the reversing chains go first. Without ``reverse`` only the forward chains
+    are tried.
 
     The skeleton is the shortest chain of Dubins paths (direct, or through one detour pose
     beside a blocking circle; :func:`vsplam.planning.dubins.skeletons`) with curvature
@@ -600,29 +602,35 @@ def plan_path(
     grown = tuple(
         (o.x, o.y, o.r + end_clearance(o, start, goal, config.clearance_m)) for o in obstacles
     )
-    # (chain, the test its skeleton search passed, its curvature fraction), in trial order
-    chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown, reverse)
-    tagged = [(c, test, fraction) for c in chains[: config.max_words]]
+    # rounds of (chain, the test its skeleton search passed, its curvature fraction), each
+    # round in trial order and with its own iteration budget; the next round only when no
+    # chain of the last one gave a path
+    forward = _forward_chains(start, goal, phi, config, free_space, grown)
+    rounds = [forward]
     if reverse:
-        # Reversing chains can pass a stricter test (or at more slack) than any forward one,
-        # and the search then stops before it finds a forward chain: search forward only too
-        # (a forward chain among the found ones means the forward search stops there also).
-        if all(_reverses(c) for c, _, _ in tagged):
-            chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown)
-            tagged += [(c, test, fraction) for c in chains[: config.max_words]]
-        order = by_rotation([c for c, _, _ in tagged], math.radians(config.rotation_tie_deg))
-        tagged = sorted(tagged, key=lambda t: next(i for i, c in enumerate(order) if c is t[0]))
+        backing = _reversing_chains(start, goal, phi, config, free_space, grown)
+        saving = math.radians(config.reverse_saving_deg)
+        least = min((_rotation(c) for c, _, _ in forward), default=math.inf)
+        if backing and _rotation(backing[0][0]) + saving <= least:
+            rounds = [backing, forward]
+        else:
+            rounds = [forward, backing]
     best = None
-    budget = config.max_total_iterations
-    for k, (chain, test, fraction) in enumerate(tagged):
-        attempt = _solve_along(chain, start, goal, phi, config, obstacles, free_space, budget)
-        budget -= attempt["iterations"]
-        attempt["stats"]["words_tried"] = k + 1
-        attempt["stats"]["skeleton_test"] = test
-        attempt["stats"]["skeleton_curvature_fraction"] = fraction
-        if best is None or attempt["score"] < best["score"]:
-            best = attempt
-        if attempt["ok"] or budget <= 0:
+    tried = 0
+    for candidates in rounds:
+        budget = config.max_total_iterations
+        for chain, test, fraction in candidates:
+            attempt = _solve_along(chain, start, goal, phi, config, obstacles, free_space, budget)
+            budget -= attempt["iterations"]
+            tried += 1
+            attempt["stats"]["words_tried"] = tried
+            attempt["stats"]["skeleton_test"] = test
+            attempt["stats"]["skeleton_curvature_fraction"] = fraction
+            if best is None or attempt["score"] < best["score"]:
+                best = attempt
+            if attempt["ok"] or budget <= 0:
+                break
+        if best is not None and best["ok"]:
             break
     assert best is not None
     ms = (time.perf_counter() - t_start) * 1e3
@@ -637,6 +645,38 @@ def plan_path(
     return PlannedPath(
         segments, phi, ok, message, ms, best["goal_error"], viol, best["iterations"], best["stats"]
     )
+
+
+Tagged = list[tuple[list[Skeleton], str, float]]
+"""Skeleton chains with the test their search passed and their curvature fraction."""
+
+
+def _forward_chains(
+    start: Pose,
+    goal: Pose,
+    phi: float,
+    config: PathConfig,
+    free_space: FreeSpace | None,
+    grown: tuple[tuple[float, float, float], ...],
+) -> Tagged:
+    """The forward planner's chains: Dubins skeletons, shortest first."""
+    chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown)
+    return [(c, test, fraction) for c in chains[: config.max_words]]
+
+
+def _reversing_chains(
+    start: Pose,
+    goal: Pose,
+    phi: float,
+    config: PathConfig,
+    free_space: FreeSpace | None,
+    grown: tuple[tuple[float, float, float], ...],
+) -> Tagged:
+    """The chains that reverse somewhere (Reeds-Shepp legs), least camera rotation first."""
+    family = reversing_family(config.min_leg_m, config.max_reverse_m)
+    chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown, family)
+    rev = [c for c in chains[: config.max_words] if _reverses(c)]
+    return [(c, test, fraction) for c in by_rotation(rev, math.radians(config.rotation_tie_deg))]
 
 
 def same_pose(
@@ -654,19 +694,19 @@ def _skeleton(
     config: PathConfig,
     free_space: FreeSpace | None,
     grown: tuple[tuple[float, float, float], ...],
-    reverse: bool = False,
+    family: PathFamily | None = None,
 ) -> tuple[list[list[Skeleton]], str, float]:
     """Dubins chains for the pieces, the test they pass (see :func:`skeletons`) and their
     curvature as a fraction of phi: the most slack (the first fraction) that gives a chain
     with clearance. Else, at the last fraction, chains without: the ones in the free space
     alone, unless a shorter one out of the circles and in the free space passes through
     detour poses at more distances (``DENSE_DETOURS_M``: tight rooms, where ``detours_m``
-    miss the gap); without the former, the best of the latter. Else the direct words. With
-    ``reverse`` the shortest Reeds-Shepp path between two poses is a candidate beside the
-    Dubins words (:func:`skeleton_family`)."""
+    miss the gap); without the former, the best of the latter. Else the direct words.
+    ``family`` gives the paths between two poses (default the Dubins words; the reversing
+    ones: :func:`reversing_family`)."""
     fractions = config.dubins_curvature_fractions
     limit = config.max_words  # the planner tries no more chains than these
-    family = skeleton_family(config.min_leg_m, config.max_reverse_m) if reverse else dubins_paths
+    family = family or dubins_paths
     for f in fractions:
         chains, test = skeletons(
             start,
@@ -719,21 +759,20 @@ def _rotation(chain: list[Skeleton]) -> float:
     return sum(d.rotation for d in chain)
 
 
-def skeleton_family(min_leg: float, max_reverse: float) -> PathFamily:
-    """The skeleton candidates of a robot that may reverse: the Dubins words and OMPL's
-    shortest Reeds-Shepp path when it reverses (without end legs shorter than ``min_leg``
-    metres: :func:`vsplam.planning.reeds_shepp.trimmed`) and no leg driven backwards longer
-    than ``max_reverse`` metres, shortest first."""
+def reversing_family(min_leg: float, max_reverse: float) -> PathFamily:
+    """The skeleton paths that reverse: OMPL's shortest Reeds-Shepp path when it backs up
+    somewhere (without end legs shorter than ``min_leg`` metres:
+    :func:`vsplam.planning.reeds_shepp.trimmed`) and no leg driven backwards is longer than
+    ``max_reverse`` metres."""
 
     def family(start: Pose, goal: Pose, radius: float) -> list[Skeleton]:
-        out: list[Skeleton] = list(dubins_paths(start, goal, radius))
+        out: list[Skeleton] = []
         for rs in reeds_shepp_paths(start, goal, radius):
             cut = trimmed(rs, min_leg)
             if cut is not None and all(
                 leg.path.length <= max_reverse for leg in cut.legs if leg.direction < 0
             ):
                 out.append(cut)
-        out.sort(key=lambda p: p.length)
         return out
 
     return family

@@ -72,7 +72,7 @@ class RunMap:
     maps with their own frames and scales).
 
     Attributes:
-        path: the run's output log.
+        path: the run's output log (None for a map in memory).
         snapshot: keyframes of that segment and the points they created (map frame).
         segment: the segment kept.
         gt: ground-truth camera trajectory T_world_cam (from the run log itself or the
@@ -81,7 +81,7 @@ class RunMap:
         gt_world_is_floor: the ground truth is a simulator world's (z up, floor at z = 0).
     """
 
-    path: Path
+    path: Path | None
     snapshot: MapSnapshot
     segment: int
     gt: Trajectory | None = None
@@ -133,9 +133,34 @@ def load_run_map(path: str | Path, gt_path: str | Path | None = None) -> RunMap:
         has_gt = r.schema_of(topics.GT_POSE) is not None
     if snap is None:
         raise InputError(path, f"{topics.SLAM_MAP_SNAPSHOT} has no messages")
+    gt, gt_src, floor = None, None, False
+    if gt_path is not None:
+        gt, floor = _read_gt(Path(gt_path))
+        if gt is None:
+            raise InputError(gt_path, "no ground-truth poses (/groundtruth/pose)")
+        gt_src = Path(gt_path)
+    elif has_gt:
+        gt, floor = _read_gt(path)
+        gt_src = path
+    return run_map_of(snap, path, gt=gt, gt_path=gt_src, gt_world_is_floor=floor)
+
+
+def run_map_of(
+    snap: MapSnapshot,
+    path: Path | None = None,
+    segment: int | None = None,
+    *,
+    gt: Trajectory | None = None,
+    gt_path: Path | None = None,
+    gt_world_is_floor: bool = False,
+) -> RunMap:
+    """A :class:`RunMap` of an in-memory map snapshot: its ``segment`` (default the largest),
+    the points its keyframes created with finite positions. ``path`` names the map in errors
+    (None: a map in memory, e.g. the SLAM-in-the-loop planner's). Raises InputError: no
+    keyframes, no map points."""
     if len(snap.keyframes) == 0:
         raise InputError(path, "the map has no keyframes")
-    seg = snap.largest_segment()
+    seg = snap.largest_segment() if segment is None else segment
     kf_ids = snap.keyframes.ids[snap.keyframes.segment == seg]
     snap = snap.segment_part(seg)
     p = snap.points
@@ -161,16 +186,7 @@ def load_run_map(path: str | Path, gt_path: str | Path | None = None) -> RunMap:
         )
     if len(snap.points) == 0:
         raise InputError(path, "the map has no map points: nothing to plan on")
-    gt, gt_src, floor = None, None, False
-    if gt_path is not None:
-        gt, floor = _read_gt(Path(gt_path))
-        if gt is None:
-            raise InputError(gt_path, "no ground-truth poses (/groundtruth/pose)")
-        gt_src = Path(gt_path)
-    elif has_gt:
-        gt, floor = _read_gt(path)
-        gt_src = path
-    return RunMap(path, snap, seg, gt, gt_src, floor)
+    return RunMap(path, snap, seg, gt, gt_path, gt_world_is_floor)
 
 
 def input_log_of(path: str | Path) -> Path | None:

@@ -231,7 +231,7 @@ def plan(
     path_config = path_config or PathConfig()
     rrt = rrt or RRTConfig()
     on_map = isinstance(space, MapInputs)
-    source = str(space.run.path) if on_map else None
+    source = str(space.run.path) if on_map and space.run.path is not None else None
     if not on_map:
         _check_world_pose(space, "start", start, limits.robot_radius)
     else:  # the robot stands at the start: its footprint is free (FreeSpaceRule.SEEN)

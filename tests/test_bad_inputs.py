@@ -70,7 +70,7 @@ IN_PROCESS_TIMEOUT_S = 20.0
 SUBPROCESS_TIMEOUT_S = (
     30.0  # a fresh interpreter importing pycolmap and gtsam on a loaded 2-core machine
 )
-LONG_JOBS = {"bench", "demo", "experiment"}  # never run in-process once parsed
+LONG_JOBS = {"bench", "demo", "experiment", "splam"}  # never run in-process once parsed
 MEMORY_HEADROOM = 4 << 30  # bytes of address space an in-process case may add
 SUBPROCESS_MEMORY = 8 << 30  # address-space limit of a subprocess
 SUBPROCESS_SAMPLE = 20
@@ -79,6 +79,8 @@ OUTPUT_DESTS = {"output", "plots", "save_world"}
 PATH_LIKE = {  # string arguments that name a file (suffix of the bad file)
     ("plan", "map"): ".mcap",
     ("sim", "world"): ".yaml",
+    ("splam", "world"): ".yaml",
+    ("splam", "config"): ".yaml",
     ("sim", "trajectory"): ".txt",
     ("plan", "config"): ".yaml",
     ("experiment", "config"): ".yaml",
@@ -88,6 +90,8 @@ COMMA = {  # comma-separated numbers given as plain strings: how many
     ("gtcheck", "depth_offset"): 3,
     ("plan", "start"): 3,
     ("plan", "goal"): 3,
+    ("splam", "start"): 3,
+    ("splam", "goal"): 3,
     ("sim", "center"): 2,
 }
 VALID = {  # numeric values that are valid input for an option (so not generated)
@@ -138,6 +142,7 @@ CONTENT = {  # (command, dest) -> extra content variants of that file argument
     ("config", "file"): tuple(CONFIG_VARIANTS),
     ("plan", "config"): tuple(CONFIG_VARIANTS),
     ("experiment", "config"): tuple(CONFIG_VARIANTS),
+    ("splam", "config"): tuple(CONFIG_VARIANTS),
     ("run", "log"): ("nan-calibration",),
     ("gtcheck", "log"): ("nan-calibration", "nan-pose"),
     ("bench run", "log"): ("nan-calibration",),
@@ -165,6 +170,10 @@ EXPECT = {  # (command, dest, variant) -> (expectation, why); "*" matches anythi
     ("sim", "config", "empty"): ("ok", "an empty config is the defaults (load_config)"),
     ("config", "file", "empty"): ("ok", "an empty config is the defaults (load_config)"),
     ("plan", "config", "empty"): ("ok", "an empty config is the defaults (load_config)"),
+    ("splam", "config", "empty"): (
+        "runs",
+        "an empty config is the defaults (load_config): the robot starts to drive",
+    ),
     ("experiment", "config", "empty"): (
         "runs",
         "an empty config is the defaults (load_config): the experiment starts its work",
@@ -228,6 +237,16 @@ BASES = {
     "bench sfm": Base("", (), (("--log", "sim.mcap"), ("--step", "1"))),
     "experiment": Base("", ("table1",), (("--worlds", "1"), ("-o", "exp"), ("-j", "1"))),
     "demo": Base("", (), (("-o", "demo-out"),)),
+    "splam": Base(
+        "",
+        ("demo",),
+        (
+            ("--start", "1,1,0"),
+            ("--goal", "4.5,1.5,0.5"),
+            ("-o", "splam-out"),
+            ("--config", "config.yaml"),
+        ),
+    ),
 }
 _TUM = Base(
     "tum",

@@ -159,6 +159,88 @@ def _dense(
     return dense
 
 
+class RunSession:
+    """``vsplam run`` one frame at a time, into an open log: what :func:`run_log` does for
+    each image (:meth:`step`) and at the end (:meth:`finish`), for a caller that makes the
+    frames as it goes (the SLAM-in-the-loop planner). The same frames in the same order give
+    the same log as :func:`run_log`.
+
+    Attributes:
+        frontend: the tracker and its map (``frontend.map.snapshot(t)`` is the current map).
+        report: frames, tracked, stage timings so far.
+    """
+
+    def __init__(
+        self,
+        writer: LogWriter,
+        camera: CameraModel,
+        config: FrontendConfig,
+        backend: KeyframeSink,
+        report: RunReport,
+        dense: bool = False,
+    ) -> None:
+        self.writer, self.report, self.dense = writer, report, dense
+        self.frontend = Frontend(camera, config, backend)
+        self.keyframe_rgb: dict[int, np.ndarray] = {}  # keyframe id -> RGB image (dense only)
+        self.last_t = 0
+        writer.write(topics.CALIBRATION, messages.calibration_msg(camera, 0), 0)
+
+    def step(
+        self, t_ns: int, gray: np.ndarray, rgb: Callable[[], np.ndarray] | None = None
+    ) -> FrameResult:
+        """Track one grey image (H, W) uint8 taken at ``t_ns`` and log the result; ``rgb``
+        gives the frame's colour image when it becomes a keyframe of a dense run."""
+        result = self.frontend.process(t_ns, gray)
+        _write_frame(self.writer, result, self.frontend.map.size(result.segment))
+        if result.new_keyframe is not None:
+            _write_map(self.writer, self.frontend, t_ns)
+            if self.dense and rgb is not None:
+                self.keyframe_rgb[result.new_keyframe] = rgb()
+        for k, v in result.stage_ms.items():
+            self.report.stage_ms.setdefault(k, []).append(v)
+        self.report.frames += 1
+        self.report.tracked += result.T_world_cam is not None
+        self.last_t = t_ns
+        return result
+
+    def finish(self) -> None:
+        """The backend's final refinement and what follows it: the final map (with the
+        refined calibration), /slam/calibration, covariances, the dense map and the
+        refined trajectory, at the last frame's time."""
+        writer, report, frontend = self.writer, self.report, self.frontend
+        final = frontend.finish()
+        t_end = self.last_t if report.frames else 0
+        _write_map(writer, frontend, t_end)  # with the refined calibration, if any
+        # Snapshots do not hold their camera: readers give the final one the refined
+        # calibration, logged at the same time t_end (access.snapshot_camera).
+        if final.camera is not None:
+            writer.write(
+                topics.SLAM_CALIBRATION, messages.calibration_msg(final.camera, t_end), t_end
+            )
+            report.refined_camera = final.camera
+        covs = final.covariances
+        if covs:
+            ids = sorted(covs)
+            msg = schemas.PoseCovariances(
+                timestamp_ns=t_end,
+                keyframe_ids=ids,
+                covariance=np.concatenate([covs[k].ravel() for k in ids]).tolist(),
+                frame_id=f"{topics.MAP_FRAME}0",
+            )
+            writer.write(topics.SLAM_KEYFRAME_COVARIANCE, msg, t_end)
+        if self.dense and report.frames:
+            report.dense = _dense(writer, frontend, self.keyframe_rgb, t_end)
+        for t, seg, T in frontend.refined_trajectory():
+            writer.write(
+                topics.SLAM_POSE_REFINED,
+                messages.pose_in_frame(t, T, f"{topics.MAP_FRAME}{seg}"),
+                t,
+            )
+        report.keyframes = len(frontend.map.keyframes)
+        report.points = int(frontend.map.alive[: frontend.map.n].sum())
+        report.segments = frontend.segment + 1
+
+
 def run_log(
     src: str | Path,
     output: str | Path,
@@ -186,17 +268,16 @@ def run_log(
         total = reader.topics()[topic].message_count
         if total == 0:
             raise InputError(src, "log has no images")
-        frontend = Frontend(camera, config, backend)
         report = RunReport(output)
         meta = {
             topics.METADATA_CONFIG: {"yaml": config.to_yaml()},
             topics.METADATA_SOURCE: {"kind": "run", "input": str(src)},
         }
-        keyframe_rgb: dict[int, np.ndarray] = {}  # keyframe id -> RGB image (dense only)
         start = time.perf_counter()
         with LogWriter(output, overwrite=overwrite, metadata=meta, inputs=[src]) as writer:
-            writer.write(topics.CALIBRATION, messages.calibration_msg(camera, 0), 0)
+            session = RunSession(writer, camera, config, backend, report, dense)
             for i, frame in enumerate(iter_images(reader, topic)):
+                session.last_t = frame.t_ns  # the log's end time: the last frame read
                 if max_frames is not None and i >= max_frames:
                     break
                 t0 = time.perf_counter()
@@ -211,53 +292,16 @@ def run_log(
                         src,
                         f"frame {i} is {gray.shape[1]}x{gray.shape[0]}, the calibration {camera.width}x{camera.height}",
                     )
-                result = frontend.process(frame.t_ns, gray)
-                _write_frame(writer, result, frontend.map.size(result.segment))
-                if result.new_keyframe is not None:
-                    _write_map(writer, frontend, frame.t_ns)
-                    if dense:
-                        keyframe_rgb[result.new_keyframe] = frame.decode_rgb(
-                            source=f"{src}: frame {i}"
-                        )
-                for k, v in result.stage_ms.items():
-                    report.stage_ms.setdefault(k, []).append(v)
-                report.frames += 1
-                report.tracked += result.T_world_cam is not None
+                session.step(
+                    frame.t_ns,
+                    gray,
+                    lambda frame=frame, i=i: frame.decode_rgb(source=f"{src}: frame {i}"),
+                )
                 if progress:
                     progress(i + 1, total)
-            final = frontend.finish()
-            t_end = frame.t_ns if report.frames else 0
-            _write_map(writer, frontend, t_end)  # with the refined calibration, if any
-            # Snapshots do not hold their camera: readers give the final one the refined
-            # calibration, logged at the same time t_end (access.snapshot_camera).
-            if final.camera is not None:
-                writer.write(
-                    topics.SLAM_CALIBRATION, messages.calibration_msg(final.camera, t_end), t_end
-                )
-                report.refined_camera = final.camera
-            covs = final.covariances
-            if covs:
-                ids = sorted(covs)
-                msg = schemas.PoseCovariances(
-                    timestamp_ns=t_end,
-                    keyframe_ids=ids,
-                    covariance=np.concatenate([covs[k].ravel() for k in ids]).tolist(),
-                    frame_id=f"{topics.MAP_FRAME}0",
-                )
-                writer.write(topics.SLAM_KEYFRAME_COVARIANCE, msg, t_end)
-            if dense and report.frames:
-                report.dense = _dense(writer, frontend, keyframe_rgb, t_end)
-            for t, seg, T in frontend.refined_trajectory():
-                writer.write(
-                    topics.SLAM_POSE_REFINED,
-                    messages.pose_in_frame(t, T, f"{topics.MAP_FRAME}{seg}"),
-                    t,
-                )
+            session.finish()
         report.seconds = time.perf_counter() - start
-        report.keyframes = len(frontend.map.keyframes)
-        report.points = int(frontend.map.alive[: frontend.map.n].sum())
-        report.segments = frontend.segment + 1
     return report
 
 
-__all__ = ["RunReport", "VsplamError", "run_log"]
+__all__ = ["RunReport", "RunSession", "VsplamError", "run_log"]

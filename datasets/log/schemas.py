@@ -77,6 +77,15 @@ _MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
         ("omega", "double", True),
         ("info_yaml", "string", False),
     ],
+    "RobotCommand": [
+        ("timestamp_ns", "int64", False),
+        ("v", "double", False),  # m/s, negative reversing
+        ("omega", "double", False),  # rad/s
+        ("phase", "string", False),  # warmup | follow | settle | lost | stopped
+        ("quality", "string", False),  # the frame's tracking quality
+        ("plan_index", "int64", False),  # the plan followed (-1 none)
+        ("reference_s", "double", False),  # time along that plan's profile (s)
+    ],
     "PoseCovariances": [
         ("timestamp_ns", "int64", False),
         ("keyframe_ids", "int64", True),
@@ -152,6 +161,7 @@ MapSnapshotMsg = _CLASSES["MapSnapshot"]
 PlanProfile = _CLASSES["PlanProfile"]
 WorldDescription = _CLASSES["WorldDescription"]
 PoseCovariances = _CLASSES["PoseCovariances"]
+RobotCommand = _CLASSES["RobotCommand"]
 PlaneMap = _CLASSES["PlaneMap"]
 
 __all__ = [
@@ -160,6 +170,7 @@ __all__ = [
     "PlanProfile",
     "PlaneMap",
     "PoseCovariances",
+    "RobotCommand",
     "TrackingStats",
     "WorldDescription",
 ]

@@ -216,6 +216,83 @@ def _encode(image: np.ndarray, t: int, config: SimConfig):
     return messages.compressed_image_msg(t, data, config.image_format)
 
 
+class SimCamera:
+    """The simulator's camera, one frame at a time: the rendered image at a time ``t`` of a
+    camera trajectory (with its motion blur, rolling shutter and sensor model), and the
+    log messages of the recording. :func:`simulate` takes its frames from it, and so does the
+    SLAM-in-the-loop planner, which knows the trajectory only up to the frame it renders (a
+    rolling-shutter band after it then takes the last pose)."""
+
+    def __init__(self, world: World, camera: CameraModel, config: SimConfig) -> None:
+        self.world, self.camera, self.config = world, camera, config
+        self.renderer = Renderer(world, camera, config.render)
+        self.rng = np.random.default_rng(config.seed)
+        self.log_gain = 0.0
+
+    def metadata(self, source: dict[str, str] | None = None) -> dict[str, dict[str, str]]:
+        """The recording's metadata records."""
+        return {
+            "vsplam.sim": {
+                "config": yaml.safe_dump(dataclasses.asdict(self.config), sort_keys=True)
+            },
+            topics.METADATA_SOURCE: {"kind": "sim", **(source or {})},
+        }
+
+    def write_header(self, writer: LogWriter, t0: int) -> None:
+        """Calibration and the world (scene and description), at time ``t0``."""
+        writer.write(topics.CALIBRATION, messages.calibration_msg(self.camera, t0), t0)
+        writer.write(topics.SIM_WORLD, scene_update(self.world, t0), t0)
+        writer.write(
+            topics.SIM_WORLD_DESCRIPTION,
+            schemas.WorldDescription(timestamp_ns=t0, format=FORMAT, yaml=self.world.to_yaml()),
+            t0,
+        )
+
+    def capture(self, t: int, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray | None]:
+        """The image at time ``t`` (ns) of ``trajectory`` (T_world_cam) and, with
+        ``write_depth``, its depth; draws the sensor noise from the camera's generator, so
+        frames must be captured in order."""
+        config, renderer, camera = self.config, self.renderer, self.camera
+        poses = _exposure_poses(trajectory, t, config, camera)
+        depth = None
+        if config.render.rolling_shutter != 0.0:
+            image = _rolling_shutter_image(renderer, trajectory, t, config, camera)
+            depth = renderer.render(poses[-1]).depth if config.write_depth else None
+        elif len(poses) == 1:
+            frame = renderer.render(poses[0])
+            image, depth = frame.image, frame.depth
+        else:
+            image = renderer.render_exposure(poses)
+            depth = renderer.render(poses[-1]).depth if config.write_depth else None
+        if config.render.gain_sigma > 0:
+            self.log_gain = 0.9 * self.log_gain + self.rng.normal(0.0, config.render.gain_sigma)
+        if (
+            image.dtype != np.uint8
+            or config.render.noise_sigma > 0
+            or config.render.vignetting > 0
+            or self.log_gain
+        ):
+            image = renderer.apply_sensor(image, math.exp(self.log_gain), self.rng)
+        return image, depth
+
+    def write_frame(
+        self,
+        writer: LogWriter,
+        t: int,
+        image: np.ndarray,
+        T_world_cam: np.ndarray,
+        depth: np.ndarray | None = None,
+    ) -> object:
+        """The frame's image (encoded as the config says), its ground-truth pose and depth;
+        returns the image message (what a reader of the log decodes)."""
+        msg = _encode(image, t, self.config)
+        writer.write(topics.IMAGE, msg, t)
+        writer.write(topics.GT_POSE, messages.pose_in_frame(t, T_world_cam, topics.WORLD_FRAME), t)
+        if self.config.write_depth and depth is not None:
+            writer.write(topics.DEPTH, messages.raw_image_msg(t, depth, "32FC1"), t)
+        return msg
+
+
 def simulate(
     world: World,
     trajectory: Trajectory,
@@ -235,49 +312,12 @@ def simulate(
     times = frame_times(trajectory, config.fps)
     T_frames, _ = interpolate_poses(times, trajectory.t_ns, trajectory.T_world_cam)
     check_trajectory(world, Trajectory(times, T_frames), config.clearance)
-    renderer = Renderer(world, camera, config.render)
-    rng = np.random.default_rng(config.seed)
-    meta = {
-        "vsplam.sim": {"config": yaml.safe_dump(dataclasses.asdict(config), sort_keys=True)},
-        topics.METADATA_SOURCE: {"kind": "sim", **(source or {})},
-    }
-    log_gain = 0.0
-    with LogWriter(output, overwrite=overwrite, metadata=meta) as writer:
-        t0 = int(times[0])
-        writer.write(topics.CALIBRATION, messages.calibration_msg(camera, t0), t0)
-        writer.write(topics.SIM_WORLD, scene_update(world, t0), t0)
-        writer.write(
-            topics.SIM_WORLD_DESCRIPTION,
-            schemas.WorldDescription(timestamp_ns=t0, format=FORMAT, yaml=world.to_yaml()),
-            t0,
-        )
+    cam = SimCamera(world, camera, config)
+    with LogWriter(output, overwrite=overwrite, metadata=cam.metadata(source)) as writer:
+        cam.write_header(writer, int(times[0]))
         for i, t in enumerate(times):
-            t = int(t)
-            poses = _exposure_poses(trajectory, t, config, camera)
-            if config.render.rolling_shutter != 0.0:
-                image = _rolling_shutter_image(renderer, trajectory, t, config, camera)
-                depth = renderer.render(poses[-1]).depth if config.write_depth else None
-            elif len(poses) == 1:
-                frame = renderer.render(poses[0])
-                image, depth = frame.image, frame.depth
-            else:
-                image = renderer.render_exposure(poses)
-                depth = renderer.render(poses[-1]).depth if config.write_depth else None
-            if config.render.gain_sigma > 0:
-                log_gain = 0.9 * log_gain + rng.normal(0.0, config.render.gain_sigma)
-            if (
-                image.dtype != np.uint8
-                or config.render.noise_sigma > 0
-                or config.render.vignetting > 0
-                or log_gain
-            ):
-                image = renderer.apply_sensor(image, math.exp(log_gain), rng)
-            writer.write(topics.IMAGE, _encode(image, t, config), t)
-            writer.write(
-                topics.GT_POSE, messages.pose_in_frame(t, T_frames[i], topics.WORLD_FRAME), t
-            )
-            if config.write_depth:
-                writer.write(topics.DEPTH, messages.raw_image_msg(t, depth, "32FC1"), t)
+            image, depth = cam.capture(int(t), trajectory)
+            cam.write_frame(writer, int(t), image, T_frames[i], depth)
     return SimReport(
         Path(output),
         len(times),

@@ -37,6 +37,7 @@ COMMAND_NAMES = (
     "gtcheck",
     "compare",
     "plan",
+    "splam",
     "sim",
     "config",
     "experiment",

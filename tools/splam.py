@@ -1,0 +1,617 @@
+"""SPLAM: the robot plans on the map vsplam builds, while it drives (:func:`splam`).
+
+Every frame, the simulator renders the camera at the robot's *true* pose; vsplam tracks and
+maps it as it arrives (:class:`vsplam.tools.run.RunSession`, the frontend and backend of
+``vsplam run``); the planner sees only what the robot knows: the current SLAM map, the
+camera's mounting (height, offset), its own pose estimate and its commanded warm-up drive.
+It never reads the simulator's world, which serves only to render the images and to judge
+the outcome (goal reached, collisions).
+
+Frames:
+
+- ``world``: the simulator's (truth; rendering and judging only).
+- ``start``: the robot's pose at the start of its warm-up drive (x forward). The goal is
+  given there (``vsplam splam`` takes it in world coordinates and turns it into the start
+  frame once, as an operator telling the robot where to go).
+- ``ground``: the run map's ground frame (:func:`vsplam.planning.map_inputs.map_inputs` with
+  the known camera height: origin on the floor under the first keyframe's camera, x along
+  its view). The robot ties it to the start frame by its warm-up odometry: it drove
+  straight at a known speed, so it knows where it was when the first keyframe was taken.
+
+Phases: a straight warm-up drive (``warmup_m``, longer up to ``max_warmup_m`` until the map
+can be planned on), then plan and follow: a path-tracking controller (Kanayama's, on the
+pose estimate) drives the plan's velocity profile. It replans when a keyframe extends the
+map (at most every ``replan_min_s``) and when the estimate is ``off_path_m`` off the plan;
+it slows to ``poor_speed`` of the profile while tracking is poor, and when tracking is lost
+it stops and turns a little on the spot until it relocalises (``lost_timeout_s``, then the
+run ends). Never blind: without a pose estimate the robot does not translate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vsplam.datasets.errors import InputError, PlanningError
+from vsplam.datasets.fileio import (
+    check_output,
+    clear_vsplam_folder,
+    is_vsplam_folder,
+    write_manifest,
+    write_text_atomic,
+)
+from vsplam.datasets.log import messages, schemas, topics
+from vsplam.datasets.log.access import image_frame
+from vsplam.datasets.log.writer import LogWriter
+from vsplam.datasets.poses import make_transform
+from vsplam.datasets.sim.robot import Mount
+from vsplam.datasets.sim.simulate import DEFAULT_CAMERA, SimCamera, SimConfig
+from vsplam.datasets.sim.world import World
+from vsplam.datasets.trajectory import Trajectory
+from vsplam.frontend.tracker import TrackingEvent, TrackingQuality
+from vsplam.planning.limits import TrackerBudget
+from vsplam.planning.map_inputs import GridConfig, MapInputs, map_inputs, run_map_of
+from vsplam.planning.plan import PlanLimits, Planner, PlanResult, plan
+from vsplam.tools.config import VsplamConfig
+
+if TYPE_CHECKING:
+    from vsplam.frontend.tracker import FrameResult
+    from vsplam.tools.run import RunSession
+
+Pose = tuple[float, float, float]
+OUTPUTS = ("sim.mcap", "run.mcap", "loop.mcap", "result.json")
+"""What :func:`splam` writes in its output folder."""
+
+
+@dataclass(frozen=True)
+class SplamConfig:
+    """The SLAM-in-the-loop robot (lengths in metres, times in seconds)."""
+
+    warmup_m: float = 1.0  # the straight drive that initialises the map
+    warmup_speed: float = 0.3  # m/s
+    max_warmup_m: float = 2.0  # the warm-up goes on until the map can be planned on
+    goal_tolerance_m: float = 0.2  # judged on the true pose
+    goal_tolerance_deg: float = 15.0
+    max_duration_s: float = 120.0
+    replan_min_s: float = 1.0  # at most one replan per this long (keyframe-triggered)
+    off_path_m: float = 0.3  # replan when the estimate is this far from the reference
+    settle_s: float = 2.0  # after the profile ends, to close the last error
+    poor_speed: float = 0.5  # fraction of the profile's speed while tracking is poor
+    lost_timeout_s: float = 4.0  # lost this long: the run ends
+    search_rate: float = 0.3  # rad/s of the small turns on the spot while lost
+    k_x: float = 1.5  # controller gains: along-track (1/s)
+    k_y: float = 6.0  # cross-track (1/m^2)
+    k_theta: float = 3.0  # heading (1/m)
+    seed: int = 0  # the simulator's sensor noise
+    noise_sigma: float = 2.0  # grey levels, as the experiment renders
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name != "seed" and not (math.isfinite(v) and v > 0):
+                raise InputError(None, f"splam.{f.name} must be a finite number > 0, got {v!r}")
+        if self.max_warmup_m < self.warmup_m:
+            raise InputError(None, "splam.max_warmup_m must be at least warmup_m")
+
+
+class Outcome(enum.StrEnum):
+    """How a SLAM-in-the-loop drive ended (judged in the true world)."""
+
+    REACHED = "reached"  # within the goal tolerances
+    MISSED = "missed"  # the robot stopped where it believed the goal was, but it is not
+    TIMEOUT = "timeout"
+    COLLISION = "collision"  # the robot touched a wall or an obstacle
+    LOST = "lost"  # tracking lost for good (or a new map started)
+    NO_MAP = "no_map"  # the map never became plannable during the warm-up
+    NO_PATH = "no_path"  # the planner found no path on the map
+
+
+@dataclass(frozen=True)
+class SplamResult:
+    """What a SLAM-in-the-loop drive did."""
+
+    outcome: Outcome
+    reason: str
+    goal_world: Pose  # the goal, world frame
+    final_world: Pose  # the robot's true final pose
+    goal_error_m: float
+    goal_error_deg: float
+    collisions: int  # frames at which the robot touched the world
+    min_clearance_m: float  # true clearance of the robot's centre (beyond its radius)
+    plans: int
+    replans: int
+    plan_failures: int
+    path_length_m: float  # driven, true
+    duration_s: float  # from the end of the warm-up
+    frames: int
+    keyframes: int
+    lost_frames: int
+    seconds: float  # wall clock
+    output: Path
+    plan_times_s: tuple[float, ...] = field(default_factory=tuple)
+
+    @property
+    def reached(self) -> bool:
+        return self.outcome is Outcome.REACHED
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["outcome"] = str(self.outcome)
+        d["output"] = str(self.output)
+        return d
+
+    def summary(self) -> str:
+        return (
+            f"{self.output}: {self.outcome} ({self.reason}); goal error {self.goal_error_m:.2f} m, "
+            f"{self.goal_error_deg:.1f} deg; {self.plans} plans ({self.replans} replans, "
+            f"{self.plan_failures} failed); {self.path_length_m:.2f} m in {self.duration_s:.1f} s "
+            f"after the warm-up; {self.collisions} collision frames, clearance >= "
+            f"{self.min_clearance_m:.2f} m; {self.frames} frames, {self.keyframes} keyframes, "
+            f"{self.lost_frames} lost; {self.seconds:.0f} s wall"
+        )
+
+
+# ------------------------------------------------------------------------------- frames
+def compose(a: Pose, b: Pose) -> Pose:
+    """Planar pose composition a * b."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+
+
+def inverse(a: Pose) -> Pose:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def base_pose_in_ground(T_map_cam: np.ndarray, mi: MapInputs, mount: Mount) -> Pose:
+    """The robot base's planar pose in the ground frame from a SLAM camera pose (map frame)."""
+    g = mi.ground.sim3
+    c = g.apply(T_map_cam[:3, 3][None])[0]
+    axis = g.R @ T_map_cam[:3, 2]
+    heading = math.atan2(axis[1], axis[0]) - mount.yaw
+    x = c[0] - mount.forward * math.cos(heading)
+    y = c[1] - mount.forward * math.sin(heading)
+    return (float(x), float(y), float(heading))
+
+
+def _T_world_base(p: Pose) -> np.ndarray:
+    c, s = math.cos(p[2]), math.sin(p[2])
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return make_transform(R, [p[0], p[1], 0.0])
+
+
+def _reference(res: PlanResult, tau: float) -> tuple[float, float, float, float, float]:
+    """(x, y, theta, v, omega) of a plan's profile at time ``tau`` (s, clipped)."""
+    p = res.profile
+    tau = min(max(tau, 0.0), p.duration)
+    th = np.unwrap(p.theta)
+    return tuple(float(np.interp(tau, p.t, a)) for a in (p.x, p.y, th, p.v, p.omega))  # type: ignore[return-value]
+
+
+def kanayama(
+    pose: Pose, ref: tuple[float, float, float, float, float], config: SplamConfig
+) -> tuple[float, float]:
+    """Kanayama's tracking law for a unicycle, for either direction of travel: (v, omega)
+    from the pose error in the robot frame and the reference's (v_r, omega_r)."""
+    x, y, th = pose
+    xr, yr, thr, vr, wr = ref
+    c, s = math.cos(th), math.sin(th)
+    ex = c * (xr - x) + s * (yr - y)
+    ey = -s * (xr - x) + c * (yr - y)
+    et = _wrap(thr - th)
+    v = vr * math.cos(et) + config.k_x * ex
+    # cross-track: steer with the direction of travel; heading: the same sign either way
+    w = wr + vr * config.k_y * ey + abs(vr) * config.k_theta * math.sin(et)
+    return v, w
+
+
+# ----------------------------------------------------------------------------- the loop
+def splam(
+    world: World,
+    start: Pose,
+    goal: Pose | None,
+    output: str | Path,
+    *,
+    config: VsplamConfig | None = None,
+    splam_config: SplamConfig | None = None,
+    mount: Mount | None = None,
+    fps: float = 30.0,
+    overwrite: bool = False,
+) -> SplamResult:
+    """Drive a simulated robot from ``start`` (world frame; its warm-up drive goes straight
+    ahead from there) to ``goal`` (world frame; None: the best viewpoint of the map, chosen
+    at the first plan) with the planner on vsplam's own map. Writes ``output``/sim.mcap (the
+    images and the true camera poses: a simulator log), run.mcap (what ``vsplam run``
+    writes, from the same frames), loop.mcap (every plan at its time on ``/plan/path`` and
+    ``/plan/profile``, the commands, the true and estimated robot poses) and result.json.
+
+    Raises InputError: the start (or its warm-up drive) or the goal is not free in the world.
+    Every other end is an :class:`Outcome` of the result."""
+    from vsplam.backend.backend import GtsamBackend
+    from vsplam.datasets.sim.render import RenderConfig
+    from vsplam.tools.run import RunReport, RunSession
+
+    wall = time.perf_counter()
+    cfg = config or VsplamConfig()
+    sc = splam_config or SplamConfig()
+    mount = mount or Mount()
+    planning = cfg.planning
+    radius = planning.robot_radius
+    out = Path(output)
+    check_output(out, overwrite, folder=True)
+    _check_free(world, "start", start, radius)
+    ahead = compose(start, (sc.max_warmup_m, 0.0, 0.0))
+    line = np.linspace(start[:2], ahead[:2], 50)
+    if not world.inside_free_space(line, radius).all():
+        raise InputError(
+            None,
+            f"the warm-up drive from the start ({sc.max_warmup_m:g} m straight ahead) is not free",
+        )
+    goal_start = None  # the goal as the robot is told it: in its start frame
+    if goal is not None:
+        _check_free(world, "goal", goal, radius)
+        goal_start = compose(inverse(start), goal)
+    sim_cfg = SimConfig(fps=fps, seed=sc.seed, render=RenderConfig(noise_sigma=sc.noise_sigma))
+    cam = SimCamera(world, DEFAULT_CAMERA, sim_cfg)
+    budget = TrackerBudget(cfg.frontend.tracking.fine_radius, fps, DEFAULT_CAMERA.fx)
+    limits = PlanLimits.of(budget, planning)
+    T_base_cam = mount.T_base_cam()
+    dt = 1.0 / fps
+    report = RunReport(out / "run.mcap")
+    sim_path, run_path, loop_path = out / "sim.mcap", out / "run.mcap", out / "loop.mcap"
+    meta_run = {
+        topics.METADATA_CONFIG: {"yaml": cfg.frontend.to_yaml()},
+        topics.METADATA_SOURCE: {"kind": "run", "input": str(sim_path)},
+    }
+    meta_loop = {
+        topics.METADATA_SOURCE: {"kind": "splam", "sim": str(sim_path), "run": str(run_path)},
+        "vsplam.splam": {
+            "config": json.dumps(dataclasses.asdict(sc)),
+            "start": json.dumps(list(start)),
+            "goal": json.dumps(None if goal is None else list(goal)),
+        },
+    }
+    if overwrite and is_vsplam_folder(out):
+        clear_vsplam_folder(out)  # what an earlier splam wrote there, nothing else
+    out.mkdir(parents=True, exist_ok=True)
+    write_manifest(out, OUTPUTS, "vsplam splam")
+    state = _Loop(sc, start, dt)
+    state.goal_start = goal_start
+    with (
+        LogWriter(sim_path, overwrite=True, metadata=cam.metadata({"kind": "splam"})) as sim_w,
+        LogWriter(run_path, overwrite=True, metadata=meta_run, inputs=[sim_path]) as run_w,
+        LogWriter(loop_path, overwrite=True, metadata=meta_loop) as loop_w,
+    ):
+        cam.write_header(sim_w, 0)
+        session = RunSession(run_w, DEFAULT_CAMERA, cfg.frontend, GtsamBackend(cfg.backend), report)
+        times: list[int] = []
+        poses: list[np.ndarray] = []
+        max_frames = math.ceil(sc.max_duration_s * fps)
+        for k in range(max_frames):
+            t = round(k * 1e9 / fps)
+            T_wc = _T_world_base(state.true) @ T_base_cam
+            times.append(t)
+            poses.append(T_wc)
+            traj = Trajectory(np.array(times[-3:], np.int64), np.stack(poses[-3:]))
+            image, _ = cam.capture(t, traj if len(times) > 1 else _still(t, T_wc))
+            msg = cam.write_frame(sim_w, t, image, T_wc)
+            gray = image_frame(type(msg).DESCRIPTOR.full_name, t, msg).decode(gray=True)
+            result = session.step(t, gray)
+            loop_w.write(
+                topics.ROBOT_TRUE_POSE,
+                messages.pose_in_frame(t, _T_world_base(state.true), topics.WORLD_FRAME),
+                t,
+            )
+            v, w = state.control(t * 1e-9, result, session, world, limits, mount, loop_w, radius)
+            loop_w.write(
+                topics.ROBOT_COMMAND,
+                schemas.RobotCommand(
+                    timestamp_ns=t,
+                    v=v,
+                    omega=w,
+                    phase=state.phase,
+                    quality=str(result.quality),
+                    plan_index=state.plans - 1 if state.plan is not None else -1,
+                    reference_s=state.tau,
+                ),
+                t,
+            )
+            if state.done is not None:
+                break
+            state.drive(v, w, dt, world, radius)
+            if state.done is not None:
+                break
+        else:
+            state.end(Outcome.TIMEOUT, f"not at the goal after {sc.max_duration_s:g} s")
+        session.finish()
+    outcome, reason = state.done  # type: ignore[misc]
+    goal_world = (
+        goal
+        if goal is not None
+        else (compose(start, state.goal_start) if state.goal_start else start)
+    )
+    if outcome is Outcome.MISSED or outcome is Outcome.REACHED:
+        ok = state.goal_error(goal_world, sc)
+        outcome = Outcome.REACHED if ok else Outcome.MISSED
+        if not ok:
+            reason = "stopped where the robot believed the goal was"
+    err_m = math.hypot(state.true[0] - goal_world[0], state.true[1] - goal_world[1])
+    err_deg = abs(math.degrees(_wrap(state.true[2] - goal_world[2])))
+    res = SplamResult(
+        outcome,
+        reason,
+        tuple(float(v) for v in goal_world),  # type: ignore[arg-type]
+        tuple(float(v) for v in state.true),  # type: ignore[arg-type]
+        err_m,
+        err_deg,
+        state.collisions,
+        state.min_clearance,
+        state.plans,
+        max(0, state.plans - 1),
+        state.plan_failures,
+        state.driven,
+        max(0.0, state.t - state.warmup_end) if state.warmup_end is not None else 0.0,
+        report.frames,
+        report.keyframes,
+        state.lost_frames,
+        time.perf_counter() - wall,
+        out,
+        tuple(state.plan_times),
+    )
+    write_text_atomic(out / "result.json", json.dumps(res.to_dict(), indent=1) + "\n", True)
+    return res
+
+
+def _check_free(world: World, name: str, p: Pose, radius: float) -> None:
+    if not world.inside_free_space(np.array([p[:2]]), radius)[0]:
+        raise InputError(
+            None, f"{name} ({p[0]:.2f}, {p[1]:.2f}) is off the map or within {radius} m of a wall"
+        )
+
+
+def _still(t: int, T: np.ndarray) -> Trajectory:
+    """A trajectory standing still at T over [t - 1 ms, t] (the first frame's)."""
+    return Trajectory(np.array([t - 1_000_000, t], np.int64), np.stack([T, T]))
+
+
+class _Loop:
+    """The robot's state machine (true state for the simulator, beliefs for the planner)."""
+
+    def __init__(self, config: SplamConfig, start: Pose, dt: float) -> None:
+        self.c = config
+        self.dt = dt
+        self.start = start
+        self.true: Pose = start
+        self.phase = "warmup"
+        self.done: tuple[Outcome, str] | None = None
+        self.t = 0.0
+        self.odometry = 0.0  # m driven straight in the warm-up (the robot's own count)
+        self.kf0_odometry: float | None = None  # warm-up odometry at the first keyframe
+        self.kf0_segment: int | None = None
+        self.warmup_end: float | None = None
+        self.goal_start: Pose | None = None
+        self.goal_given = False
+        self.plan: PlanResult | None = None
+        self.mi: MapInputs | None = None
+        self.plan_t = 0.0
+        self.tau = 0.0
+        self.plans = 0
+        self.plan_failures = 0
+        self.plan_times: list[float] = []
+        self.lost_since: float | None = None
+        self.lost_frames = 0
+        self.settle_since: float | None = None
+        self.collisions = 0
+        self.min_clearance = math.inf
+        self.driven = 0.0
+        self.pending_keyframe = False
+
+    def end(self, outcome: Outcome, reason: str) -> None:
+        if self.done is None:
+            self.done = (outcome, reason)
+
+    def goal_error(self, goal: Pose, c: SplamConfig) -> bool:
+        d = math.hypot(self.true[0] - goal[0], self.true[1] - goal[1])
+        a = abs(math.degrees(_wrap(self.true[2] - goal[2])))
+        return d <= c.goal_tolerance_m and a <= c.goal_tolerance_deg
+
+    # -- what the robot knows -----------------------------------------------------------
+    def _map_inputs(self, session: RunSession, radius: float, mount: Mount) -> MapInputs:
+        fe = session.frontend
+        snap = fe.map.snapshot(0, fe.segment)
+        run = run_map_of(snap, None, fe.segment)
+        return map_inputs(run, radius, camera_height_m=mount.height, config=GridConfig())
+
+    def _start_to_ground(self, mount: Mount) -> Pose:
+        """The ground frame in the start frame, by the warm-up odometry at keyframe 0."""
+        assert self.kf0_odometry is not None
+        return (self.kf0_odometry + mount.forward, 0.0, mount.yaw)
+
+    def _replan(
+        self,
+        T_map_cam: np.ndarray,
+        session: RunSession,
+        limits: PlanLimits,
+        mount: Mount,
+        radius: float,
+        writer: LogWriter,
+    ) -> bool:
+        """Plan from the pose estimate ``T_map_cam`` (this frame's) on the current map; False
+        (and the old plan kept) when the map cannot be planned on or no path is found."""
+        try:
+            mi = self._map_inputs(session, radius, mount)
+        except InputError:
+            return False
+        pose = base_pose_in_ground(T_map_cam, mi, mount)
+        g_in_s = self._start_to_ground(mount)
+        goal_g = None if self.goal_start is None else compose(inverse(g_in_s), self.goal_start)
+        try:
+            res = plan(mi, pose, goal_g, limits, Planner.FLAT)
+        except (InputError, PlanningError):
+            self.plan_failures += 1
+            return False
+        if self.goal_start is None:  # an automatic goal is fixed at the first plan
+            self.goal_start = compose(g_in_s, res.goal)
+        self.plan, self.mi, self.plan_t, self.tau = res, mi, self.t, 0.0
+        self.plans += 1
+        self.plan_times.append(self.t)
+        t_ns = round(self.t * 1e9)
+        P = res.profile
+        R = np.stack(
+            [_T_world_base((x, y, th)) for x, y, th in zip(P.x, P.y, P.theta, strict=True)]
+        )
+        writer.write(
+            topics.PLAN_PATH, messages.poses_in_frame(t_ns, R[::5], topics.GROUND_FRAME), t_ns
+        )
+        writer.write(
+            topics.PLAN_PROFILE,
+            schemas.PlanProfile(
+                timestamp_ns=t_ns,
+                planner=str(res.info.planner),
+                t=P.t.tolist(),
+                q=P.q.tolist(),
+                x=P.x.tolist(),
+                y=P.y.tolist(),
+                theta=P.theta.tolist(),
+                v=P.v.tolist(),
+                omega=P.omega.tolist(),
+                # the plan's figures without its solve time: the log is the same on a rerun
+                info_yaml=json.dumps(
+                    {k: v for k, v in res.info.to_dict().items() if k != "solve_ms"}, default=float
+                ),
+            ),
+            t_ns,
+        )
+        return True
+
+    # -- one frame ----------------------------------------------------------------------
+    def control(
+        self,
+        t: float,
+        result: FrameResult,
+        session: RunSession,
+        world: World,
+        limits: PlanLimits,
+        mount: Mount,
+        writer: LogWriter,
+        radius: float,
+    ) -> tuple[float, float]:
+        """The command (v, omega) after a frame's tracking result."""
+        c = self.c
+        self.t = t
+        fe = session.frontend
+        if TrackingEvent.INITIALIZED in result.events and self.kf0_odometry is None:
+            snap = fe.map.snapshot(0, fe.segment)
+            t0 = float(snap.keyframes.t_ns[0]) * 1e-9
+            self.kf0_odometry = min(t0 * c.warmup_speed, self.odometry)
+            self.kf0_segment = fe.segment
+        if TrackingEvent.NEW_MAP in result.events and self.kf0_segment is not None:
+            self.end(Outcome.LOST, "tracking was lost and a new map started")
+            return 0.0, 0.0
+        if result.new_keyframe is not None:
+            self.pending_keyframe = True
+        if self.phase == "warmup":
+            if (
+                self.odometry >= c.warmup_m
+                and self.kf0_odometry is not None
+                and result.T_world_cam is not None
+            ):
+                if self._replan(result.T_world_cam, session, limits, mount, radius, writer):
+                    self.phase = "follow"
+                    self.warmup_end = t
+                    self.pending_keyframe = False
+            if self.phase == "warmup":
+                if self.odometry >= c.max_warmup_m:
+                    if self.kf0_odometry is None:
+                        self.end(Outcome.NO_MAP, "the map did not initialise in the warm-up")
+                    elif self.plan_failures:
+                        self.end(Outcome.NO_PATH, "no path on the map after the warm-up")
+                    else:
+                        self.end(Outcome.NO_MAP, "the map could not be planned on")
+                    return 0.0, 0.0
+                return c.warmup_speed, 0.0
+        # follow / settle / lost
+        tracked = result.T_world_cam is not None and result.quality != TrackingQuality.LOST
+        if not tracked:
+            self.lost_frames += 1
+            if self.lost_since is None:
+                self.lost_since = t
+            if t - self.lost_since > c.lost_timeout_s:
+                self.end(Outcome.LOST, f"tracking lost for {c.lost_timeout_s:g} s")
+                return 0.0, 0.0
+            self.phase = "lost"
+            # a small turn on the spot, back and forth, to see the map again
+            return 0.0, c.search_rate * math.copysign(
+                1.0, math.sin(math.pi * (t - self.lost_since))
+            )
+        self.lost_since = None
+        if self.phase == "lost":
+            self.phase = "follow"
+            self.pending_keyframe = True  # replan from where tracking came back
+        assert self.plan is not None and self.mi is not None
+        pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
+        ref = _reference(self.plan, self.tau)
+        off = math.hypot(ref[0] - pose[0], ref[1] - pose[1])
+        if (self.pending_keyframe or off > c.off_path_m) and t - self.plan_t >= c.replan_min_s:
+            self.pending_keyframe = False
+            if self._replan(result.T_world_cam, session, limits, mount, radius, writer):
+                pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
+                ref = _reference(self.plan, self.tau)
+        writer.write(
+            topics.ROBOT_ESTIMATE,
+            messages.pose_in_frame(round(t * 1e9), _T_world_base(pose), topics.GROUND_FRAME),
+            round(t * 1e9),
+        )
+        speed = c.poor_speed if result.quality == TrackingQuality.POOR else 1.0
+        if self.tau >= self.plan.profile.duration:
+            self.phase = "settle"
+            if self.settle_since is None:
+                self.settle_since = t
+            g = (float(self.plan.profile.x[-1]), float(self.plan.profile.y[-1]))
+            close = math.hypot(g[0] - pose[0], g[1] - pose[1]) < 0.25 * c.goal_tolerance_m
+            if close or t - self.settle_since >= c.settle_s:
+                self.end(Outcome.REACHED, "stopped at the goal")  # judged on the true pose
+                return 0.0, 0.0
+        # the reference runs at ``speed`` of the profile's own pace
+        xr, yr, thr, vr, wr = ref
+        v, w = kanayama(pose, (xr, yr, thr, speed * vr, speed * wr), c)
+        self.tau += speed * self.dt
+        robot = limits.robot
+        v = float(np.clip(v, -robot.v_max, robot.v_max))
+        w = float(np.clip(w, -robot.omega_max, robot.omega_max))
+        return v, w
+
+    def drive(self, v: float, w: float, dt: float, world: World, radius: float) -> None:
+        """Move the true robot by (v, omega) over dt (exact unicycle motion)."""
+        x, y, th = self.true
+        if abs(w) < 1e-12:
+            nx, ny = x + v * dt * math.cos(th), y + v * dt * math.sin(th)
+        else:
+            nx = x + v / w * (math.sin(th + w * dt) - math.sin(th))
+            ny = y - v / w * (math.cos(th + w * dt) - math.cos(th))
+        self.true = (nx, ny, th + w * dt)
+        self.driven += abs(v) * dt if self.phase != "warmup" else 0.0
+        if self.phase == "warmup":
+            self.odometry += v * dt
+        from vsplam.planning.world_inputs import clearance
+
+        xy = np.array([self.true[:2]])
+        self.min_clearance = min(self.min_clearance, float(clearance(world, xy)[0]) - radius)
+        if not world.inside_free_space(xy, radius)[0]:
+            self.collisions += 1
+            self.end(Outcome.COLLISION, f"the robot touched the world at ({nx:.2f}, {ny:.2f})")
+
+
+__all__ = ["Outcome", "SplamConfig", "SplamResult", "base_pose_in_ground", "kanayama", "splam"]
