@@ -32,8 +32,25 @@ def _mod2pi(a: float) -> float:
     return a - TWO_PI * math.floor(a / TWO_PI)
 
 
+class FreeTest:
+    """The free-space test of a skeleton path (one with ``length`` and ``sample``)."""
+
+    def is_free(
+        self,
+        free_space: FreeSpace | None = None,
+        circles: tuple[tuple[float, float, float], ...] = (),
+        step: float = 0.05,
+        tube: float = 0.0,
+    ) -> bool:
+        """Whether samples every ``step`` metres pass ``free_space`` and keep out of the
+        circles (x, y, r; world frame, metres). With ``tube`` > 0 the samples offset by
+        +-tube (m) across the path must pass ``free_space`` too: clearance for a path that
+        follows this one closely but not exactly."""
+        return _free_words([self], free_space, circles, tube, step)[0]
+
+
 @dataclass(frozen=True)
-class DubinsPath:
+class DubinsPath(FreeTest):
     """A word of arcs and lines driven forward from ``start``: piece lengths (metres) and
     turning radius (m). A Dubins path has three pieces; a leg of a Reeds-Shepp path
     (:mod:`vsplam.planning.reeds_shepp`), in its direction of travel, has one to three."""
@@ -87,19 +104,6 @@ class DubinsPath:
         for seg_len, curv in zip(self.lengths, self.curvatures(), strict=True):
             x, y, th = _advance_scalar(x, y, th, seg_len, curv)
         return x, y, _wrap(th)
-
-    def is_free(
-        self,
-        free_space: FreeSpace | None = None,
-        circles: tuple[tuple[float, float, float], ...] = (),
-        step: float = 0.05,
-        tube: float = 0.0,
-    ) -> bool:
-        """Whether samples every ``step`` metres pass ``free_space`` and keep out of the
-        circles (x, y, r; world frame, metres). With ``tube`` > 0 the samples offset by
-        +-tube (m) across the path must pass ``free_space`` too: clearance for a path that
-        follows this one closely but not exactly."""
-        return _free_words([self], free_space, circles, tube, step)[0]
 
 
 def _advance(

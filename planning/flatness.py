@@ -605,10 +605,10 @@ def plan_path(
     # rounds of (chain, the test its skeleton search passed, its curvature fraction), each
     # round in trial order and with its own iteration budget; the next round only when no
     # chain of the last one gave a path
-    forward = _forward_chains(start, goal, phi, config, free_space, grown)
+    forward = _chains_of(start, goal, phi, config, free_space, grown)
     rounds = [forward]
     if reverse:
-        backing = _reversing_chains(start, goal, phi, config, free_space, grown)
+        backing = _chains_of(start, goal, phi, config, free_space, grown, reversing=True)
         saving = math.radians(config.reverse_saving_deg)
         least = min((_rotation(c) for c, _, _ in forward), default=math.inf)
         if backing and _rotation(backing[0][0]) + saving <= least:
@@ -651,32 +651,35 @@ Tagged = list[tuple[list[Skeleton], str, float]]
 """Skeleton chains with the test their search passed and their curvature fraction."""
 
 
-def _forward_chains(
+def _chains_of(
     start: Pose,
     goal: Pose,
     phi: float,
     config: PathConfig,
     free_space: FreeSpace | None,
     grown: tuple[tuple[float, float, float], ...],
+    reversing: bool = False,
 ) -> Tagged:
-    """The forward planner's chains: Dubins skeletons, shortest first."""
-    chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown)
-    return [(c, test, fraction) for c in chains[: config.max_words]]
+    """The forward planner's chains (Dubins skeletons, shortest first) or, with
+    ``reversing``, the chains that reverse somewhere (Reeds-Shepp legs), least camera
+    rotation first."""
+    if not reversing:
+        chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown)
+        return [(c, test, fraction) for c in chains[: config.max_words]]
+    # Chains may mix forward Dubins legs and reversing ones; when the shortest chains of that
+    # search all drive forward, the reversing paths alone
+    rs = reversing_family(config.min_leg_m, config.max_reverse_m)
 
+    def mixed(a: Pose, b: Pose, radius: float) -> list[Skeleton]:
+        return sorted([*dubins_paths(a, b, radius), *rs(a, b, radius)], key=lambda p: p.length)
 
-def _reversing_chains(
-    start: Pose,
-    goal: Pose,
-    phi: float,
-    config: PathConfig,
-    free_space: FreeSpace | None,
-    grown: tuple[tuple[float, float, float], ...],
-) -> Tagged:
-    """The chains that reverse somewhere (Reeds-Shepp legs), least camera rotation first."""
-    family = reversing_family(config.min_leg_m, config.max_reverse_m)
-    chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown, family)
-    rev = [c for c in chains[: config.max_words] if _reverses(c)]
-    return [(c, test, fraction) for c in by_rotation(rev, math.radians(config.rotation_tie_deg))]
+    tie = math.radians(config.rotation_tie_deg)
+    for family in (mixed, rs):
+        chains, test, fraction = _skeleton(start, goal, phi, config, free_space, grown, family)
+        chains = by_rotation([c for c in chains[: config.max_words] if _reverses(c)], tie)
+        if chains:
+            return [(c, test, fraction) for c in chains]
+    return []
 
 
 def same_pose(

@@ -25,34 +25,38 @@ PATH_POSE_STRIDE = 5
 
 def write_plan(output: str | Path, result: PlanResult, overwrite: bool = False) -> Path:
     """Write ``result`` to a new plan log ``output`` (atomically; see :class:`LogWriter`)."""
-    prof, info = result.profile, result.info.to_dict()
+    info = result.info.to_dict()
     with LogWriter(
         output, overwrite=overwrite, metadata={PLAN_METADATA: {k: str(v) for k, v in info.items()}}
     ) as w:
-        R = np.stack([_yaw(t) for t in prof.theta])
-        T = make_transform(R, np.c_[prof.x, prof.y, np.zeros(len(prof.x))])
-        w.write(
-            topics.PLAN_PATH,
-            messages.poses_in_frame(0, T[::PATH_POSE_STRIDE], topics.WORLD_FRAME),
-            0,
-        )
-        w.write(
-            topics.PLAN_PROFILE,
-            schemas.PlanProfile(
-                timestamp_ns=0,
-                planner=info["planner"],
-                t=prof.t.tolist(),
-                q=prof.q.tolist(),
-                x=prof.x.tolist(),
-                y=prof.y.tolist(),
-                theta=prof.theta.tolist(),
-                v=prof.v.tolist(),
-                omega=prof.omega.tolist(),
-                info_yaml=yaml.safe_dump(info),
-            ),
-            0,
-        )
+        w.write(topics.PLAN_PATH, path_message(result, 0, topics.WORLD_FRAME), 0)
+        w.write(topics.PLAN_PROFILE, profile_message(result, 0, info), 0)
     return Path(output)
+
+
+def path_message(result: PlanResult, t_ns: int, frame: str) -> object:
+    """``/plan/path``: the profile's poses (every :data:`PATH_POSE_STRIDE`-th), in ``frame``."""
+    prof = result.profile
+    R = np.stack([_yaw(t) for t in prof.theta])
+    T = make_transform(R, np.c_[prof.x, prof.y, np.zeros(len(prof.x))])
+    return messages.poses_in_frame(t_ns, T[::PATH_POSE_STRIDE], frame)
+
+
+def profile_message(result: PlanResult, t_ns: int, info: dict[str, Any]) -> object:
+    """``/plan/profile``: the velocity profile and the plan's figures ``info`` (as YAML)."""
+    prof = result.profile
+    return schemas.PlanProfile(
+        timestamp_ns=t_ns,
+        planner=str(result.info.planner),
+        t=prof.t.tolist(),
+        q=prof.q.tolist(),
+        x=prof.x.tolist(),
+        y=prof.y.tolist(),
+        theta=prof.theta.tolist(),
+        v=prof.v.tolist(),
+        omega=prof.omega.tolist(),
+        info_yaml=yaml.safe_dump(info),
+    )
 
 
 def read_plan_info(path: str | Path) -> dict[str, Any]:

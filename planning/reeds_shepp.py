@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from vsplam.planning.dubins import DubinsPath, FreeSpace, _free_words
+from vsplam.planning.dubins import DubinsPath, FreeTest
 
 Pose = tuple[float, float, float]
 
@@ -51,7 +51,7 @@ class Leg:
 
 
 @dataclass(frozen=True)
-class ReedsSheppPath:
+class ReedsSheppPath(FreeTest):
     """A Reeds-Shepp path: legs of alternating direction from ``start`` (the robot's pose)."""
 
     start: Pose
@@ -111,16 +111,6 @@ class ReedsSheppPath:
         """The final pose (theta wrapped to [-pi, pi))."""
         x, y, th = self.legs[-1].body_pose(self.legs[-1].path.length)
         return x, y, _wrap(th)
-
-    def is_free(
-        self,
-        free_space: FreeSpace | None = None,
-        circles: tuple[tuple[float, float, float], ...] = (),
-        step: float = 0.05,
-        tube: float = 0.0,
-    ) -> bool:
-        """As :meth:`vsplam.planning.dubins.DubinsPath.is_free`."""
-        return _free_words([self], free_space, circles, tube, step)[0]
 
 
 def legs_of(path: DubinsPath | ReedsSheppPath) -> tuple[Leg, ...]:

@@ -60,6 +60,7 @@ from vsplam.frontend.tracker import TrackingEvent, TrackingQuality
 from vsplam.planning.limits import TrackerBudget
 from vsplam.planning.map_inputs import GridConfig, MapInputs, map_inputs, run_map_of
 from vsplam.planning.plan import PlanLimits, Planner, PlanResult, plan
+from vsplam.planning.plan_log import path_message, profile_message
 from vsplam.tools.config import VsplamConfig
 
 if TYPE_CHECKING:
@@ -468,32 +469,10 @@ class _Loop:
         self.plans += 1
         self.plan_times.append(self.t)
         t_ns = round(self.t * 1e9)
-        P = res.profile
-        R = np.stack(
-            [_T_world_base((x, y, th)) for x, y, th in zip(P.x, P.y, P.theta, strict=True)]
-        )
-        writer.write(
-            topics.PLAN_PATH, messages.poses_in_frame(t_ns, R[::5], topics.GROUND_FRAME), t_ns
-        )
-        writer.write(
-            topics.PLAN_PROFILE,
-            schemas.PlanProfile(
-                timestamp_ns=t_ns,
-                planner=str(res.info.planner),
-                t=P.t.tolist(),
-                q=P.q.tolist(),
-                x=P.x.tolist(),
-                y=P.y.tolist(),
-                theta=P.theta.tolist(),
-                v=P.v.tolist(),
-                omega=P.omega.tolist(),
-                # the plan's figures without its solve time: the log is the same on a rerun
-                info_yaml=json.dumps(
-                    {k: v for k, v in res.info.to_dict().items() if k != "solve_ms"}, default=float
-                ),
-            ),
-            t_ns,
-        )
+        writer.write(topics.PLAN_PATH, path_message(res, t_ns, topics.GROUND_FRAME), t_ns)
+        # the plan's figures without its solve time: the log is the same on a rerun
+        info = {k: v for k, v in res.info.to_dict().items() if k != "solve_ms"}
+        writer.write(topics.PLAN_PROFILE, profile_message(res, t_ns, info), t_ns)
         return True
 
     # -- one frame ----------------------------------------------------------------------
