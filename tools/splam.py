@@ -460,8 +460,12 @@ class _Loop:
         goal_g = None if self.goal_start is None else compose(inverse(g_in_s), self.goal_start)
         try:
             res = plan(mi, pose, goal_g, limits, Planner.FLAT)
-        except (InputError, PlanningError):
+        except (InputError, PlanningError) as exc:
             self.plan_failures += 1
+            if isinstance(exc, InputError) and exc.problem.startswith("goal"):
+                # the map now shows the goal in an obstacle (or off the floor it saw): stop
+                # rather than drive on to it
+                self.end(Outcome.NO_PATH, f"on the map, the {exc.problem}")
             return False
         if self.goal_start is None:  # an automatic goal is fixed at the first plan
             self.goal_start = compose(g_in_s, res.goal)
