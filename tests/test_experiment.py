@@ -17,6 +17,7 @@ from vsplam.datasets.log.writer import LogWriter
 from vsplam.datasets.poses import make_transform
 from vsplam.tools import experiment as ex
 from vsplam.tools.experiment import executor
+from vsplam.tools.splam import Outcome
 
 
 def test_paired_stats_means_differences_and_test() -> None:
@@ -99,6 +100,27 @@ def test_table_pairs_worlds_and_lists_the_skipped(tmp_path: Path) -> None:
     assert "world 1 U failed: boom" in table
     # ATE: smaller is better, so C's 1.0 cm against U's 3.0 cm counts for C
     assert "| ATE main (cm) | 1 | 1.00 ± n/a | 3.00 ± n/a | -2.00 | 1 / 0 |" in table
+    assert "goal reached" not in table  # the SLAM loop's columns only with its rows
+
+
+def test_the_slam_loop_is_an_option_of_its_own() -> None:
+    with pytest.raises(InputError, match="unknown loop"):
+        ex.ExperimentConfig(loop="open")
+    cmd = ex.reproduce_command(ex.ExperimentConfig(worlds=2, loop="slam"), "x")
+    assert cmd == "vsplam experiment table1 --worlds 2 --seed 0 --loop slam -o x"
+
+
+@pytest.mark.slow
+def test_table1_through_the_slam_loop(tmp_path: Path) -> None:
+    """``--loop slam`` on one world: C and U drive on vsplam's own map; the rows have the
+    tracking statistics and the drive's outcome, and the table shows them."""
+    res = ex.run_experiment(ex.ExperimentConfig(worlds=1, loop="slam"), tmp_path / "exp", jobs=2)
+    assert len(res.paired()) == 1, res.rows
+    for r in res.rows:
+        assert r["loop"] == "slam" and r["outcome"] in {o.value for o in Outcome}
+        assert r["collisions"] >= 0 and r["reached"] in (0.0, 1.0) and "q1" in r
+        assert (tmp_path / "exp" / "world_000" / f"splam_{r['planner']}" / "run.mcap").is_file()
+    assert "goal reached" in ex.format_table(res)
 
 
 def _plan_log(path: Path, t, x, y, theta) -> None:

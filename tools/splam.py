@@ -138,6 +138,9 @@ class SplamResult:
     seconds: float  # wall clock
     output: Path
     plan_times_s: tuple[float, ...] = field(default_factory=tuple)
+    rotation_deg: float = 0.0  # the camera's true rotation after the warm-up
+    cusps: int = 0  # reversals of the commanded speed after the warm-up
+    warmup_end_s: float | None = None  # when the first plan was made
 
     @property
     def reached(self) -> bool:
@@ -230,6 +233,7 @@ def splam(
     mount: Mount | None = None,
     fps: float = 30.0,
     overwrite: bool = False,
+    planner: Planner = Planner.FLAT,
 ) -> SplamResult:
     """Drive a simulated robot from ``start`` (world frame; its warm-up drive goes straight
     ahead from there) to ``goal`` (world frame; None: the best viewpoint of the map, chosen
@@ -237,6 +241,9 @@ def splam(
     images and the true camera poses: a simulator log), run.mcap (what ``vsplam run``
     writes, from the same frames), loop.mcap (every plan at its time on ``/plan/path`` and
     ``/plan/profile``, the commands, the true and estimated robot poses) and result.json.
+
+    ``planner``: the flatness planner (C), or the RRT baseline (U: straight lines at the
+    robot's top speed, turns on the spot), planned and followed the same way.
 
     Raises InputError: the start (or its warm-up drive) or the goal is not free in the world.
     Every other end is an :class:`Outcome` of the result."""
@@ -290,6 +297,7 @@ def splam(
     write_manifest(out, OUTPUTS, "vsplam splam")
     state = _Loop(sc, start, dt)
     state.goal_start = goal_start
+    state.planner, state.rrt = Planner(planner), planning.rrt
     with (
         LogWriter(sim_path, overwrite=True, metadata=cam.metadata({"kind": "splam"})) as sim_w,
         LogWriter(run_path, overwrite=True, metadata=meta_run, inputs=[sim_path]) as run_w,
@@ -370,6 +378,9 @@ def splam(
         time.perf_counter() - wall,
         out,
         tuple(state.plan_times),
+        math.degrees(state.rotation),
+        state.cusps,
+        state.warmup_end,
     )
     write_text_atomic(out / "result.json", json.dumps(res.to_dict(), indent=1) + "\n", True)
     return res
@@ -380,6 +391,33 @@ def _check_free(world: World, name: str, p: Pose, radius: float) -> None:
         raise InputError(
             None, f"{name} ({p[0]:.2f}, {p[1]:.2f}) is off the map or within {radius} m of a wall"
         )
+
+
+def _unseen_goal(problem: str) -> bool:
+    """Whether a planning error says the goal is beyond what the map has seen."""
+    return problem.startswith("goal") and ("off the map" in problem or "no free floor" in problem)
+
+
+SUBGOAL_MIN_M = 0.5
+"""A step toward a goal beyond the map is at least this far from the robot."""
+
+
+def _subgoal(mi: MapInputs, pose: Pose, goal: Pose, c: SplamConfig) -> Pose | None:
+    """The free cell of the map nearest the goal (with the robot radius and 0.1 m to spare),
+    facing away from the robot (a drive the planner can make on a small map; the turn toward
+    the goal comes with the next plans): the next step toward a goal beyond the map; None when
+    it is less than :data:`SUBGOAL_MIN_M` from the robot (the map does not reach further)."""
+    g = mi.grid
+    xy = g.cell_centres().reshape(-1, 2)
+    ok = g.inside_free_space(xy, g.robot_radius + 0.1)
+    if not ok.any():
+        return None
+    xy = xy[ok]
+    k = int(np.argmin(np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])))
+    x, y = float(xy[k, 0]), float(xy[k, 1])
+    if math.hypot(x - pose[0], y - pose[1]) < SUBGOAL_MIN_M:
+        return None
+    return (x, y, math.atan2(y - pose[1], x - pose[0]))
 
 
 def _still(t: int, T: np.ndarray) -> Trajectory:
@@ -417,7 +455,14 @@ class _Loop:
         self.collisions = 0
         self.min_clearance = math.inf
         self.driven = 0.0
+        self.rotation = 0.0
+        self.cusps = 0
+        self.last_sign = 0.0
         self.pending_keyframe = False
+        self.planner = Planner.FLAT
+        self.rrt = None
+        self.subgoal = False  # the plan leads to a step toward a goal beyond the map
+        self.last_error = ""  # why the last plan failed
 
     def end(self, outcome: Outcome, reason: str) -> None:
         if self.done is None:
@@ -458,15 +503,30 @@ class _Loop:
         pose = base_pose_in_ground(T_map_cam, mi, mount)
         g_in_s = self._start_to_ground(mount)
         goal_g = None if self.goal_start is None else compose(inverse(g_in_s), self.goal_start)
+        subgoal = False
         try:
-            res = plan(mi, pose, goal_g, limits, Planner.FLAT)
+            res = plan(mi, pose, goal_g, limits, self.planner, rrt=self.rrt)
         except (InputError, PlanningError) as exc:
-            self.plan_failures += 1
-            if isinstance(exc, InputError) and exc.problem.startswith("goal"):
-                # the map now shows the goal in an obstacle (or off the floor it saw): stop
-                # rather than drive on to it
-                self.end(Outcome.NO_PATH, f"on the map, the {exc.problem}")
-            return False
+            unseen = isinstance(exc, InputError) and _unseen_goal(exc.problem)
+            sub = _subgoal(mi, pose, goal_g, self.c) if unseen and goal_g is not None else None
+            if sub is None:
+                self.plan_failures += 1
+                self.last_error = exc.problem
+                if isinstance(exc, InputError) and exc.problem.startswith("goal"):
+                    # the map shows the goal in an obstacle, or it never grows toward it:
+                    # stop rather than drive on
+                    self.end(Outcome.NO_PATH, f"on the map, the {exc.problem}")
+                return False
+            try:  # the goal is beyond the map: a step toward it on the map first
+                res = plan(mi, pose, sub, limits, self.planner, rrt=self.rrt)
+                subgoal = True
+            except (InputError, PlanningError) as sub_exc:
+                self.plan_failures += 1
+                self.last_error = (
+                    f"toward a step at ({sub[0]:.2f}, {sub[1]:.2f}): {sub_exc.problem}"
+                )
+                return False
+        self.subgoal = subgoal
         if self.goal_start is None:  # an automatic goal is fixed at the first plan
             self.goal_start = compose(g_in_s, res.goal)
         self.plan, self.mi, self.plan_t, self.tau = res, mi, self.t, 0.0
@@ -520,7 +580,10 @@ class _Loop:
                     if self.kf0_odometry is None:
                         self.end(Outcome.NO_MAP, "the map did not initialise in the warm-up")
                     elif self.plan_failures:
-                        self.end(Outcome.NO_PATH, "no path on the map after the warm-up")
+                        self.end(
+                            Outcome.NO_PATH,
+                            f"no path on the map after the warm-up ({self.last_error})",
+                        )
                     else:
                         self.end(Outcome.NO_MAP, "the map could not be planned on")
                     return 0.0, 0.0
@@ -558,6 +621,13 @@ class _Loop:
             round(t * 1e9),
         )
         speed = c.poor_speed if result.quality == TrackingQuality.POOR else 1.0
+        if self.tau >= self.plan.profile.duration and self.subgoal:
+            # at the step toward a goal beyond the map: plan again on the grown map
+            if not self._replan(result.T_world_cam, session, limits, mount, radius, writer):
+                self.end(Outcome.NO_PATH, "the map does not grow toward the goal")
+                return 0.0, 0.0
+            pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
+            ref = _reference(self.plan, self.tau)
         if self.tau >= self.plan.profile.duration:
             self.phase = "settle"
             if self.settle_since is None:
@@ -585,7 +655,13 @@ class _Loop:
             nx = x + v / w * (math.sin(th + w * dt) - math.sin(th))
             ny = y - v / w * (math.cos(th + w * dt) - math.cos(th))
         self.true = (nx, ny, th + w * dt)
-        self.driven += abs(v) * dt if self.phase != "warmup" else 0.0
+        if self.phase != "warmup":
+            self.driven += abs(v) * dt
+            self.rotation += abs(w) * dt
+            if abs(v) > 1e-3:
+                sign = math.copysign(1.0, v)
+                self.cusps += self.last_sign != 0.0 and sign != self.last_sign
+                self.last_sign = sign
         if self.phase == "warmup":
             self.odometry += v * dt
         from vsplam.planning.world_inputs import clearance

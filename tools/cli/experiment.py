@@ -38,6 +38,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"simulator world kind (default: the config's, {ExperimentConfig.kind})",
     )
     p.add_argument("--no-ba", action="store_true", help="frontend only (no bundle adjustment)")
+    p.add_argument(
+        "--loop",
+        choices=("world", "slam"),
+        help="world: paths planned on the true world, then tracked; slam: the robot plans on "
+        "vsplam's own map while it drives (default: the config's, world)",
+    )
     p.add_argument("-o", "--output", type=Path, required=True, help="report folder")
     p.add_argument(
         "-j",
@@ -82,7 +88,9 @@ def config_of(args: argparse.Namespace):
 
     config = load_config(args.config)
     changes = {
-        k: getattr(args, k) for k in ("worlds", "seed", "kind") if getattr(args, k) is not None
+        k: getattr(args, k)
+        for k in ("worlds", "seed", "kind", "loop")
+        if getattr(args, k) is not None
     }
     if args.no_ba:
         changes["bundle_adjustment"] = False

@@ -27,13 +27,21 @@ METRICS = (
     ("duration_s", "duration (s)", "{:.1f}", False),
     ("rotation_deg", "rotation (deg)", "{:.0f}", False),
     ("cusps", "cusps", "{:.0f}", False),
+    ("reached", "goal reached", "{:.0%}", True),  # the SLAM loop's (``--loop slam``)
+    ("collisions", "collision frames", "{:.0f}", False),
+    ("replans", "replans", "{:.1f}", False),
 )
 """The table's statistics: (key in a result row, column title, format, True when larger is
 better)."""
 
-DESCRIPTIVE = ("duration_s", "rotation_deg", "cusps")
-"""Statistics of the planned path itself (its duration, the camera's total rotation, the
-cusps): tested, but outside the Holm family of the tracking outcomes."""
+DESCRIPTIVE = ("duration_s", "rotation_deg", "cusps", "reached", "collisions", "replans")
+"""Statistics of the path itself (its duration, the camera's total rotation, the cusps) and of
+the SLAM loop's drive (goal reached, collisions, replans): tested, but outside the Holm family
+of the tracking outcomes."""
+
+LOOPS = ("world", "slam")
+"""``world``: the paths planned on the true world before the run, then rendered and tracked;
+``slam``: the robot plans on vsplam's own map while it drives (:func:`vsplam.tools.splam.splam`)."""
 
 AGG_FORMAT = {"breaks": "{:.2f}", "cusps": "{:.2f}"}
 """Formats of the aggregate rows where they differ from ``METRICS`` (integer statistics need
@@ -59,6 +67,7 @@ class ExperimentConfig:
         planned_only: evaluate from the start pose on (the planned motion, as the paper's
             table does); the shared warm-up drive is left out of every statistic. (The
             duration column is always the planned motion's.)
+        loop: ``world`` or ``slam`` (``LOOPS``).
     """
 
     worlds: int = 20
@@ -73,12 +82,15 @@ class ExperimentConfig:
     noise_sigma: float = 2.0
     bundle_adjustment: bool = True
     planned_only: bool = True
+    loop: str = "world"
 
     def __post_init__(self) -> None:
         if self.worlds < 1:
             raise InputError(None, f"--worlds must be at least 1, got {self.worlds}")
         if self.seed < 0:
             raise InputError(None, f"--seed must be a non-negative integer, got {self.seed}")
+        if self.loop not in LOOPS:
+            raise InputError(None, f"unknown loop {self.loop!r}; valid: {', '.join(LOOPS)}")
         if self.kind not in WORLD_KINDS:
             raise InputError(
                 None, f"unknown world kind {self.kind!r}; valid: {', '.join(WORLD_KINDS)}"

@@ -25,7 +25,7 @@ from vsplam.datasets.fileio import (
 )
 from vsplam.tools.experiment.config import PLANNERS, ExperimentConfig, whole_config
 from vsplam.tools.experiment.report import _json_default, write_outputs
-from vsplam.tools.experiment.stages import plan_world, run_planner, world_dir
+from vsplam.tools.experiment.stages import plan_world, run_planner, run_splam, world_dir
 
 if TYPE_CHECKING:
     from vsplam.tools.config import VsplamConfig
@@ -248,7 +248,11 @@ def run_experiment(
                         continue
                     say(f"world {i}: planned (pair {worlds[i]['attempts']})")
                     for p in PLANNERS:
-                        g = pool.submit(run_planner, whole, i, p, out)
+                        if config.loop == "slam":
+                            w = worlds[i]
+                            g = pool.submit(run_splam, whole, i, p, out, w["start"], w["goal"])
+                        else:
+                            g = pool.submit(run_planner, whole, i, p, out)
                         stage2[g] = (i, p)
                         pending.add(g)
                 else:

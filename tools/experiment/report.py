@@ -41,14 +41,20 @@ def _fmt(fmt: str, v: float) -> str:
     return "n/a" if v is None or not np.isfinite(v) else fmt.format(v)
 
 
+def metrics_of(res: ExperimentResult) -> tuple[tuple[str, str, str, bool], ...]:
+    """The ``METRICS`` some row has (the SLAM loop's only with ``--loop slam``)."""
+    return tuple(m for m in METRICS if any(m[0] in r for r in res.rows))
+
+
 def format_table(res: ExperimentResult) -> str:
     """Markdown: the per-world table in the paper's form and the aggregate."""
     pairs = res.paired()
-    head = "| world | " + " | ".join(f"{t} C | {t} U" for _, t, _, _ in METRICS) + " |"
-    lines = [head, "|" + "---|" * (1 + 2 * len(METRICS))]
+    metrics = metrics_of(res)
+    head = "| world | " + " | ".join(f"{t} C | {t} U" for _, t, _, _ in metrics) + " |"
+    lines = [head, "|" + "---|" * (1 + 2 * len(metrics))]
     for c, u in pairs:
         cells = []
-        for key, _t, fmt, _ in METRICS:
+        for key, _t, fmt, _ in metrics:
             # rows of an older run may lack a statistic
             cells += [_fmt(fmt, c.get(key, math.nan)), _fmt(fmt, u.get(key, math.nan))]
         lines.append(f"| {c['world']} | " + " | ".join(cells) + " |")
@@ -59,13 +65,13 @@ def format_table(res: ExperimentResult) -> str:
         "standard deviation; paired difference C − U; 'better' counts the worlds where one "
         "planner's value is the better one; Wilcoxon signed-rank test, two-sided, and "
         f"Holm's adjustment over the {len(METRICS) - len(DESCRIPTIVE)} tracking statistics "
-        "(not the path's duration, rotation and cusps); a run that never initialised has no "
+        "(not the path's or the drive's); a run that never initialised has no "
         "Q1-Q3 or ATE):",
         "",
         "| statistic | n | C | U | C − U (mean) | C better / U better | p | p (Holm) |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for key, title, fmt, larger_better in METRICS:
+    for key, title, fmt, larger_better in metrics:
         a = agg[key]
         f = AGG_FORMAT.get(key, fmt)
         better = (a["C_greater"], a["C_less"]) if larger_better else (a["C_less"], a["C_greater"])
@@ -118,7 +124,7 @@ def _plot_paired(res: ExperimentResult) -> str:
     import matplotlib.pyplot as plt
 
     pairs = res.paired()
-    keys = [m for m in METRICS if m[0] not in DESCRIPTIVE]
+    keys = [m for m in metrics_of(res) if m[0] not in DESCRIPTIVE]
     fig, axes = plt.subplots(1, len(keys), figsize=(2.3 * len(keys), 3.4))
     for ax, (key, title, *_) in zip(axes, keys, strict=True):
         c = np.array([p[0][key] for p in pairs], float)
@@ -196,7 +202,9 @@ def reproduce_command(config: VsplamConfig | ExperimentConfig, out: str) -> str:
         cmd += f" --kind {c.kind}"
     if not c.bundle_adjustment:
         cmd += " --no-ba"
-    options = ("worlds", "seed", "kind", "bundle_adjustment")
+    if c.loop != ExperimentConfig.loop:
+        cmd += f" --loop {c.loop}"
+    options = ("worlds", "seed", "kind", "bundle_adjustment", "loop")
     rest = dataclasses.replace(
         whole,
         experiment=dataclasses.replace(c, **{k: getattr(ExperimentConfig, k) for k in options}),

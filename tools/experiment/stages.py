@@ -301,6 +301,91 @@ def run_planner(
     return row
 
 
+def run_splam(
+    config: VsplamConfig | ExperimentConfig,
+    index: int,
+    planner: str,
+    out: Path,
+    start: list[float],
+    goal: list[float],
+) -> dict:
+    """Stage 2 of ``--loop slam``: the robot drives from ``warmup_m`` behind the world's start
+    pose (its warm-up ends there) to the goal, planning on vsplam's own map as it goes (C: the
+    flatness planner, U: the RRT), and the run is evaluated after the warm-up. The row has the
+    statistics of :func:`run_planner` and the drive's outcome (reached, collisions, replans)."""
+    from vsplam.datasets.sim.world import World
+    from vsplam.planning.plan import Planner
+    from vsplam.tools.evaluate import evaluate, write_report
+    from vsplam.tools.splam import SplamConfig, splam
+
+    whole = whole_config(config)
+    config = whole.experiment
+    folder = world_dir(out, index)
+    world = World.load(folder / "world.yaml")
+    w0 = _warmup_start(tuple(start), config)  # type: ignore[arg-type]
+    sc = SplamConfig(
+        warmup_m=config.warmup_m,
+        warmup_speed=config.warmup_speed,
+        max_warmup_m=config.warmup_m,  # the pair is free up to the start, not beyond
+        noise_sigma=config.noise_sigma,
+        seed=int(np.random.SeedSequence([config.seed, index, 1]).generate_state(1)[0]),
+    )
+    drive_dir = folder / f"splam_{planner}"
+    res = splam(
+        world,
+        (float(w0[0]), float(w0[1]), float(start[2])),
+        tuple(goal),  # type: ignore[arg-type]
+        drive_dir,
+        config=whole,
+        splam_config=sc,
+        fps=config.fps,
+        overwrite=True,
+        planner=Planner.FLAT if planner == "C" else Planner.RRT,
+    )
+    row: dict = {
+        "world": index,
+        "planner": planner,
+        "loop": "slam",
+        "outcome": str(res.outcome),
+        "reason": res.reason,
+        "reached": float(res.reached),
+        "collisions": res.collisions,
+        "replans": res.replans,
+        "goal_error_m": res.goal_error_m,
+        "duration_s": res.duration_s,
+        "rotation_deg": res.rotation_deg,
+        "cusps": res.cusps,
+        "frames": res.frames,
+        "keyframes": res.keyframes,
+    }
+    run_out, sim_log = drive_dir / "run.mcap", drive_dir / "sim.mcap"
+    if _first_tracked_frame(run_out) is None:
+        return {
+            **row,
+            "initialized": False,
+            **{k: math.nan for k in ("q1", "q2", "q3", "ate_cm", "ate_whole_cm")},
+            "breaks": 0,
+            "tracked_after_init": 0.0,
+            "main_coverage": 0.0,
+        }
+    t_from = round(res.warmup_end_s * 1e9) if res.warmup_end_s is not None else None
+    ev = evaluate(run_out, sim_log, t_from_ns=t_from if config.planned_only else None)
+    write_report(ev, folder / f"eval_{planner}", overwrite=True)
+    main = ev.main
+    return {
+        **row,
+        "initialized": True,
+        "q1": ev.q1,
+        "q2": ev.q2,
+        "q3": ev.q3,
+        "ate_cm": 100 * main.ate.rmse if main and main.ate else math.nan,
+        "ate_whole_cm": 100 * ev.whole.ate_rmse if ev.whole else math.nan,
+        "breaks": ev.breaks,
+        "tracked_after_init": ev.tracked / ev.frames if ev.frames else 0.0,
+        "main_coverage": (main.poses if main else 0) / ev.frames if ev.frames else 0.0,
+    }
+
+
 def _first_tracked_frame(run_out: Path) -> int | None:
     """Index of the first frame with a pose (the map's initialisation), or None."""
     from vsplam.datasets.log import topics
