@@ -23,6 +23,7 @@ from vsplam.tools.experiment.config import ExperimentConfig, whole_config
 
 if TYPE_CHECKING:
     from vsplam.tools.config import VsplamConfig
+    from vsplam.tools.evaluate import Evaluation
 
 
 def world_rng(config: ExperimentConfig, index: int) -> np.random.Generator:
@@ -280,15 +281,10 @@ def run_planner(
         "planner": planner,
         "frames": ev.frames,
         "initialized": True,
-        "q1": ev.q1,
-        "q2": ev.q2,
-        "q3": ev.q3,
-        "ate_cm": 100 * main.ate.rmse if main and main.ate else math.nan,
-        "ate_whole_cm": 100 * ev.whole.ate_rmse if ev.whole else math.nan,
+        **_tracking_stats(ev),
         "ate_percent_of_path": 100 * main.ate.rmse / gt_len
         if main and main.ate and gt_len > 0
         else math.nan,
-        "breaks": ev.breaks,
         "tracked": ev.tracked / ev.frames if ev.frames else 0.0,
         "init_frame": init_frame,
         "init_s": init_frame / config.fps if init_frame is not None else math.nan,
@@ -375,14 +371,22 @@ def run_splam(
     return {
         **row,
         "initialized": True,
+        **_tracking_stats(ev),
+        "tracked_after_init": ev.tracked / ev.frames if ev.frames else 0.0,
+        "main_coverage": (main.poses if main else 0) / ev.frames if ev.frames else 0.0,
+    }
+
+
+def _tracking_stats(ev: Evaluation) -> dict:
+    """Q1-Q3, ATE of the main segment and of all segments (cm), breaks of an evaluation."""
+    main = ev.main
+    return {
         "q1": ev.q1,
         "q2": ev.q2,
         "q3": ev.q3,
         "ate_cm": 100 * main.ate.rmse if main and main.ate else math.nan,
         "ate_whole_cm": 100 * ev.whole.ate_rmse if ev.whole else math.nan,
         "breaks": ev.breaks,
-        "tracked_after_init": ev.tracked / ev.frames if ev.frames else 0.0,
-        "main_coverage": (main.poses if main else 0) / ev.frames if ev.frames else 0.0,
     }
 
 
