@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from vsplam.planning.dubins import DubinsPath, FreeTest
+from vsplam.planning.dubins import DubinsPath, FreeTest, _wrap
 
 Pose = tuple[float, float, float]
 
@@ -226,10 +226,6 @@ def _space(radius: float) -> Any:  # an ompl.base.ReedsSheppStateSpace
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("Reeds-Shepp paths need OMPL (pip install -e '.[plan]')") from exc
     return ob.ReedsSheppStateSpace(radius)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def trimmed(path: ReedsSheppPath, min_leg: float) -> ReedsSheppPath | None:

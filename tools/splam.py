@@ -34,6 +34,7 @@ import enum
 import json
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -57,10 +58,12 @@ from vsplam.datasets.sim.simulate import DEFAULT_CAMERA, SimCamera, SimConfig
 from vsplam.datasets.sim.world import World
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.frontend.tracker import TrackingEvent, TrackingQuality
+from vsplam.planning.config import RRTConfig
 from vsplam.planning.limits import TrackerBudget
 from vsplam.planning.map_inputs import GridConfig, MapInputs, map_inputs, run_map_of
 from vsplam.planning.plan import PlanLimits, Planner, PlanResult, plan
 from vsplam.planning.plan_log import path_message, profile_message
+from vsplam.planning.world_inputs import clearance
 from vsplam.tools.config import VsplamConfig
 
 if TYPE_CHECKING:
@@ -176,7 +179,8 @@ def inverse(a: Pose) -> Pose:
 
 
 def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+    """An angle difference in [-pi, pi]."""
+    return math.remainder(a, 2 * math.pi)
 
 
 def base_pose_in_ground(T_map_cam: np.ndarray, mi: MapInputs, mount: Mount) -> Pose:
@@ -196,12 +200,19 @@ def _T_world_base(p: Pose) -> np.ndarray:
     return make_transform(R, [p[0], p[1], 0.0])
 
 
-def _reference(res: PlanResult, tau: float) -> tuple[float, float, float, float, float]:
-    """(x, y, theta, v, omega) of a plan's profile at time ``tau`` (s, clipped)."""
+def _reference(profile: np.ndarray, tau: float) -> tuple[float, float, float, float, float]:
+    """(x, y, theta, v, omega) at time ``tau`` (s, clipped) of a plan's profile as
+    :func:`_profile_table` gives it."""
+    t = profile[0]
+    tau = min(max(tau, 0.0), float(t[-1]))
+    return tuple(float(np.interp(tau, t, a)) for a in profile[1:])  # type: ignore[return-value]
+
+
+def _profile_table(res: PlanResult) -> np.ndarray:
+    """(6, N): t, x, y, theta (unwrapped), v, omega of a plan's profile, made once per plan
+    (the controller reads it every frame)."""
     p = res.profile
-    tau = min(max(tau, 0.0), p.duration)
-    th = np.unwrap(p.theta)
-    return tuple(float(np.interp(tau, p.t, a)) for a in (p.x, p.y, th, p.v, p.omega))  # type: ignore[return-value]
+    return np.stack([p.t, p.x, p.y, np.unwrap(p.theta), p.v, p.omega])
 
 
 def kanayama(
@@ -295,9 +306,7 @@ def splam(
         clear_vsplam_folder(out)  # what an earlier splam wrote there, nothing else
     out.mkdir(parents=True, exist_ok=True)
     write_manifest(out, OUTPUTS, "vsplam splam")
-    state = _Loop(sc, start, dt)
-    state.goal_start = goal_start
-    state.planner, state.rrt = Planner(planner), planning.rrt
+    state = _Loop(sc, start, dt, goal_start, Planner(planner), planning.rrt)
     with (
         LogWriter(sim_path, overwrite=True, metadata=cam.metadata({"kind": "splam"})) as sim_w,
         LogWriter(run_path, overwrite=True, metadata=meta_run, inputs=[sim_path]) as run_w,
@@ -305,25 +314,27 @@ def splam(
     ):
         cam.write_header(sim_w, 0)
         session = RunSession(run_w, DEFAULT_CAMERA, cfg.frontend, GtsamBackend(cfg.backend), report)
-        times: list[int] = []
-        poses: list[np.ndarray] = []
+        # the last frames' times and camera poses: enough for the camera's motion blur
+        times: deque[int] = deque(maxlen=3)
+        poses: deque[np.ndarray] = deque(maxlen=3)
         max_frames = math.ceil(sc.max_duration_s * fps)
         for k in range(max_frames):
             t = round(k * 1e9 / fps)
-            T_wc = _T_world_base(state.true) @ T_base_cam
+            T_wb = _T_world_base(state.true)
+            T_wc = T_wb @ T_base_cam
             times.append(t)
             poses.append(T_wc)
-            traj = Trajectory(np.array(times[-3:], np.int64), np.stack(poses[-3:]))
+            traj = Trajectory(np.array(times, np.int64), np.stack(poses))
             image, _ = cam.capture(t, traj if len(times) > 1 else _still(t, T_wc))
             msg = cam.write_frame(sim_w, t, image, T_wc)
             gray = image_frame(type(msg).DESCRIPTOR.full_name, t, msg).decode(gray=True)
             result = session.step(t, gray)
             loop_w.write(
                 topics.ROBOT_TRUE_POSE,
-                messages.pose_in_frame(t, _T_world_base(state.true), topics.WORLD_FRAME),
+                messages.pose_in_frame(t, T_wb, topics.WORLD_FRAME),
                 t,
             )
-            v, w = state.control(t * 1e-9, result, session, world, limits, mount, loop_w, radius)
+            v, w = state.control(t * 1e-9, result, session, limits, mount, loop_w, radius)
             loop_w.write(
                 topics.ROBOT_COMMAND,
                 schemas.RobotCommand(
@@ -352,7 +363,7 @@ def splam(
         else (compose(start, state.goal_start) if state.goal_start else start)
     )
     if outcome is Outcome.MISSED or outcome is Outcome.REACHED:
-        ok = state.goal_error(goal_world, sc)
+        ok = state.at_goal(goal_world, sc)
         outcome = Outcome.REACHED if ok else Outcome.MISSED
         if not ok:
             reason = "stopped where the robot believed the goal was"
@@ -428,7 +439,15 @@ def _still(t: int, T: np.ndarray) -> Trajectory:
 class _Loop:
     """The robot's state machine (true state for the simulator, beliefs for the planner)."""
 
-    def __init__(self, config: SplamConfig, start: Pose, dt: float) -> None:
+    def __init__(
+        self,
+        config: SplamConfig,
+        start: Pose,
+        dt: float,
+        goal_start: Pose | None,
+        planner: Planner,
+        rrt: RRTConfig,
+    ) -> None:
         self.c = config
         self.dt = dt
         self.start = start
@@ -440,9 +459,10 @@ class _Loop:
         self.kf0_odometry: float | None = None  # warm-up odometry at the first keyframe
         self.kf0_segment: int | None = None
         self.warmup_end: float | None = None
-        self.goal_start: Pose | None = None
+        self.goal_start = goal_start  # None: an automatic goal, fixed at the first plan
         self.goal_given = False
         self.plan: PlanResult | None = None
+        self.profile = np.zeros((6, 0))  # the plan's profile for the controller
         self.mi: MapInputs | None = None
         self.plan_t = 0.0
         self.tau = 0.0
@@ -459,8 +479,7 @@ class _Loop:
         self.cusps = 0
         self.last_sign = 0.0
         self.pending_keyframe = False
-        self.planner = Planner.FLAT
-        self.rrt = None
+        self.planner, self.rrt = planner, rrt
         self.subgoal = False  # the plan leads to a step toward a goal beyond the map
         self.last_error = ""  # why the last plan failed
 
@@ -468,7 +487,7 @@ class _Loop:
         if self.done is None:
             self.done = (outcome, reason)
 
-    def goal_error(self, goal: Pose, c: SplamConfig) -> bool:
+    def at_goal(self, goal: Pose, c: SplamConfig) -> bool:
         d = math.hypot(self.true[0] - goal[0], self.true[1] - goal[1])
         a = abs(math.degrees(_wrap(self.true[2] - goal[2])))
         return d <= c.goal_tolerance_m and a <= c.goal_tolerance_deg
@@ -530,6 +549,7 @@ class _Loop:
         if self.goal_start is None:  # an automatic goal is fixed at the first plan
             self.goal_start = compose(g_in_s, res.goal)
         self.plan, self.mi, self.plan_t, self.tau = res, mi, self.t, 0.0
+        self.profile = _profile_table(res)
         self.plans += 1
         self.plan_times.append(self.t)
         t_ns = round(self.t * 1e9)
@@ -545,7 +565,6 @@ class _Loop:
         t: float,
         result: FrameResult,
         session: RunSession,
-        world: World,
         limits: PlanLimits,
         mount: Mount,
         writer: LogWriter,
@@ -608,13 +627,13 @@ class _Loop:
             self.pending_keyframe = True  # replan from where tracking came back
         assert self.plan is not None and self.mi is not None
         pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
-        ref = _reference(self.plan, self.tau)
+        ref = _reference(self.profile, self.tau)
         off = math.hypot(ref[0] - pose[0], ref[1] - pose[1])
         if (self.pending_keyframe or off > c.off_path_m) and t - self.plan_t >= c.replan_min_s:
             self.pending_keyframe = False
             if self._replan(result.T_world_cam, session, limits, mount, radius, writer):
                 pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
-                ref = _reference(self.plan, self.tau)
+                ref = _reference(self.profile, self.tau)
         writer.write(
             topics.ROBOT_ESTIMATE,
             messages.pose_in_frame(round(t * 1e9), _T_world_base(pose), topics.GROUND_FRAME),
@@ -627,7 +646,7 @@ class _Loop:
                 self.end(Outcome.NO_PATH, "the map does not grow toward the goal")
                 return 0.0, 0.0
             pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
-            ref = _reference(self.plan, self.tau)
+            ref = _reference(self.profile, self.tau)
         if self.tau >= self.plan.profile.duration:
             self.phase = "settle"
             if self.settle_since is None:
@@ -664,8 +683,6 @@ class _Loop:
                 self.last_sign = sign
         if self.phase == "warmup":
             self.odometry += v * dt
-        from vsplam.planning.world_inputs import clearance
-
         xy = np.array([self.true[:2]])
         self.min_clearance = min(self.min_clearance, float(clearance(world, xy)[0]) - radius)
         if not world.inside_free_space(xy, radius)[0]:
