@@ -16,8 +16,15 @@ class FreeSpaceRule(enum.StrEnum):
     :mod:`vsplam.planning.map_inputs`)."""
 
     HULL = "hull"
+    UNHIDDEN = "unhidden"
+    VISIBLE = "visible"
     SEEN = "seen"
     AUTO = "auto"  # SEEN with a dense planar map, HULL without (resolved by map_inputs)
+
+    @property
+    def unknown_blocks(self) -> bool:
+        """Whether the robot keeps away from the grid's unknown cells (all rules but ``hull``)."""
+        return self in (FreeSpaceRule.UNHIDDEN, FreeSpaceRule.VISIBLE, FreeSpaceRule.SEEN)
 
 
 class Planner(enum.StrEnum):

@@ -30,6 +30,15 @@ is "off the map", depends on ``GridConfig.free_space``:
 - ``hull``: the whole extent. A cell no map point falls in is free, whether or not anything
   showed it free: the inside of a box seen from one side, or the far side of a wall with gaps,
   counts as free.
+- ``unhidden``: the cells of the extent that some keyframe's camera centre has a clear sight
+  line to (the ``visible`` test without the image bounds): the extent less what obstacles
+  hide from every camera (the inside of a box and its shadow behind a face, beyond a wall).
+  Unknown cells are obstacles for the clearance.
+- ``visible``: the cells of the extent that a keyframe has in its image with a clear sight
+  line to their floor (from the camera centre down to the cell's centre, above every occupied
+  cell on the way, as for ``seen``), the cells the robot drove over and the occupied cells:
+  the extent less what obstacles hide (behind a box's face, beyond a wall) and less what no
+  camera looked at. Unknown cells are obstacles for the clearance. No floor texture is needed.
 - ``seen``: only where the map shows free floor: cells holding a map point within
   ``floor_band`` of the floor (a visible floor point: anything standing there would hide it
   from the cameras above) that a keyframe sees (:class:`FloorViews`: the cell centre is in
@@ -486,7 +495,7 @@ class OccupancyGrid:
         """(H, W) bool: the cells the clearance keeps the robot away from (occupied and
         enclosed; with ``FreeSpaceRule.SEEN`` also the unknown ones)."""
         b = self.occupied | self.enclosed
-        return b | ~self.known if self.free_space == FreeSpaceRule.SEEN else b
+        return b | ~self.known if self.free_space.unknown_blocks else b
 
     def with_robot_at(self, xy: tuple[float, float]) -> OccupancyGrid:
         """The grid with the robot standing at ``xy`` (ground frame): with
@@ -496,7 +505,7 @@ class OccupancyGrid:
         least the robot radius unless an occupied cell is that close. Otherwise the grid
         itself."""
         r, c, inside = self.cell_of(np.asarray(xy, float).reshape(1, 2))
-        if self.free_space != FreeSpaceRule.SEEN or not (inside[0] and self.known[r[0], c[0]]):
+        if not self.free_space.unknown_blocks or not (inside[0] and self.known[r[0], c[0]]):
             return self
         # every cell whose centre is within the robot radius and half a cell of the start's
         # cell centre: the clearance there is then above the robot radius
@@ -640,12 +649,23 @@ def occupancy_grid(
     if len(pix) >= 3:
         cv2.fillConvexPoly(hull, cv2.convexHull(pix.reshape(-1, 1, 2)), 1)
     extent = hull.astype(bool)
-    seen_mode = config.free_space == FreeSpaceRule.SEEN
-    if seen_mode:
+    rule = FreeSpaceRule.HULL if config.free_space == FreeSpaceRule.AUTO else config.free_space
+    if rule.unknown_blocks:
         top = np.full((h, w), -np.inf)
         np.maximum.at(top, (r[ok], c[ok]), P[band][ok, 2])
         top[~occupied] = -np.inf
-        floor = _seen_floor(P, lo, (h, w), config, top, views)
+        if rule == FreeSpaceRule.SEEN:
+            floor = _seen_floor(P, lo, (h, w), config, top, views)
+        else:
+            floor = _visible_floor(
+                extent & ~occupied,
+                lo,
+                res,
+                top,
+                views,
+                config.min_height,
+                in_image=rule == FreeSpaceRule.VISIBLE,
+            )
         known = floor | swept.astype(bool) | occupied
         known &= extent
     else:
@@ -661,7 +681,7 @@ def occupancy_grid(
         reach = np.unique(lab[pc[:, 1], pc[:, 0]])
         enclosed = free_known & ~np.isin(lab, reach[reach > 0])
     barrier = occupied | enclosed
-    if seen_mode:
+    if rule.unknown_blocks:
         barrier = barrier | ~known
     clearance = _clearance(barrier, res)
     return OccupancyGrid(
@@ -674,7 +694,7 @@ def occupancy_grid(
         clearance,
         robot_radius,
         extent,
-        FreeSpaceRule.SEEN if seen_mode else FreeSpaceRule.HULL,
+        rule,
     )
 
 
@@ -684,6 +704,28 @@ def _clearance(barrier: np.ndarray, res: float) -> np.ndarray:
         return np.full(barrier.shape, np.inf, np.float32)
     dist = cv2.distanceTransform((~barrier).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     return np.maximum(dist * res - 0.5 * res, 0.0).astype(np.float32)
+
+
+def _visible_floor(
+    cells: np.ndarray,
+    lo: np.ndarray,
+    res: float,
+    top: np.ndarray,
+    views: FloorViews | None,
+    low_height: float,
+    in_image: bool = True,
+) -> np.ndarray:
+    """(H, W) bool: of the cells ``cells`` (H, W), those whose floor (at the cell centre) a
+    view has a clear sight line to (``top``: (H, W) the occupied cells' highest point, -inf
+    elsewhere), and with ``in_image`` has in its image; without views, all of them."""
+    if views is None:
+        return cells.copy()
+    rows, cols = np.nonzero(cells)
+    centres = np.c_[lo[0] + (cols + 0.5) * res, lo[1] + (rows + 0.5) * res]
+    visible, _ = _sighted(centres, lo, res, top, views, low_height, in_image)
+    out = np.zeros(cells.shape, bool)
+    out[rows[visible], cols[visible]] = True
+    return out
 
 
 def _seen_floor(
@@ -725,10 +767,11 @@ def _sighted(
     top: np.ndarray,
     views: FloorViews,
     low_height: float,
+    in_image: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Floor points (N, 2) at z = 0 that some view has in its image with a clear sight line
-    (N,) bool, and (H, W) bool the cells those clear sight lines cross below ``low_height``
-    (see the module's docstring)."""
+    """Floor points (N, 2) at z = 0 that some view has a clear sight line to and (with
+    ``in_image``) in its image (N,) bool, and (H, W) bool the cells those clear sight lines
+    cross below ``low_height`` (see the module's docstring)."""
     cam = views.camera
     X = np.c_[cells_xy, np.zeros(len(cells_xy))]
     out = np.zeros(len(X), bool)
@@ -742,6 +785,8 @@ def _sighted(
             v = cam.fy * Xc[:, 1] / z + cam.cy
         in_view = (z > 0) & (u >= -0.5) & (u <= cam.width - 0.5) & (v >= -0.5)
         in_view &= v <= cam.height - 0.5
+        if not in_image:
+            in_view[:] = True
         for idx in np.array_split(
             np.flatnonzero(in_view), max(1, int(in_view.sum()) // _SIGHT_CHUNK)
         ):
@@ -1013,7 +1058,8 @@ def plan_path_on_grid(
     says why when it still collides) and the circles used. ``reverse``: as for
     :func:`vsplam.planning.flatness.plan_path`."""
     config = config or PathConfig()
-    obstacles = grid.barrier if grid.free_space == FreeSpaceRule.SEEN else grid.occupied
+    # off the map counts as an obstacle: the circles keep the path inside what the map covers
+    obstacles = grid.barrier | ~grid.known
     _, labels = cv2.connectedComponents(obstacles.astype(np.uint8), connectivity=8)
     _, nearest = cv2.distanceTransformWithLabels(
         (~obstacles).astype(np.uint8),

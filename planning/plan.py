@@ -354,6 +354,15 @@ def world_depth(world: World) -> DepthAt:
     return depth_at
 
 
+def map_depth(mi: MapInputs) -> DepthAt:
+    """The depth query of a run's map (the median depth of the map points in view)."""
+
+    def depth_at(x: float, y: float, theta: float) -> float:
+        return mi.depth((float(x), float(y), float(theta))).median
+
+    return depth_at
+
+
 def _speed_limit(
     s: dict[str, np.ndarray], depth_at: DepthAt, clearance_m: np.ndarray, limits: PlanLimits
 ) -> np.ndarray:
@@ -441,10 +450,7 @@ def _plan_flat_map(
     mi: MapInputs, start: Pose, goal: Pose, limits: PlanLimits, config: PathConfig
 ) -> PlanResult:
     _check_map_pose(mi, "goal", goal)
-
-    def depth_at(x: float, y: float, theta: float) -> float:
-        return mi.depth((float(x), float(y), float(theta))).median
-
+    depth_at = map_depth(mi)
     line = line_limits(depth_at, start, goal, limits)
     phi = line.phi
     path, circles = plan_path_on_grid(

@@ -84,6 +84,42 @@ def test_seen_floor_needs_a_clear_sight_line_inside_the_image():
     assert _free(_grid(FreeSpaceRule.SEEN, views=False), 3.25, 2.0)
 
 
+def test_visible_and_unhidden_floor_need_no_floor_points():
+    """``visible``: what a camera could see of the floor, whether or not the floor had texture
+    there; the box's face hides its inside and its shadow. ``unhidden``: the same without the
+    image bounds."""
+    P = _points()
+    bare = P[P[:, 2] > 0]  # no floor points at all: only the box's face
+    T = camera_pose_ground(*CAM_XY, 0.0, 0.6, 0.3)[None]
+    # the ceiling over the floor's extent (above max_height: no obstacle, no floor)
+    X, Y = np.meshgrid(np.arange(0.025, 6.0, 0.1), np.arange(0.025, 4.0, 0.1))
+    ceiling = np.c_[X.ravel(), Y.ravel(), np.full(X.size, 3.0)]
+
+    def grid(rule: FreeSpaceRule):
+        return occupancy_grid(
+            np.concatenate([bare, ceiling]),
+            np.array([CAM_XY]),
+            RADIUS,
+            GridConfig(free_space=rule, min_observations=1),
+            views=FloorViews(T, CAMERA),
+        )
+
+    g = grid(FreeSpaceRule.VISIBLE)
+    assert g.free_space == FreeSpaceRule.VISIBLE
+    assert _free(g, 2.0, 2.0) and _free(g, 2.5, 2.9)  # in view, in front of the box
+    assert not _free(g, 3.25, 2.0)  # behind its face
+    assert not _known(g, 5.0, 2.0)  # in its shadow
+    assert _known(g, 5.0, 0.7)  # beside the shadow, in view
+    assert not _known(g, 2.0, 3.9) and not _known(g, 0.5, 0.3)  # outside the image, behind
+    assert g.clearance_at(np.array([[5.0, 2.0]]))[0] == 0.0  # unknown keeps the robot away
+    assert _free(_grid(FreeSpaceRule.HULL), 5.0, 2.0)  # where the hull rule counts it free
+    # unhidden: the same without the image bounds: only what the box hides is unknown
+    u = grid(FreeSpaceRule.UNHIDDEN)
+    assert u.free_space == FreeSpaceRule.UNHIDDEN
+    assert _free(u, 2.0, 3.9) and _free(u, 0.5, 0.3) and _free(u, 5.0, 0.7)
+    assert not _free(u, 3.25, 2.0) and not _known(u, 5.0, 2.0)
+
+
 def test_clear_sight_lines_show_the_floor_they_pass_low_over():
     # drop the floor points of x in [1.5, 2.5]: the sight lines to the floor beyond pass
     # below 0.15 m over its far part (the last quarter of a line from 0.6 m) only

@@ -34,6 +34,7 @@ from vsplam.planning.map_inputs import (
     ground_frame_from_height,
     load_run_map,
     map_inputs,
+    occupancy_grid,
     plan_path_on_grid,
 )
 from vsplam.planning.viewpoints import distance_band, find_viewpoints
@@ -291,6 +292,23 @@ def test_flatness_planner_avoids_grid_obstacles(logs) -> None:
     xy = np.c_[s["x"], s["y"]]
     assert (mi.grid.clearance_at(xy) >= ROBOT_RADIUS).all()
     assert WORLD.inside_free_space(xy, ROBOT_RADIUS - 0.1).all()
+
+
+def test_the_flatness_planner_stays_on_a_small_map() -> None:
+    """The map after a short straight drive: a wedge of floor ahead of the cameras, nothing
+    on it. A turn back toward the start must stay inside the wedge: off the map counts as an
+    obstacle for the planner's circles (without that, the turn leaves the map)."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0.5, 5.0, 4000)
+    y = rng.uniform(-1.0, 1.0, 4000) * 0.6 * (x - 0.3)
+    cams = np.c_[np.linspace(0.0, 1.0, 10), np.zeros(10)]
+    grid = occupancy_grid(np.c_[x, y, np.zeros_like(x)], cams, ROBOT_RADIUS, GridConfig())
+    assert not grid.occupied.any()
+    path, circles = plan_path_on_grid((1.0, 0.0, 0.0), (2.5, 0.0, math.pi), 1.5, grid)
+    assert path.success, path.message
+    assert circles
+    s = path.sample()
+    assert grid.inside_free_space(np.c_[s["x"], s["y"]]).all()
 
 
 def test_rrt_on_the_grid(logs) -> None:

@@ -46,8 +46,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=str(FreeSpaceRule.AUTO),
         choices=[str(f) for f in FreeSpaceRule],
         help="which cells of a run's map are free: hull = every cell of the map's extent "
-        "without map points; seen = only where a keyframe saw the floor (or the robot drove), "
-        "the rest unknown and avoided; auto (default) = seen with --dense, hull without",
+        "without map points; unhidden = the extent less what obstacles hide from every "
+        "keyframe; visible = the cells whose floor a keyframe had in view with a clear sight "
+        "line; seen = only where a keyframe saw floor points (or the robot drove); with all but "
+        "hull the rest is unknown and avoided; auto (default) = seen with --dense, hull without",
     )
     p.add_argument(
         "--planner",
