@@ -2,16 +2,28 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from vsplam.datasets.errors import InputError
 from vsplam.datasets.sim.world import demo_world
-from vsplam.tools.splam import Outcome, SplamConfig, compose, inverse, kanayama, splam
+from vsplam.tools.splam import (
+    SUBGOAL_MIN_M,
+    Outcome,
+    SplamConfig,
+    Trigger,
+    _subgoals,
+    compose,
+    inverse,
+    kanayama,
+    splam,
+)
 
 START = (1.0, 1.0, 0.0)
 GOAL = (4.5, 1.5, 0.5)
@@ -39,8 +51,34 @@ def test_kanayama_converges_forward_and_reversing(direction: float) -> None:
     assert abs(y) < 0.01 and abs(th) < 0.01 and abs(x - direction * 0.3 * 600 * dt) < 0.02
 
 
+def test_steps_toward_a_goal_behind_leave_room_to_turn() -> None:
+    """The map after a short straight drive is a wedge ahead of the robot; the goal is 4 m
+    behind it, off the map. The steps toward it face the goal, keep apart, and the first has
+    room to turn round (the cells nearest the goal, at the wedge's tip, have none)."""
+    from types import SimpleNamespace
+
+    from vsplam.planning.map_inputs import GridConfig, occupancy_grid
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0.5, 5.0, 4000)
+    y = rng.uniform(-1.0, 1.0, 4000) * 0.6 * (x - 0.3)
+    cams = np.c_[np.linspace(0.0, 1.0, 10), np.zeros(10)]
+    grid = occupancy_grid(np.c_[x, y, np.zeros_like(x)], cams, 0.25, GridConfig())
+    pose, goal, phi, room = (1.0, 0.0, 0.0), (-3.0, 0.0, 0.0), 1.5, 0.75
+    steps = _subgoals(SimpleNamespace(grid=grid), pose, goal, 4, phi, room)  # type: ignore[arg-type]
+    assert len(steps) == 4
+    fx, fy = steps[0][:2]  # its distance to the wedge's edges y = +-0.6 (x - 0.3)
+    assert (0.6 * (fx - 0.3) - abs(fy)) / math.hypot(1.0, 0.6) >= 0.25 + room / phi - 0.15
+    for a, b in itertools.combinations(steps, 2):
+        assert math.hypot(a[0] - b[0], a[1] - b[1]) >= SUBGOAL_MIN_M
+    for sx, sy, sth in steps:
+        assert math.hypot(sx - pose[0], sy - pose[1]) >= SUBGOAL_MIN_M
+        assert abs(math.remainder(sth - math.atan2(goal[1] - sy, goal[0] - sx), 2 * math.pi)) < 1e-9
+    assert steps[0][0] > 1.5  # not the wedge's tip behind the robot
+
+
 def test_the_robot_reaches_a_goal_on_its_own_map(tmp_path: Path) -> None:
-    """The demo world: warm-up, plans on the map vsplam builds (replanning at keyframes),
+    """The demo world: warm-up, plans on the map vsplam builds (replanning as it grows),
     follows them on its own pose estimate, and stops within the tolerances of the true
     goal, without touching the world; every log is there and readable."""
     from vsplam.datasets.log import topics
@@ -52,11 +90,21 @@ def test_the_robot_reaches_a_goal_on_its_own_map(tmp_path: Path) -> None:
     assert res.outcome is Outcome.REACHED, res.summary()
     assert res.goal_error_m <= 0.2 and res.goal_error_deg <= 15.0
     assert res.collisions == 0 and res.min_clearance_m > 0
-    assert res.plans >= 2 and res.plan_failures == 0
+    # the first tries, on the map of a 1 m drive, may find no path; the warm-up goes on
+    assert res.plans >= 1 and res.plan_failures <= 3
+    c = SplamConfig()
+    assert res.warmup_end_s is not None
+    assert res.warmup_end_s <= c.max_warmup_m / c.warmup_speed + c.replan_min_s
     assert json.loads((tmp_path / "out" / "result.json").read_text())["outcome"] == "reached"
     with LogReader(tmp_path / "out" / "loop.mcap") as r:
         counts = {t: i.message_count for t, i in r.topics().items()}
     assert counts[topics.PLAN_PATH] == res.plans == counts[topics.PLAN_PROFILE]
+    with LogReader(tmp_path / "out" / "loop.mcap") as r:
+        infos = [yaml.safe_load(m.message.info_yaml) for m in r.messages([topics.PLAN_PROFILE])]
+    triggers = [Trigger(i["trigger"]) for i in infos]
+    assert triggers[0] is Trigger.WARMUP_END and Trigger.WARMUP_END not in triggers[1:]
+    # a plan stands until the map contradicts it: fewer plans than keyframes after the first
+    assert res.plans < res.keyframes
     assert counts[topics.ROBOT_COMMAND] == res.frames == counts[topics.ROBOT_TRUE_POSE]
     with LogReader(tmp_path / "out" / "sim.mcap") as r:
         assert r.topics()[topics.IMAGE].message_count == res.frames

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 
 from vsplam.datasets.errors import InputError, PlanningError
@@ -58,10 +59,19 @@ from vsplam.datasets.sim.simulate import DEFAULT_CAMERA, SimCamera, SimConfig
 from vsplam.datasets.sim.world import World
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.frontend.tracker import TrackingEvent, TrackingQuality
-from vsplam.planning.config import RRTConfig
-from vsplam.planning.limits import TrackerBudget
+from vsplam.planning.config import FreeSpaceRule, RRTConfig
+from vsplam.planning.limits import TrackerBudget, v_max_from_depth
 from vsplam.planning.map_inputs import GridConfig, MapInputs, map_inputs, run_map_of
-from vsplam.planning.plan import PlanLimits, Planner, PlanResult, plan
+from vsplam.planning.plan import (
+    DEPTH_STRIDE,
+    FAR_DEPTH_M,
+    PlanLimits,
+    Planner,
+    PlanResult,
+    line_limits,
+    map_depth,
+    plan,
+)
 from vsplam.planning.plan_log import path_message, profile_message
 from vsplam.planning.world_inputs import clearance
 from vsplam.tools.config import VsplamConfig
@@ -94,13 +104,34 @@ class SplamConfig:
     k_x: float = 1.5  # controller gains: along-track (1/s)
     k_y: float = 6.0  # cross-track (1/m^2)
     k_theta: float = 3.0  # heading (1/m)
+    subgoal_tries: int = 4  # steps tried per plan toward a goal beyond the map
+    limit_tolerance: float = 0.1  # a plan stands while its speed is this close to the limits
+    explore_m: float = 0.5  # straight ahead, the last step tried toward a goal beyond the map
+    turn_room: float = 0.75  # turning radii a step needs around it to turn round (3-point)
+    free_space: FreeSpaceRule = FreeSpaceRule.UNHIDDEN  # the robot's map: what it counts free
     seed: int = 0  # the simulator's sensor noise
     noise_sigma: float = 2.0  # grey levels, as the experiment renders
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if f.name != "seed" and not (math.isfinite(v) and v > 0):
+            if f.name == "free_space":
+                try:
+                    object.__setattr__(self, "free_space", FreeSpaceRule(v))
+                except ValueError:
+                    valid = ", ".join(r.value for r in FreeSpaceRule)
+                    raise InputError(
+                        None, f"splam.free_space must be one of {valid}, got {v!r}"
+                    ) from None
+                continue
+            if f.name == "seed":
+                continue
+            if f.name == "noise_sigma":  # a noiseless camera is allowed
+                if not (math.isfinite(v) and v >= 0):
+                    raise InputError(
+                        None, f"splam.noise_sigma must be a finite number >= 0, got {v!r}"
+                    )
+            elif not (math.isfinite(v) and v > 0):
                 raise InputError(None, f"splam.{f.name} must be a finite number > 0, got {v!r}")
         if self.max_warmup_m < self.warmup_m:
             raise InputError(None, "splam.max_warmup_m must be at least warmup_m")
@@ -116,6 +147,18 @@ class Outcome(enum.StrEnum):
     LOST = "lost"  # tracking lost for good (or a new map started)
     NO_MAP = "no_map"  # the map never became plannable during the warm-up
     NO_PATH = "no_path"  # the planner found no path on the map
+
+
+class Trigger(enum.StrEnum):
+    """Why the robot planned (``trigger`` in every ``/plan/profile``'s info)."""
+
+    WARMUP_END = "warm-up end"  # the first plan
+    OFF_PATH = "off the path"  # the estimate is off_path_m from the reference
+    RELOCALISED = "relocalised"  # tracking came back after being lost
+    AT_STEP = "at the step"  # the end of a plan toward a step to a goal beyond the map
+    GOAL_ON_MAP = "the goal is on the map"  # a keyframe: a step's plan, the goal now mapped
+    BLOCKED = "the path crosses the map's obstacles"  # a keyframe: obstacles or unknown cells
+    SLOWER = "the map's depth lowers the speed limit on the path"  # a keyframe
 
 
 @dataclass(frozen=True)
@@ -410,25 +453,48 @@ def _unseen_goal(problem: str) -> bool:
 
 
 SUBGOAL_MIN_M = 0.5
-"""A step toward a goal beyond the map is at least this far from the robot."""
+"""A step toward a goal beyond the map is at least this far from the robot, and the steps
+tried at one plan are at least this far apart."""
 
 
-def _subgoal(mi: MapInputs, pose: Pose, goal: Pose, c: SplamConfig) -> Pose | None:
-    """The free cell of the map nearest the goal (with the robot radius and 0.1 m to spare),
-    facing away from the robot (a drive the planner can make on a small map; the turn toward
-    the goal comes with the next plans): the next step toward a goal beyond the map; None when
-    it is less than :data:`SUBGOAL_MIN_M` from the robot (the map does not reach further)."""
+def _subgoals(
+    mi: MapInputs, pose: Pose, goal: Pose, n: int, phi: float, turn_room: float
+) -> list[Pose]:
+    """The next steps toward a goal beyond the map, best first, at most ``n``: free cells of
+    the map (with the robot radius and 0.1 m to spare) nearest the goal, at least
+    :data:`SUBGOAL_MIN_M` from the robot and from each other, each facing the goal (so the
+    camera looks where the map must grow). Cells with room to turn round first: at least the
+    robot radius plus ``turn_room`` turning radii 1/``phi`` (rad/m) from every obstacle and
+    from the map's edge (near a robot that faces away from the goal, the cells nearest the
+    goal on a small map leave no room for the turn; farther ones do). Empty when no free cell
+    is far enough from the robot (the map does not reach further)."""
     g = mi.grid
     xy = g.cell_centres().reshape(-1, 2)
-    ok = g.inside_free_space(xy, g.robot_radius + 0.1)
-    if not ok.any():
-        return None
-    xy = xy[ok]
-    k = int(np.argmin(np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])))
-    x, y = float(xy[k, 0]), float(xy[k, 1])
-    if math.hypot(x - pose[0], y - pose[1]) < SUBGOAL_MIN_M:
-        return None
-    return (x, y, math.atan2(y - pose[1], x - pose[0]))
+    free = g.inside_free_space(xy, g.robot_radius + 0.1)
+    free &= np.hypot(xy[:, 0] - pose[0], xy[:, 1] - pose[1]) >= SUBGOAL_MIN_M
+    open_ = (~(g.barrier | ~g.known)).astype(np.uint8)
+    room = cv2.distanceTransform(open_, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * g.resolution
+    roomy = room.reshape(-1) >= g.robot_radius + turn_room / phi
+    d = np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])
+    steps: list[Pose] = []
+    for k in np.flatnonzero(free & roomy)[np.argsort(d[free & roomy], kind="stable")].tolist() + (
+        np.flatnonzero(free & ~roomy)[np.argsort(d[free & ~roomy], kind="stable")].tolist()
+    ):
+        if len(steps) == n:
+            break
+        x, y = float(xy[k, 0]), float(xy[k, 1])
+        if all(math.hypot(x - p[0], y - p[1]) >= SUBGOAL_MIN_M for p in steps):
+            steps.append((x, y, math.atan2(goal[1] - y, goal[0] - x)))
+    return steps
+
+
+def _phi_toward(mi: MapInputs, pose: Pose, goal: Pose, limits: PlanLimits) -> float:
+    """The heading-rate bound (rad/m) the planner sets toward ``goal`` from the map's depth."""
+    return line_limits(map_depth(mi), pose, goal, limits).phi
+
+
+SEARCH_SETTLED_RAD = 0.02
+"""While lost, the robot turns back to the last tracked heading to within this (rad)."""
 
 
 def _still(t: int, T: np.ndarray) -> Trajectory:
@@ -479,6 +545,10 @@ class _Loop:
         self.cusps = 0
         self.last_sign = 0.0
         self.pending_keyframe = False
+        self.relocalised = False
+        self.tried_at: float | None = None  # the last try at a first plan in the warm-up
+        self.odo_heading = 0.0  # rad turned since the start, by the robot's odometry
+        self.good_heading = 0.0  # odo_heading at the last tracked frame
         self.planner, self.rrt = planner, rrt
         self.subgoal = False  # the plan leads to a step toward a goal beyond the map
         self.last_error = ""  # why the last plan failed
@@ -497,7 +567,8 @@ class _Loop:
         fe = session.frontend
         snap = fe.map.snapshot(0, fe.segment)
         run = run_map_of(snap, None, fe.segment)
-        return map_inputs(run, radius, camera_height_m=mount.height, config=GridConfig())
+        grid = GridConfig(free_space=self.c.free_space)
+        return map_inputs(run, radius, camera_height_m=mount.height, config=grid)
 
     def _start_to_ground(self, mount: Mount) -> Pose:
         """The ground frame in the start frame, by the warm-up odometry at keyframe 0."""
@@ -512,13 +583,17 @@ class _Loop:
         mount: Mount,
         radius: float,
         writer: LogWriter,
+        trigger: Trigger,
+        mi: MapInputs | None = None,
     ) -> bool:
-        """Plan from the pose estimate ``T_map_cam`` (this frame's) on the current map; False
-        (and the old plan kept) when the map cannot be planned on or no path is found."""
-        try:
-            mi = self._map_inputs(session, radius, mount)
-        except InputError:
-            return False
+        """Plan from the pose estimate ``T_map_cam`` (this frame's) on the current map (``mi``
+        when it is already made); False (and the old plan kept) when the map cannot be planned
+        on or no path is found. ``trigger``: why, for the log."""
+        if mi is None:
+            try:
+                mi = self._map_inputs(session, radius, mount)
+            except InputError:
+                return False
         pose = base_pose_in_ground(T_map_cam, mi, mount)
         g_in_s = self._start_to_ground(mount)
         goal_g = None if self.goal_start is None else compose(inverse(g_in_s), self.goal_start)
@@ -527,8 +602,22 @@ class _Loop:
             res = plan(mi, pose, goal_g, limits, self.planner, rrt=self.rrt)
         except (InputError, PlanningError) as exc:
             unseen = isinstance(exc, InputError) and _unseen_goal(exc.problem)
-            sub = _subgoal(mi, pose, goal_g, self.c) if unseen and goal_g is not None else None
-            if sub is None:
+            steps = (
+                _subgoals(
+                    mi,
+                    pose,
+                    goal_g,
+                    self.c.subgoal_tries,
+                    _phi_toward(mi, pose, goal_g, limits),
+                    self.c.turn_room,
+                )
+                if unseen and goal_g is not None
+                else []
+            )
+            ahead = compose(pose, (self.c.explore_m, 0.0, 0.0))
+            if unseen and mi.grid.inside_free_space(np.array([ahead[:2]]))[0]:
+                steps.append(ahead)  # no step reachable: a little further, to see more
+            if not steps:
                 self.plan_failures += 1
                 self.last_error = exc.problem
                 if isinstance(exc, InputError) and exc.problem.startswith("goal"):
@@ -536,14 +625,17 @@ class _Loop:
                     # stop rather than drive on
                     self.end(Outcome.NO_PATH, f"on the map, the {exc.problem}")
                 return False
-            try:  # the goal is beyond the map: a step toward it on the map first
-                res = plan(mi, pose, sub, limits, self.planner, rrt=self.rrt)
-                subgoal = True
-            except (InputError, PlanningError) as sub_exc:
+            errors = []
+            for sub in steps:  # the goal is beyond the map: a step toward it on the map first
+                try:
+                    res = plan(mi, pose, sub, limits, self.planner, rrt=self.rrt)
+                    subgoal = True
+                    break
+                except (InputError, PlanningError) as sub_exc:
+                    errors.append(f"({sub[0]:.2f}, {sub[1]:.2f}): {sub_exc.problem}")
+            else:
                 self.plan_failures += 1
-                self.last_error = (
-                    f"toward a step at ({sub[0]:.2f}, {sub[1]:.2f}): {sub_exc.problem}"
-                )
+                self.last_error = f"toward {len(steps)} steps, the first at {errors[0]}"
                 return False
         self.subgoal = subgoal
         if self.goal_start is None:  # an automatic goal is fixed at the first plan
@@ -556,8 +648,50 @@ class _Loop:
         writer.write(topics.PLAN_PATH, path_message(res, t_ns, topics.GROUND_FRAME), t_ns)
         # the plan's figures without its solve time: the log is the same on a rerun
         info = {k: v for k, v in res.info.to_dict().items() if k != "solve_ms"}
+        info["trigger"] = str(trigger)
+        info["subgoal"] = subgoal
         writer.write(topics.PLAN_PROFILE, profile_message(res, t_ns, info), t_ns)
         return True
+
+    def _keyframe_check(
+        self, session: RunSession, limits: PlanLimits, mount: Mount, radius: float
+    ) -> tuple[Trigger | None, MapInputs | None]:
+        """After a keyframe: why the plan must change on the grown map (None: it stands), and
+        that map. A plan stands while the rest of its path is free on the new map and its
+        speed stays within the limits the new map's depth sets there (to ``limit_tolerance``);
+        a plan toward a step is replaced as soon as the goal itself is on the map. Replanning
+        at every keyframe instead makes a robot on a small map start a new manoeuvre each
+        time and never finish one."""
+        try:
+            mi = self._map_inputs(session, radius, mount)
+        except InputError:
+            return None, None
+        if self.subgoal and self.goal_start is not None:
+            g = compose(inverse(self._start_to_ground(mount)), self.goal_start)
+            if mi.grid.inside_free_space(np.array([g[:2]]))[0]:
+                return Trigger.GOAL_ON_MAP, mi
+        rest = self.profile[:, self.profile[0] >= self.tau]
+        if rest.shape[1] < 2:
+            return None, mi
+        # the rest of the path, from the plan's ground frame to the new map's (via the map)
+        old = np.c_[rest[1], rest[2], np.zeros(rest.shape[1])]
+        xy = mi.ground.sim3.apply(self.mi.ground.sim3.inverse().apply(old))[:, :2]  # type: ignore[union-attr]
+        if not mi.grid.inside_free_space(xy).all():
+            return Trigger.BLOCKED, mi
+        turn = mi.ground.sim3.R @ self.mi.ground.sim3.R.T  # type: ignore[union-attr]
+        theta = rest[3] + math.atan2(turn[1, 0], turn[0, 0])
+        idx = np.arange(0, rest.shape[1], DEPTH_STRIDE)
+        depth_at = map_depth(mi)
+        depth = np.array([depth_at(xy[k, 0], xy[k, 1], theta[k]) for k in idx])
+        v_lim = v_max_from_depth(
+            np.minimum(depth, FAR_DEPTH_M),
+            limits.budget,
+            limits.robot,
+            mi.grid.clearance_at(xy[idx]),
+        )
+        if (np.abs(rest[4, idx]) > (1.0 + self.c.limit_tolerance) * v_lim).any():
+            return Trigger.SLOWER, mi
+        return None, mi
 
     # -- one frame ----------------------------------------------------------------------
     def control(
@@ -585,12 +719,21 @@ class _Loop:
         if result.new_keyframe is not None:
             self.pending_keyframe = True
         if self.phase == "warmup":
+            # the first try at warmup_m, then again after a keyframe, at most every
+            # replan_min_s (a failed try can take seconds: the map has to change first)
+            retry = self.tried_at is None or (
+                self.pending_keyframe and t - self.tried_at >= c.replan_min_s
+            )
             if (
-                self.odometry >= c.warmup_m
+                retry
+                and self.odometry >= c.warmup_m
                 and self.kf0_odometry is not None
                 and result.T_world_cam is not None
             ):
-                if self._replan(result.T_world_cam, session, limits, mount, radius, writer):
+                self.tried_at, self.pending_keyframe = t, False
+                if self._replan(
+                    result.T_world_cam, session, limits, mount, radius, writer, Trigger.WARMUP_END
+                ):
                     self.phase = "follow"
                     self.warmup_end = t
                     self.pending_keyframe = False
@@ -617,21 +760,39 @@ class _Loop:
                 self.end(Outcome.LOST, f"tracking lost for {c.lost_timeout_s:g} s")
                 return 0.0, 0.0
             self.phase = "lost"
-            # a small turn on the spot, back and forth, to see the map again
+            # on the spot: first turn back to the heading of the last tracked frame (by the
+            # robot's own odometry: the camera looks where the map is), then a small turn
+            # back and forth, to see the map again
+            back = self.good_heading - self.odo_heading
+            if abs(back) > SEARCH_SETTLED_RAD:
+                return 0.0, float(np.clip(back / self.dt, -c.search_rate, c.search_rate))
             return 0.0, c.search_rate * math.copysign(
                 1.0, math.sin(math.pi * (t - self.lost_since))
             )
         self.lost_since = None
+        self.good_heading = self.odo_heading
         if self.phase == "lost":
             self.phase = "follow"
-            self.pending_keyframe = True  # replan from where tracking came back
+            self.relocalised = True  # replan from where tracking came back
         assert self.plan is not None and self.mi is not None
         pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
         ref = _reference(self.profile, self.tau)
         off = math.hypot(ref[0] - pose[0], ref[1] - pose[1])
-        if (self.pending_keyframe or off > c.off_path_m) and t - self.plan_t >= c.replan_min_s:
+        trigger, mi = None, None
+        if t - self.plan_t >= c.replan_min_s:
+            if self.relocalised:
+                trigger = Trigger.RELOCALISED
+            elif off > c.off_path_m:
+                trigger = Trigger.OFF_PATH
+            elif self.pending_keyframe:
+                self.pending_keyframe = False
+                trigger, mi = self._keyframe_check(session, limits, mount, radius)
+        if trigger is not None:
+            self.relocalised = False
             self.pending_keyframe = False
-            if self._replan(result.T_world_cam, session, limits, mount, radius, writer):
+            if self._replan(
+                result.T_world_cam, session, limits, mount, radius, writer, trigger, mi
+            ):
                 pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
                 ref = _reference(self.profile, self.tau)
         writer.write(
@@ -642,7 +803,9 @@ class _Loop:
         speed = c.poor_speed if result.quality == TrackingQuality.POOR else 1.0
         if self.tau >= self.plan.profile.duration and self.subgoal:
             # at the step toward a goal beyond the map: plan again on the grown map
-            if not self._replan(result.T_world_cam, session, limits, mount, radius, writer):
+            if not self._replan(
+                result.T_world_cam, session, limits, mount, radius, writer, Trigger.AT_STEP
+            ):
                 self.end(Outcome.NO_PATH, "the map does not grow toward the goal")
                 return 0.0, 0.0
             pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
@@ -681,6 +844,7 @@ class _Loop:
                 sign = math.copysign(1.0, v)
                 self.cusps += self.last_sign != 0.0 and sign != self.last_sign
                 self.last_sign = sign
+        self.odo_heading += w * dt  # the robot's own count of its turning
         if self.phase == "warmup":
             self.odometry += v * dt
         xy = np.array([self.true[:2]])
@@ -690,4 +854,12 @@ class _Loop:
             self.end(Outcome.COLLISION, f"the robot touched the world at ({nx:.2f}, {ny:.2f})")
 
 
-__all__ = ["Outcome", "SplamConfig", "SplamResult", "base_pose_in_ground", "kanayama", "splam"]
+__all__ = [
+    "Outcome",
+    "SplamConfig",
+    "SplamResult",
+    "Trigger",
+    "base_pose_in_ground",
+    "kanayama",
+    "splam",
+]
