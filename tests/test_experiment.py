@@ -50,15 +50,16 @@ def test_holm_adjustment() -> None:
 
 def test_resume_keeps_only_complete_or_repeatable_records() -> None:
     ok = {"world": {"world": 0}, "rows": [{"planner": "C"}, {"planner": "U"}]}
-    assert executor._reusable(ok)
+    assert executor._reusable(ok, ex.PLANNERS)
     assert executor._reusable(
-        {"world": {"world": 0, "error": "no start/goal pair both ..."}, "rows": []}
+        {"world": {"world": 0, "error": "no start/goal pair both ..."}, "rows": []}, ex.PLANNERS
     )
     assert not executor._reusable(
-        {"world": {"world": 0, "error": "planning failed: boom"}, "rows": []}
+        {"world": {"world": 0, "error": "planning failed: boom"}, "rows": []}, ex.PLANNERS
     )
     assert not executor._reusable(
-        {"world": {"world": 0}, "rows": [{"planner": "C"}, {"planner": "U", "error": "x"}]}
+        {"world": {"world": 0}, "rows": [{"planner": "C"}, {"planner": "U", "error": "x"}]},
+        ex.PLANNERS,
     )
 
 
@@ -101,6 +102,31 @@ def test_table_pairs_worlds_and_lists_the_skipped(tmp_path: Path) -> None:
     # ATE: smaller is better, so C's 1.0 cm against U's 3.0 cm counts for C
     assert "| ATE main (cm) | 1 | 1.00 ± n/a | 3.00 ± n/a | -2.00 | 1 / 0 |" in table
     assert "goal reached" not in table  # the SLAM loop's columns only with its rows
+    assert "open-loop reference" not in table and not ex.reference_stats(res)
+
+
+def test_slam_table_compares_c_slam_with_the_open_loop_reference(tmp_path: Path) -> None:
+    """With ``--loop slam`` every world has a third row, the open-loop C; the report sets
+    C-slam beside it (ratio of the means) and keeps it out of the C-U pairs."""
+    assert ex.planners_of("slam") == ("C", "U", ex.REFERENCE)
+    assert ex.planners_of("world") == ex.PLANNERS
+    rows = []
+    for w, (q_slam, q_open) in enumerate([(0.70, 0.75), (0.72, 0.80)]):
+        rows += [_row(w, "C", q_slam, 0), _row(w, "U", 0.6, 1), _row(w, ex.REFERENCE, q_open, 0)]
+    res = ex.ExperimentResult(
+        tmp_path, ex.ExperimentConfig(worlds=2, loop="slam"), [{"world": 0}, {"world": 1}], rows
+    )
+    assert len(res.paired()) == 2 and all(u["planner"] == "U" for _, u in res.paired())
+    ref = ex.reference_stats(res)
+    assert ref["q1"]["n"] == 2
+    assert ref["q1"]["C_mean"] == pytest.approx(0.71) and ref["q1"]["U_mean"] == pytest.approx(
+        0.775
+    )
+    table = ex.format_table(res)
+    assert "open-loop reference" in table
+    assert f"| Q1 | 2 | 0.710 | 0.775 | {0.71 / 0.775:.2f} |" in table
+    assert executor._reusable({"world": {"world": 0}, "rows": rows[:3]}, ex.planners_of("slam"))
+    assert not executor._reusable({"world": {"world": 0}, "rows": rows[:2]}, ex.planners_of("slam"))
 
 
 def test_the_slam_loop_is_an_option_of_its_own() -> None:
@@ -111,16 +137,28 @@ def test_the_slam_loop_is_an_option_of_its_own() -> None:
 
 
 @pytest.mark.slow
-def test_table1_through_the_slam_loop(tmp_path: Path) -> None:
-    """``--loop slam`` on one world: C and U drive on vsplam's own map; the rows have the
-    tracking statistics and the drive's outcome, and the table shows them."""
-    res = ex.run_experiment(ex.ExperimentConfig(worlds=1, loop="slam"), tmp_path / "exp", jobs=2)
-    assert len(res.paired()) == 1, res.rows
-    for r in res.rows:
+def test_demo_runs_table1_through_the_slam_loop(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """``vsplam demo`` (``--loop slam``) on one world: C and U drive on vsplam's own map; the
+    rows have the tracking statistics and the drive's outcome, the open-loop C runs beside
+    them as the reference, and the printed table shows both."""
+    pytest.importorskip("ompl", reason="the RRT baseline needs OMPL (extra 'plan')")
+    from vsplam.tools.cli import main
+
+    assert main(["demo", "-o", str(tmp_path / "exp")]) == 0
+    printed = capsys.readouterr().out
+    assert "goal reached" in printed and "open-loop reference" in printed
+    saved = json.loads((tmp_path / "exp" / "results.json").read_text())
+    rows = {r["planner"]: r for r in saved["rows"]}
+    assert set(rows) == {"C", "U", ex.REFERENCE}
+    for p in ("C", "U"):
+        r = rows[p]
         assert r["loop"] == "slam" and r["outcome"] in {o.value for o in Outcome}
         assert r["collisions"] >= 0 and r["reached"] in (0.0, 1.0) and "q1" in r
-        assert (tmp_path / "exp" / "world_000" / f"splam_{r['planner']}" / "run.mcap").is_file()
-    assert "goal reached" in ex.format_table(res)
+        assert (tmp_path / "exp" / "world_000" / f"splam_{p}" / "run.mcap").is_file()
+    assert rows[ex.REFERENCE]["loop"] == "world" and rows[ex.REFERENCE]["breaks"] >= 0
+    assert saved["reference"]["q1"]["n"] == 1
 
 
 def _plan_log(path: Path, t, x, y, theta) -> None:
@@ -207,12 +245,12 @@ def test_stage_one_is_deterministic(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    """``vsplam demo``: both planners, rendered, run and evaluated; the table printed, the
+    """``vsplam demo --loop world``: both planners, rendered, run and evaluated; the table printed, the
     report and every log written; a resumed run reuses the finished world."""
     pytest.importorskip("ompl", reason="the RRT baseline needs OMPL (extra 'plan')")
     from vsplam.tools.cli import main
 
-    assert main(["demo", "-o", str(tmp_path / "exp")]) == 0
+    assert main(["demo", "--loop", "world", "-o", str(tmp_path / "exp")]) == 0
     printed = capsys.readouterr().out
     assert "| world | Q1 C | Q1 U |" in printed and "Aggregate over 1 worlds" in printed
     w = tmp_path / "exp" / "world_000"

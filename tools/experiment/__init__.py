@@ -39,7 +39,9 @@ from vsplam.tools.experiment.config import (
     DESCRIPTIVE,
     METRICS,
     PLANNERS,
+    REFERENCE,
     ExperimentConfig,
+    planners_of,
     whole_config,
 )
 from vsplam.tools.experiment.executor import (
@@ -48,7 +50,12 @@ from vsplam.tools.experiment.executor import (
     _check_out,
     run_experiment,
 )
-from vsplam.tools.experiment.report import format_table, reproduce_command, write_outputs
+from vsplam.tools.experiment.report import (
+    format_table,
+    reference_stats,
+    reproduce_command,
+    write_outputs,
+)
 from vsplam.tools.experiment.stages import (
     plan_world,
     robot_path_with_warmup,
@@ -64,6 +71,7 @@ __all__ = [
     "DESCRIPTIVE",
     "METRICS",
     "PLANNERS",
+    "REFERENCE",
     "TOP_LEVEL_OUTPUTS",
     "ExperimentConfig",
     "ExperimentResult",
@@ -73,6 +81,8 @@ __all__ = [
     "holm",
     "paired_stats",
     "plan_world",
+    "planners_of",
+    "reference_stats",
     "reproduce_command",
     "robot_path_with_warmup",
     "rrt_child",

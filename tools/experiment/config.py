@@ -39,11 +39,22 @@ DESCRIPTIVE = ("duration_s", "rotation_deg", "cusps", "reached", "collisions", "
 the SLAM loop's drive (goal reached, collisions, replans): tested, but outside the Holm family
 of the tracking outcomes."""
 
+REFERENCE = "C-world"
+"""With ``--loop slam``: the open-loop C run on the true world (``--loop world``'s C), the
+reference for C-slam's tracking."""
+
+
+def planners_of(loop: str) -> tuple[str, ...]:
+    """The rows of each world: C and U, and with the SLAM loop also the open-loop
+    :data:`REFERENCE`."""
+    return (*PLANNERS, REFERENCE) if loop == "slam" else PLANNERS
+
+
 LOOPS = ("world", "slam")
 """``world``: the paths planned on the true world before the run, then rendered and tracked;
 ``slam``: the robot plans on vsplam's own map while it drives (:func:`vsplam.tools.splam.splam`)."""
 
-AGG_FORMAT = {"breaks": "{:.2f}", "cusps": "{:.2f}"}
+AGG_FORMAT = {"breaks": "{:.2f}", "cusps": "{:.2f}", "collisions": "{:.2f}"}
 """Formats of the aggregate rows where they differ from ``METRICS`` (integer statistics need
 decimals)."""
 

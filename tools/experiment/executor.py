@@ -23,9 +23,20 @@ from vsplam.datasets.fileio import (
     is_vsplam_folder,
     write_text_atomic,
 )
-from vsplam.tools.experiment.config import PLANNERS, ExperimentConfig, whole_config
+from vsplam.tools.experiment.config import (
+    REFERENCE,
+    ExperimentConfig,
+    planners_of,
+    whole_config,
+)
 from vsplam.tools.experiment.report import _json_default, write_outputs
-from vsplam.tools.experiment.stages import plan_world, run_planner, run_splam, world_dir
+from vsplam.tools.experiment.stages import (
+    plan_world,
+    run_planner,
+    run_reference,
+    run_splam,
+    world_dir,
+)
 
 if TYPE_CHECKING:
     from vsplam.tools.config import VsplamConfig
@@ -208,11 +219,12 @@ def run_experiment(
     t0 = time.perf_counter()
     worlds: dict[int, dict] = {}
     rows: dict[tuple[int, str], dict] = {}
+    planners = planners_of(config.loop)
     for i in range(config.worlds):
         f = world_dir(out, i) / "result.json"
         if resume and f.is_file():
             done = json.loads(f.read_text())
-            if _reusable(done):
+            if _reusable(done, planners):
                 worlds[i] = done["world"]
                 for r in done["rows"]:
                     rows[(i, r["planner"])] = r
@@ -247,8 +259,10 @@ def run_experiment(
                         _write_world(out, i, worlds[i], [])
                         continue
                     say(f"world {i}: planned (pair {worlds[i]['attempts']})")
-                    for p in PLANNERS:
-                        if config.loop == "slam":
+                    for p in planners:
+                        if p == REFERENCE:
+                            g = pool.submit(run_reference, whole, i, out)
+                        elif config.loop == "slam":
                             w = worlds[i]
                             g = pool.submit(run_splam, whole, i, p, out, w["start"], w["goal"])
                         else:
@@ -277,8 +291,8 @@ def run_experiment(
                             else f"Q1 {r['q1']:.3f}, breaks {r['breaks']}, ATE {r['ate_cm']:.2f} cm"
                         )
                     )
-                    if all((i, q) in rows for q in PLANNERS):
-                        _write_world(out, i, worlds[i], [rows[(i, q)] for q in PLANNERS])
+                    if all((i, q) in rows for q in planners):
+                        _write_world(out, i, worlds[i], [rows[(i, q)] for q in planners])
     finally:
         pool.close()
         log_file.close()
@@ -293,13 +307,13 @@ def run_experiment(
     return res
 
 
-def _reusable(done: dict) -> bool:
+def _reusable(done: dict, planners: tuple[str, ...]) -> bool:
     """A finished world's record that ``--resume`` keeps: complete results, or the
     repeatable "no start/goal pair" outcome (a crash is retried)."""
     w = done.get("world", {})
     if "error" in w:
         return w["error"].startswith("no start/goal pair")
-    return len(done.get("rows", [])) == len(PLANNERS) and not any(
+    return len(done.get("rows", [])) == len(planners) and not any(
         "error" in r for r in done["rows"]
     )
 

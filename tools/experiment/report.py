@@ -18,11 +18,12 @@ from vsplam.tools.experiment.config import (
     DESCRIPTIVE,
     METRICS,
     PLANNERS,
+    REFERENCE,
     ExperimentConfig,
     whole_config,
 )
 from vsplam.tools.experiment.stages import world_dir
-from vsplam.tools.experiment.statistics import aggregate
+from vsplam.tools.experiment.statistics import aggregate, paired_stats
 
 if TYPE_CHECKING:
     from vsplam.tools.config import VsplamConfig
@@ -81,6 +82,7 @@ def format_table(res: ExperimentResult) -> str:
             f"| {_fmt(f, a['diff_mean'])} | {better[0]} / {better[1]} "
             f"| {_fmt('{:.3g}', a['p_wilcoxon'])} | {_fmt('{:.3g}', a['p_holm'])} |"
         )
+    lines += _reference_lines(res)
     skipped = [w for w in res.worlds if "error" in w]
     failed = [r for r in res.rows if "error" in r]
     if skipped or failed:
@@ -90,6 +92,53 @@ def format_table(res: ExperimentResult) -> str:
         for r in failed:
             lines.append(f"- world {r['world']} {r['planner']} failed: {r['error']}")
     return "\n".join(lines)
+
+
+REFERENCE_METRICS = ("q1", "q2", "breaks", "tracked_after_init", "ate_cm")
+"""The tracking statistics C-slam is compared on with the open-loop reference."""
+
+
+def reference_stats(res: ExperimentResult) -> dict[str, dict]:
+    """C-slam against the open-loop C on the true world (:data:`REFERENCE`), per statistic of
+    :data:`REFERENCE_METRICS` (:func:`paired_stats`, C-slam as "C", the reference as "U");
+    empty without reference rows (``--loop world``)."""
+    by = {(r["world"], r["planner"]): r for r in res.rows if "error" not in r}
+    worlds = [w["world"] for w in res.worlds if (w["world"], "C") in by]
+    worlds = [w for w in worlds if (w, REFERENCE) in by]
+    if not worlds:
+        return {}
+    return {
+        key: paired_stats(
+            np.array([by[(w, "C")].get(key, math.nan) for w in worlds], float),
+            np.array([by[(w, REFERENCE)].get(key, math.nan) for w in worlds], float),
+        )
+        for key in REFERENCE_METRICS
+    }
+
+
+def _reference_lines(res: ExperimentResult) -> list[str]:
+    stats = reference_stats(res)
+    if not stats:
+        return []
+    titles = {key: (title, fmt) for key, title, fmt, _ in METRICS}
+    lines = [
+        "",
+        f"C-slam against the open-loop reference ({REFERENCE}: C's path planned on the true "
+        "world before the run, rendered and tracked; the same worlds and pairs; Wilcoxon "
+        "signed-rank test, two-sided, not in the Holm family):",
+        "",
+        "| statistic | n | C-slam | open-loop C | ratio | p |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, a in stats.items():
+        title, fmt = titles[key]
+        f = AGG_FORMAT.get(key, fmt)
+        ratio = a["C_mean"] / a["U_mean"] if a["U_mean"] else math.nan
+        lines.append(
+            f"| {title} | {a['n']} | {_fmt(f, a['C_mean'])} | {_fmt(f, a['U_mean'])} "
+            f"| {_fmt('{:.2f}', ratio)} | {_fmt('{:.3g}', a['p_wilcoxon'])} |"
+        )
+    return lines
 
 
 def write_outputs(res: ExperimentResult) -> None:
@@ -103,6 +152,9 @@ def write_outputs(res: ExperimentResult) -> None:
         "rows": res.rows,
         "aggregate": aggregate(res),
     }
+    reference = reference_stats(res)
+    if reference:
+        payload["reference"] = reference
     write_text_atomic(
         out / "results.json",
         json.dumps(payload, indent=1, default=_json_default) + "\n",

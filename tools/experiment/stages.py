@@ -297,6 +297,14 @@ def run_planner(
     return row
 
 
+def run_reference(config: VsplamConfig | ExperimentConfig, index: int, out: Path) -> dict:
+    """With ``--loop slam``: the open-loop C run on the true world (:func:`run_planner`'s C),
+    as the row :data:`vsplam.tools.experiment.config.REFERENCE`."""
+    from vsplam.tools.experiment.config import REFERENCE
+
+    return {**run_planner(config, index, "C", out), "planner": REFERENCE, "loop": "world"}
+
+
 def run_splam(
     config: VsplamConfig | ExperimentConfig,
     index: int,
