@@ -125,6 +125,10 @@ def test_slam_table_compares_c_slam_with_the_open_loop_reference(tmp_path: Path)
     table = ex.format_table(res)
     assert "open-loop reference" in table
     assert f"| Q1 | 2 | 0.710 | 0.775 | {0.71 / 0.775:.2f} |" in table
+    assert "How the drives ended" not in table  # rows without a drive's outcome
+    rows[0] = {**rows[0], "outcome": "no_path", "reason": "no path on the map after the warm-up"}
+    table = ex.format_table(res)
+    assert "- world 0 C: no_path (no path on the map after the warm-up)" in table
     assert executor._reusable({"world": {"world": 0}, "rows": rows[:3]}, ex.planners_of("slam"))
     assert not executor._reusable({"world": {"world": 0}, "rows": rows[:2]}, ex.planners_of("slam"))
 
@@ -149,6 +153,7 @@ def test_demo_runs_table1_through_the_slam_loop(
     assert main(["demo", "-o", str(tmp_path / "exp")]) == 0
     printed = capsys.readouterr().out
     assert "goal reached" in printed and "open-loop reference" in printed
+    assert "- world 0 C: " in printed and "- world 0 U: " in printed  # how the drives ended
     saved = json.loads((tmp_path / "exp" / "results.json").read_text())
     rows = {r["planner"]: r for r in saved["rows"]}
     assert set(rows) == {"C", "U", ex.REFERENCE}

@@ -83,6 +83,13 @@ def format_table(res: ExperimentResult) -> str:
             f"| {_fmt('{:.3g}', a['p_wilcoxon'])} | {_fmt('{:.3g}', a['p_holm'])} |"
         )
     lines += _reference_lines(res)
+    drives = [r for r in res.rows if "outcome" in r and "error" not in r]
+    if drives:  # the SLAM loop's: how each drive ended, and why
+        lines += ["", "How the drives ended:", ""]
+        lines += [
+            f"- world {r['world']} {r['planner']}: {r['outcome']} ({r.get('reason', '')})"
+            for r in drives
+        ]
     skipped = [w for w in res.worlds if "error" in w]
     failed = [r for r in res.rows if "error" in r]
     if skipped or failed:
