@@ -778,15 +778,7 @@ def _sighted(
     low = np.zeros(top.shape, bool)
     for T in np.asarray(views.T_ground_cam, float).reshape(-1, 4, 4):
         C = T[:3, 3]
-        Xc = (X - C) @ T[:3, :3]  # camera frame
-        z = Xc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = cam.fx * Xc[:, 0] / z + cam.cx
-            v = cam.fy * Xc[:, 1] / z + cam.cy
-        in_view = (z > 0) & (u >= -0.5) & (u <= cam.width - 0.5) & (v >= -0.5)
-        in_view &= v <= cam.height - 0.5
-        if not in_image:
-            in_view[:] = True
+        in_view = _in_image(X, T, cam) if in_image else np.ones(len(X), bool)
         for idx in np.array_split(
             np.flatnonzero(in_view), max(1, int(in_view.sum()) // _SIGHT_CHUNK)
         ):
@@ -794,6 +786,17 @@ def _sighted(
                 clear = _clear_sight(C, X[idx], lo, res, top, low_height, low)
                 out[idx] |= clear
     return out, low
+
+
+def _in_image(X: np.ndarray, T_ground_cam: np.ndarray, cam: CameraModel) -> np.ndarray:
+    """(N,) bool: the points X (N, 3) are in front of the camera and inside its image."""
+    Xc = (X - T_ground_cam[:3, 3]) @ T_ground_cam[:3, :3]  # camera frame
+    z = Xc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = cam.fx * Xc[:, 0] / z + cam.cx
+        v = cam.fy * Xc[:, 1] / z + cam.cy
+    ok = (z > 0) & (u >= -0.5) & (u <= cam.width - 0.5) & (v >= -0.5)
+    return ok & (v <= cam.height - 0.5)
 
 
 def _clear_sight(

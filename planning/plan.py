@@ -363,7 +363,7 @@ def map_depth(mi: MapInputs) -> DepthAt:
     return depth_at
 
 
-def _speed_limit(
+def speed_limit(
     s: dict[str, np.ndarray], depth_at: DepthAt, clearance_m: np.ndarray, limits: PlanLimits
 ) -> np.ndarray:
     """(N,) m/s along a sampled path: from the depth seen every :data:`DEPTH_STRIDE`-th
@@ -442,7 +442,7 @@ def _plan_flat_world(
         raise PlanningError(
             f"the planned path leaves the free space at ({xy[k, 0]:.2f}, {xy[k, 1]:.2f}); try other waypoints",
         )
-    v_lim = _speed_limit(s, depth_at, clearance(world, xy), limits)
+    v_lim = speed_limit(s, depth_at, clearance(world, xy), limits)
     return _flat_result(path, s, v_lim, line, limits, start, goal)
 
 
@@ -463,7 +463,7 @@ def _plan_flat_map(
         )
     s = path.sample()
     xy = np.c_[s["x"], s["y"]]
-    v_lim = _speed_limit(s, depth_at, mi.grid.clearance_at(xy), limits)
+    v_lim = speed_limit(s, depth_at, mi.grid.clearance_at(xy), limits)
     g = mi.ground
     figures = MapFigures(
         frame="world (ground-truth alignment)"

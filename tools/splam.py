@@ -60,17 +60,17 @@ from vsplam.datasets.sim.world import World
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.frontend.tracker import TrackingEvent, TrackingQuality
 from vsplam.planning.config import FreeSpaceRule, RRTConfig
-from vsplam.planning.limits import TrackerBudget, v_max_from_depth
+from vsplam.planning.limits import TrackerBudget
 from vsplam.planning.map_inputs import GridConfig, MapInputs, map_inputs, run_map_of
 from vsplam.planning.plan import (
     DEPTH_STRIDE,
-    FAR_DEPTH_M,
     PlanLimits,
     Planner,
     PlanResult,
     line_limits,
     map_depth,
     plan,
+    speed_limit,
 )
 from vsplam.planning.plan_log import path_message, profile_message
 from vsplam.planning.world_inputs import clearance
@@ -476,10 +476,9 @@ def _subgoals(
     room = cv2.distanceTransform(open_, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * g.resolution
     roomy = room.reshape(-1) >= g.robot_radius + turn_room / phi
     d = np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])
+    cand = np.flatnonzero(free)
     steps: list[Pose] = []
-    for k in np.flatnonzero(free & roomy)[np.argsort(d[free & roomy], kind="stable")].tolist() + (
-        np.flatnonzero(free & ~roomy)[np.argsort(d[free & ~roomy], kind="stable")].tolist()
-    ):
+    for k in cand[np.lexsort((d[cand], ~roomy[cand]))]:  # roomy first, then nearest the goal
         if len(steps) == n:
             break
         x, y = float(xy[k, 0]), float(xy[k, 1])
@@ -575,6 +574,12 @@ class _Loop:
         assert self.kf0_odometry is not None
         return (self.kf0_odometry + mount.forward, 0.0, mount.yaw)
 
+    def _goal_in_ground(self, mount: Mount) -> Pose | None:
+        """The goal in the current map's ground frame (None: an automatic goal not fixed yet)."""
+        if self.goal_start is None:
+            return None
+        return compose(inverse(self._start_to_ground(mount)), self.goal_start)
+
     def _replan(
         self,
         T_map_cam: np.ndarray,
@@ -596,7 +601,7 @@ class _Loop:
                 return False
         pose = base_pose_in_ground(T_map_cam, mi, mount)
         g_in_s = self._start_to_ground(mount)
-        goal_g = None if self.goal_start is None else compose(inverse(g_in_s), self.goal_start)
+        goal_g = self._goal_in_ground(mount)
         subgoal = False
         try:
             res = plan(mi, pose, goal_g, limits, self.planner, rrt=self.rrt)
@@ -666,8 +671,8 @@ class _Loop:
             mi = self._map_inputs(session, radius, mount)
         except InputError:
             return None, None
-        if self.subgoal and self.goal_start is not None:
-            g = compose(inverse(self._start_to_ground(mount)), self.goal_start)
+        g = self._goal_in_ground(mount)
+        if self.subgoal and g is not None:
             if mi.grid.inside_free_space(np.array([g[:2]]))[0]:
                 return Trigger.GOAL_ON_MAP, mi
         rest = self.profile[:, self.profile[0] >= self.tau]
@@ -680,16 +685,10 @@ class _Loop:
             return Trigger.BLOCKED, mi
         turn = mi.ground.sim3.R @ self.mi.ground.sim3.R.T  # type: ignore[union-attr]
         theta = rest[3] + math.atan2(turn[1, 0], turn[0, 0])
-        idx = np.arange(0, rest.shape[1], DEPTH_STRIDE)
-        depth_at = map_depth(mi)
-        depth = np.array([depth_at(xy[k, 0], xy[k, 1], theta[k]) for k in idx])
-        v_lim = v_max_from_depth(
-            np.minimum(depth, FAR_DEPTH_M),
-            limits.budget,
-            limits.robot,
-            mi.grid.clearance_at(xy[idx]),
-        )
-        if (np.abs(rest[4, idx]) > (1.0 + self.c.limit_tolerance) * v_lim).any():
+        s = {"x": xy[:, 0], "y": xy[:, 1], "theta": theta}
+        v_lim = speed_limit(s, map_depth(mi), mi.grid.clearance_at(xy), limits)
+        idx = np.arange(0, rest.shape[1], DEPTH_STRIDE)  # where the depth was taken
+        if (np.abs(rest[4, idx]) > (1.0 + self.c.limit_tolerance) * v_lim[idx]).any():
             return Trigger.SLOWER, mi
         return None, mi
 
