@@ -130,6 +130,11 @@ class KeyframeConfig:
     of the points it measures, exceeds this."""
     max_frames_between: int = 60
     """After this many frames a keyframe is added anyway (if tracking is good)."""
+    min_view_overlap: float = 0.6
+    """A keyframe is also added when the last keyframe sees less than this fraction of the
+    current view (:func:`vsplam.frontend.mapping.view_overlap` at the median depth of the
+    points measured): a camera that turns more than it moves (a robot's three-point turn)
+    would otherwise look at unmapped scene, with no keyframe to map it, until it is lost."""
 
 
 @dataclass(frozen=True)
@@ -176,6 +181,15 @@ class MappingConfig:
     max_reprojection_px: float = 2.5
     """Largest reprojection error of a new point (level-0 pixels at level 0, scaled with
     the level)."""
+    partner_min_overlap: float = 0.5
+    """New points are searched in the nearest keyframe that sees at least this fraction of
+    the new keyframe's view (a grid over its image at its median depth) ..."""
+    partner_min_baseline: float = 0.02
+    """... from at least this baseline over that depth. By distance alone, the nearest
+    keyframe of a robot backing out of a three-point turn looks elsewhere (or stands at the
+    same spot): no new point can be matched, and the map does not grow where the camera
+    turns. Without such a keyframe, the one that sees most of the view from that baseline.
+    """
 
 
 @dataclass(frozen=True)

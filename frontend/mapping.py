@@ -2,7 +2,8 @@
 
 1. candidates: FAST corners of the new keyframe, every level, with a Shi-Tomasi score above
    a threshold, one per grid cell (non-maximum suppression), away from existing points;
-2. search along the epipolar line in the nearest keyframe, from the nearest depth the points
+2. search along the epipolar line in the nearest keyframe that sees the same scene from
+   some baseline (:func:`partner_keyframe`), from the nearest depth the points
    in view allow (min / f) out to (in effect) infinity, at FAST corners near the segment;
 3. accept the lowest zero-mean SSD below a threshold (absolute, as PTAM, and relative to the
    template's own contrast), refine it to sub-pixel;
@@ -36,6 +37,60 @@ class NewPoints:
     uv_new: np.ndarray  # (N, 2) level-0 pixel in the new keyframe (global shutter)
     uv_other: np.ndarray  # (N, 2) level-0 pixel in the other keyframe (global shutter)
     uv_src: np.ndarray  # (N, 2) level-0 image position of the source patch in the new keyframe
+
+
+VIEW_GRID = (6, 4)
+"""Columns and rows of the grid over a keyframe's image whose rays measure view overlap."""
+
+
+def view_overlap(
+    camera: CameraModel, T_world_a: np.ndarray, T_world_b: np.ndarray, depth: float
+) -> float:
+    """The fraction of camera a's view that camera b sees (both (4, 4) camera-to-world): of
+    a grid of rays over a's image (:data:`VIEW_GRID`, cell centres), placed at ``depth`` (m,
+    along a's optical axis), those in front of b and inside its image."""
+    nu, nv = VIEW_GRID
+    u, v = np.meshgrid(
+        (np.arange(nu) + 0.5) * camera.width / nu, (np.arange(nv) + 0.5) * camera.height / nv
+    )
+    xy = camera.unproject(np.c_[u.ravel(), v.ravel()])
+    X = (np.c_[xy, np.ones(len(xy))] * depth) @ T_world_a[:3, :3].T + T_world_a[:3, 3]
+    uv, z = project_points(camera, invert_transform(T_world_b), X)
+    inside = (
+        (z > 0)
+        & np.all(np.isfinite(uv), axis=1)
+        & (uv[:, 0] >= 0)
+        & (uv[:, 0] < camera.width)
+        & (uv[:, 1] >= 0)
+        & (uv[:, 1] < camera.height)
+    )
+    return float(inside.mean())
+
+
+def partner_keyframe(
+    camera: CameraModel,
+    kf: KeyframeData,
+    others: list[KeyframeData],
+    depth: float,
+    config: MappingConfig,
+) -> KeyframeData:
+    """The keyframe whose epipolar lines new points of ``kf`` are searched along: the
+    nearest of ``others`` that sees ``config.partner_min_overlap`` of ``kf``'s view
+    (:func:`view_overlap` at the median scene depth ``depth``) from a baseline of at least
+    ``config.partner_min_baseline`` times that depth; without one, the one with that
+    baseline that sees most of it; without any, the nearest."""
+    by_distance = sorted(others, key=lambda k: float(np.linalg.norm(k.center - kf.center)))
+    best, best_overlap = by_distance[0], 0.0
+    for other in by_distance:
+        base = float(np.linalg.norm(other.center - kf.center))
+        if base < config.partner_min_baseline * depth:
+            continue
+        overlap = view_overlap(camera, kf.T_world_cam, other.T_world_cam, depth)
+        if overlap >= config.partner_min_overlap:
+            return other
+        if overlap > best_overlap:
+            best, best_overlap = other, overlap
+    return best
 
 
 def _segment_pairs(

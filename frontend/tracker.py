@@ -28,7 +28,7 @@ from vsplam.frontend.geometry import (
 )
 from vsplam.frontend.initializer import Initializer
 from vsplam.frontend.interface import FinalUpdate, KeyframeSink, NoBackend
-from vsplam.frontend.mapping import new_points
+from vsplam.frontend.mapping import new_points, partner_keyframe, view_overlap
 from vsplam.frontend.mapstate import MapState
 from vsplam.frontend.patches import PATCH, best_matches, refine_subpixel, sample, zero_mean
 from vsplam.frontend.pose import PoseSolver
@@ -687,8 +687,9 @@ class Frontend:
 
     # --------------------------------------------------------------- keyframes
     def _need_keyframe(self, ids: np.ndarray | None = None) -> bool:
-        """The paper's rules; the scene depth is that of the points measured in this frame
-        (``ids``), not of the whole map."""
+        """The paper's rules, and a turn away from the last keyframe's view
+        (``keyframes.min_view_overlap``); the scene depth is that of the points measured in
+        this frame (``ids``), not of the whole map."""
         k = self.config.keyframes
         if self.frames_since_kf < k.min_frames_between:
             return False
@@ -698,9 +699,17 @@ class Frontend:
         stats = self.map.depth_stats(invert_transform(self.T_cw), self.segment, ids)
         if stats is None:
             return False
-        return (
+        if (
             dist / stats.median > k.min_distance_over_depth
             or self.frames_since_kf >= k.max_frames_between
+        ):
+            return True
+        last = (
+            self.map.keyframes.get(self.last_keyframe) if self.last_keyframe is not None else None
+        )
+        return last is not None and (
+            view_overlap(self.camera, invert_transform(self.T_cw), last.T_world_cam, stats.median)
+            < k.min_view_overlap
         )
 
     def _add_keyframe(self, t_ns, gray, levels, tracked: _Tracked) -> int:
@@ -724,7 +733,8 @@ class Frontend:
     def _map_new_points(
         self, kid: int, existing_uv: np.ndarray, measured: np.ndarray | None = None
     ) -> None:
-        """New points between keyframe ``kid`` and its nearest keyframe. The epipolar search
+        """New points between keyframe ``kid`` and its partner (:func:`partner_keyframe`: the
+        nearest keyframe that sees its scene from some baseline). The epipolar search
         starts at the nearest depth of ``measured`` (the map points found in the keyframe's
         image) and runs out to (in effect) infinity: the depths of the map as a whole can
         miss the scene in view entirely (after a turn away from a near wall, say), and a
@@ -735,14 +745,14 @@ class Frontend:
         others = [k for k in m.segment_keyframes(self.segment) if k.id != kid]
         if not others:
             return
-        other = min(others, key=lambda k: np.linalg.norm(k.center - kf.center))
+        mc = self.config.mapping
         if measured is not None:
-            mc = self.config.mapping
             mature = measured[m.found[measured] >= mc.depth_range_min_found]
             measured = mature if len(mature) >= mc.depth_range_min_established else measured
         stats = m.depth_stats(kf.T_world_cam, self.segment, measured)
         if stats is None:
             return
+        other = partner_keyframe(self.camera, kf, others, stats.median, mc)
         new = new_points(
             self.camera,
             kf,

@@ -573,6 +573,14 @@ class OccupancyGrid:
         r, c, _ = self.cell_of(xy)
         return np.where(self.on_map(xy), self.clearance[r, c], 0.0)
 
+    def obstacle_clearance_at(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) metres to the nearest occupied or enclosed cell, unknown cells aside (0 off
+        the map): with a rule whose unknown cells block, what :meth:`clearance_at` would be
+        once the map has seen the space around ``xy``."""
+        r, c, _ = self.cell_of(xy)
+        clear = _clearance(self.occupied | self.enclosed, self.resolution)
+        return np.where(self.on_map(xy), clear[r, c], 0.0)
+
     def inside_free_space(self, xy: np.ndarray, margin: float | None = None) -> np.ndarray:
         """(N,) bool: on the map and more than ``margin`` (default: the robot radius) from
         every obstacle. Same contract as :meth:`World.inside_free_space`."""

@@ -305,9 +305,15 @@ def _check_map_pose(mi: MapInputs, name: str, p: Pose) -> None:
             f"{name} ({p[0]:.2f}, {p[1]:.2f}) is off the map (the map covers x {x0:.1f}..{x1:.1f}, y {y0:.1f}..{y1:.1f} m)",
         )
     if not mi.grid.inside_free_space(xy)[0]:
+        radius = mi.grid.robot_radius
+        if mi.grid.obstacle_clearance_at(xy)[0] > radius:
+            raise InputError(
+                source,
+                f"{name} ({p[0]:.2f}, {p[1]:.2f}) is within {radius} m of space the map has not seen (clearance {mi.grid.clearance_at(xy)[0]:.2f} m, grid free space '{mi.grid.free_space}')",
+            )
         raise InputError(
             source,
-            f"{name} ({p[0]:.2f}, {p[1]:.2f}) is inside an obstacle of the map (within {mi.grid.robot_radius} m, clearance {mi.grid.clearance_at(xy)[0]:.2f} m)",
+            f"{name} ({p[0]:.2f}, {p[1]:.2f}) is inside an obstacle of the map (within {radius} m, clearance {mi.grid.clearance_at(xy)[0]:.2f} m)",
         )
 
 

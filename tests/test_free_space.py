@@ -173,3 +173,25 @@ def test_grid_config_checks():
         GridConfig(floor_close_cells=-1)
     with pytest.raises(ValueError):
         GridConfig(free_space="everywhere")
+
+
+def test_a_goal_beside_unseen_space_is_told_apart_from_one_at_an_obstacle():
+    """With a rule whose unknown cells block, a goal too close to space no camera saw is
+    not "inside an obstacle": the SLAM loop steps toward it to see that space (a goal at an
+    obstacle ends its drive)."""
+    from types import SimpleNamespace
+
+    from vsplam.datasets.errors import InputError
+    from vsplam.planning.plan import _check_map_pose
+    from vsplam.tools.splam import _unseen_goal
+
+    g = _grid(FreeSpaceRule.SEEN)
+    mi = SimpleNamespace(grid=g, run=SimpleNamespace(path=None))
+    beside, at_box = np.array([[1.2, 2.0]]), np.array([[2.9, 2.0]])
+    assert g.clearance_at(beside)[0] <= RADIUS < g.obstacle_clearance_at(beside)[0]
+    assert g.obstacle_clearance_at(at_box)[0] == g.clearance_at(at_box)[0] < RADIUS
+    with pytest.raises(InputError, match="space the map has not seen") as unseen:
+        _check_map_pose(mi, "goal", (1.2, 2.0, 0.0))  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="inside an obstacle of the map") as obstacle:
+        _check_map_pose(mi, "goal", (2.9, 2.0, 0.0))  # type: ignore[arg-type]
+    assert _unseen_goal(unseen.value.problem) and not _unseen_goal(obstacle.value.problem)

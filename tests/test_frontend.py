@@ -445,6 +445,68 @@ def test_epipolar_depth_range_comes_from_established_points(monkeypatch) -> None
     assert ranges[-1][0] < 0.6  # ... unless too few points in view are established
 
 
+def _turned(deg: float, x: float = 0.0) -> np.ndarray:
+    """A camera-to-world pose turned ``deg`` about the camera's vertical axis, ``x`` m to the
+    side."""
+    from scipy.spatial.transform import Rotation
+
+    from vsplam.datasets.poses import make_transform
+
+    return make_transform(Rotation.from_euler("y", deg, degrees=True).as_matrix(), [x, 0, 0])
+
+
+def test_new_points_are_searched_in_a_keyframe_that_sees_the_view_from_a_baseline() -> None:
+    """In a three-point turn the nearest keyframe stands on the same spot (no baseline) or
+    looks elsewhere: the partner is the nearest one that sees the view from a baseline, else
+    the one that sees most of it."""
+    import dataclasses
+
+    from vsplam.frontend.mapping import partner_keyframe, view_overlap
+    from vsplam.frontend.mapstate import KeyframeData
+
+    cam, cfg = DEFAULT_CAMERA, FrontendConfig().mapping
+    sbi = np.zeros((30, 40), np.float32)
+
+    def kf(kid: int, T: np.ndarray) -> KeyframeData:
+        return KeyframeData(kid, kid, T, [], sbi, 0)
+
+    assert view_overlap(cam, np.eye(4), np.eye(4), 1.0) == 1.0
+    assert view_overlap(cam, np.eye(4), _turned(180.0), 1.0) == 0.0
+    assert 0.0 < view_overlap(cam, np.eye(4), _turned(40.0), 1.0) < 0.5
+    new = kf(9, _turned(30.0, 0.002))
+    same_spot = kf(0, np.eye(4))  # nearest: 2 mm away
+    turned_there = kf(1, _turned(25.0))
+    aside = kf(2, _turned(30.0, 0.06))  # sees the view, 6 cm away
+    away = kf(3, _turned(110.0, 0.03))  # nearer than ``aside``, looks elsewhere
+    others = [same_spot, turned_there, aside, away]
+    assert partner_keyframe(cam, new, others, 1.0, cfg).id == aside.id
+    # none sees half of the view from a baseline: the one that sees most of it
+    half = kf(4, _turned(60.0, 0.05))
+    assert partner_keyframe(cam, new, [same_spot, away, half], 1.0, cfg).id == half.id
+    # none with a baseline: the nearest, as before
+    assert partner_keyframe(cam, new, [same_spot, turned_there], 1.0, cfg).id == same_spot.id
+    strict = dataclasses.replace(cfg, partner_min_overlap=1.01)
+    assert partner_keyframe(cam, new, others, 1.0, strict).id == aside.id  # sees most of it
+
+
+def test_a_turn_away_from_the_last_keyframe_adds_a_keyframe() -> None:
+    """A camera that turns on the spot, away from the last keyframe's view, gets a keyframe
+    once that keyframe sees less than ``keyframes.min_view_overlap`` of its view, although
+    it has not moved (the paper's distance rule alone waits for ``max_frames_between``)."""
+    from vsplam.frontend.tracker import Frontend
+
+    fe = Frontend(DEFAULT_CAMERA, FrontendConfig(), NoBackend())
+    m = fe.map
+    k0 = m.add_keyframe(0, np.eye(4), [], np.zeros((30, 40), np.float32), 0)
+    rng = np.random.default_rng(1)
+    xyz = np.c_[rng.uniform(-3, 3, (200, 2)), rng.uniform(1.5, 2.5, 200)]
+    m.add_points(xyz, k0, np.zeros(200, int), np.zeros((200, 2)), 0)
+    fe.last_keyframe, fe.frames_since_kf = k0, FrontendConfig().keyframes.min_frames_between
+    for deg, expected in ((5.0, False), (20.0, False), (35.0, True)):
+        fe.T_cw = invert_transform(_turned(deg))
+        assert fe._need_keyframe() is expected, deg
+
+
 def test_new_points_lie_on_the_rendered_surfaces() -> None:
     """New points between two rendered keyframes of a fast turn (6 frames apart) have the
     depth the renderer drew at their source pixels. Along the epipolar segment the true

@@ -77,6 +77,43 @@ def test_steps_toward_a_goal_behind_leave_room_to_turn() -> None:
     assert steps[0][0] > 1.5  # not the wedge's tip behind the robot
 
 
+def test_a_lost_robot_turns_back_to_its_last_keyframe_then_sweeps_around_it() -> None:
+    """While lost, on the spot: back to the heading of the last keyframe (where the map is),
+    then back and forth ``search_amplitude`` around it, never faster than ``search_rate``."""
+    from vsplam.planning.config import RRTConfig
+    from vsplam.planning.plan import Planner
+    from vsplam.tools.splam import _Loop
+
+    c = SplamConfig()
+    dt = 1 / 30
+    loop = _Loop(c, START, dt, None, Planner.FLAT, RRTConfig())
+    loop.kf_heading, loop.odo_heading = 0.5, 0.0  # turned 0.5 rad past the last keyframe
+    headings, rates = [], []
+    for k in range(int(8.0 / dt)):
+        w = loop._search(k * dt)
+        rates.append(w)
+        loop.odo_heading += w * dt
+        headings.append(loop.odo_heading)
+    h, w = np.array(headings), np.abs(rates)
+    assert w.max() <= c.search_rate + 1e-12
+    back = int(np.argmax(np.abs(h - 0.5) <= 0.02))  # back at the keyframe's heading ...
+    assert back * dt == pytest.approx((0.5 - 0.02) / c.search_rate, abs=2 * dt)
+    sweep = h[back:] - 0.5  # ... then sweeps around it, both ways
+    assert sweep.max() > 0.9 * c.search_amplitude and sweep.min() < -0.9 * c.search_amplitude
+    assert np.abs(sweep).max() <= c.search_amplitude + 0.02
+
+
+def test_a_blocked_path_is_followed_to_short_of_the_block() -> None:
+    """When the grown map blocks the plan and no path around is found, the reference stops
+    ``stop_short_m`` of path before the first blocked sample (at once when it is nearer)."""
+    from vsplam.tools.splam import _stop_short
+
+    s = np.linspace(0.0, 2.0, 201)  # 2 m straight at 0.2 m/s
+    t, xy = s / 0.2, np.c_[s, np.zeros_like(s)]
+    assert _stop_short(t, xy, 150, 0.3) == pytest.approx(1.2 / 0.2)
+    assert _stop_short(t, xy, 10, 0.3) == t[0]
+
+
 def test_the_robot_reaches_a_goal_on_its_own_map(tmp_path: Path) -> None:
     """The demo world: warm-up, plans on the map vsplam builds (replanning as it grows),
     follows them on its own pose estimate, and stops within the tolerances of the true

@@ -20,11 +20,14 @@ Frames:
 
 Phases: a straight warm-up drive (``warmup_m``, longer up to ``max_warmup_m`` until the map
 can be planned on), then plan and follow: a path-tracking controller (Kanayama's, on the
-pose estimate) drives the plan's velocity profile. It replans when a keyframe extends the
-map (at most every ``replan_min_s``) and when the estimate is ``off_path_m`` off the plan;
-it slows to ``poor_speed`` of the profile while tracking is poor, and when tracking is lost
-it stops and turns a little on the spot until it relocalises (``lost_timeout_s``, then the
-run ends). Never blind: without a pose estimate the robot does not translate.
+pose estimate) drives the plan's velocity profile. It replans when a keyframe's map
+contradicts the plan (at most every ``replan_min_s``) and when the estimate is
+``off_path_m`` off the plan; when the map blocks the path and no path around the block is
+found, it stops ``stop_short_m`` before the block and tries again (``blocked_timeout_s``,
+then the run ends). It slows to ``poor_speed`` of the profile while tracking is poor, and
+when tracking is lost it stops and turns on the spot until it relocalises
+(``lost_timeout_s``, then the run ends). Never blind: without a pose estimate the robot
+does not translate.
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ from vsplam.datasets.sim.simulate import DEFAULT_CAMERA, SimCamera, SimConfig
 from vsplam.datasets.sim.world import World
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.frontend.tracker import TrackingEvent, TrackingQuality
-from vsplam.planning.config import FreeSpaceRule, RRTConfig
+from vsplam.planning.config import FreeSpaceRule, PathConfig, RRTConfig
 from vsplam.planning.limits import TrackerBudget
 from vsplam.planning.map_inputs import GridConfig, MapInputs, map_inputs, run_map_of
 from vsplam.planning.plan import (
@@ -100,7 +103,10 @@ class SplamConfig:
     settle_s: float = 2.0  # after the profile ends, to close the last error
     poor_speed: float = 0.5  # fraction of the profile's speed while tracking is poor
     lost_timeout_s: float = 4.0  # lost this long: the run ends
+    blocked_timeout_s: float = 4.0  # stopped short of a blocked path this long: the run ends
+    stop_short_m: float = 0.3  # a blocked path is followed to this far (m) before the block
     search_rate: float = 0.3  # rad/s of the small turns on the spot while lost
+    search_amplitude: float = 0.2  # rad either side of the last keyframe's heading
     k_x: float = 1.5  # controller gains: along-track (1/s)
     k_y: float = 6.0  # cross-track (1/m^2)
     k_theta: float = 3.0  # heading (1/m)
@@ -327,14 +333,22 @@ def splam(
         goal_start = compose(inverse(start), goal)
     sim_cfg = SimConfig(fps=fps, seed=sc.seed, render=RenderConfig(noise_sigma=sc.noise_sigma))
     cam = SimCamera(world, DEFAULT_CAMERA, sim_cfg)
-    budget = TrackerBudget(cfg.frontend.tracking.fine_radius, fps, DEFAULT_CAMERA.fx)
+    # the frontend looks for its map while the robot searches for it (a new map would end
+    # the drive: the robot cannot tie it to the goal)
+    frontend = cfg.frontend
+    reloc_frames = math.ceil(sc.lost_timeout_s * fps) + 1
+    if frontend.reloc.max_reloc_frames < reloc_frames:
+        frontend = dataclasses.replace(
+            frontend, reloc=dataclasses.replace(frontend.reloc, max_reloc_frames=reloc_frames)
+        )
+    budget = TrackerBudget(frontend.tracking.fine_radius, fps, DEFAULT_CAMERA.fx)
     limits = PlanLimits.of(budget, planning)
     T_base_cam = mount.T_base_cam()
     dt = 1.0 / fps
     report = RunReport(out / "run.mcap")
     sim_path, run_path, loop_path = out / "sim.mcap", out / "run.mcap", out / "loop.mcap"
     meta_run = {
-        topics.METADATA_CONFIG: {"yaml": cfg.frontend.to_yaml()},
+        topics.METADATA_CONFIG: {"yaml": frontend.to_yaml()},
         topics.METADATA_SOURCE: {"kind": "run", "input": str(sim_path)},
     }
     meta_loop = {
@@ -349,14 +363,14 @@ def splam(
         clear_vsplam_folder(out)  # what an earlier splam wrote there, nothing else
     out.mkdir(parents=True, exist_ok=True)
     write_manifest(out, OUTPUTS, "vsplam splam")
-    state = _Loop(sc, start, dt, goal_start, Planner(planner), planning.rrt)
+    state = _Loop(sc, start, dt, goal_start, Planner(planner), planning.rrt, planning.path)
     with (
         LogWriter(sim_path, overwrite=True, metadata=cam.metadata({"kind": "splam"})) as sim_w,
         LogWriter(run_path, overwrite=True, metadata=meta_run, inputs=[sim_path]) as run_w,
         LogWriter(loop_path, overwrite=True, metadata=meta_loop) as loop_w,
     ):
         cam.write_header(sim_w, 0)
-        session = RunSession(run_w, DEFAULT_CAMERA, cfg.frontend, GtsamBackend(cfg.backend), report)
+        session = RunSession(run_w, DEFAULT_CAMERA, frontend, GtsamBackend(cfg.backend), report)
         # the last frames' times and camera poses: enough for the camera's motion blur
         times: deque[int] = deque(maxlen=3)
         poses: deque[np.ndarray] = deque(maxlen=3)
@@ -449,7 +463,9 @@ def _check_free(world: World, name: str, p: Pose, radius: float) -> None:
 
 def _unseen_goal(problem: str) -> bool:
     """Whether a planning error says the goal is beyond what the map has seen."""
-    return problem.startswith("goal") and ("off the map" in problem or "no free floor" in problem)
+    return problem.startswith("goal") and any(
+        words in problem for words in ("off the map", "no free floor", "has not seen")
+    )
 
 
 SUBGOAL_MIN_M = 0.5
@@ -487,13 +503,22 @@ def _subgoals(
     return steps
 
 
+def _stop_short(t: np.ndarray, xy: np.ndarray, blocked: int, margin: float) -> float:
+    """The profile time (s) at which a robot following the path ``xy`` (N, 2) sampled at
+    times ``t`` (N,) stops ``margin`` (m of path) short of sample ``blocked``; its first time
+    when the block is nearer than that."""
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+    before = np.flatnonzero(s <= s[blocked] - margin)
+    return float(t[before[-1]] if len(before) else t[0])
+
+
 def _phi_toward(mi: MapInputs, pose: Pose, goal: Pose, limits: PlanLimits) -> float:
     """The heading-rate bound (rad/m) the planner sets toward ``goal`` from the map's depth."""
     return line_limits(map_depth(mi), pose, goal, limits).phi
 
 
 SEARCH_SETTLED_RAD = 0.02
-"""While lost, the robot turns back to the last tracked heading to within this (rad)."""
+"""While lost, the robot turns back to the last keyframe's heading to within this (rad)."""
 
 
 def _still(t: int, T: np.ndarray) -> Trajectory:
@@ -512,6 +537,7 @@ class _Loop:
         goal_start: Pose | None,
         planner: Planner,
         rrt: RRTConfig,
+        path: PathConfig | None = None,
     ) -> None:
         self.c = config
         self.dt = dt
@@ -547,9 +573,15 @@ class _Loop:
         self.relocalised = False
         self.tried_at: float | None = None  # the last try at a first plan in the warm-up
         self.odo_heading = 0.0  # rad turned since the start, by the robot's odometry
-        self.good_heading = 0.0  # odo_heading at the last tracked frame
-        self.planner, self.rrt = planner, rrt
+        self.kf_heading = 0.0  # odo_heading at the last keyframe
+        self.sweep_since: float | None = None  # lost, back at kf_heading: the sweep began
+        self.planner, self.rrt, self.path = planner, rrt, path or PathConfig()
         self.subgoal = False  # the plan leads to a step toward a goal beyond the map
+        # the map blocks the rest of the plan and no new path was found: the reference stops
+        # at this profile time, short of the block; replans are retried from there
+        self.block_tau: float | None = None
+        self.block_tried = 0.0  # the last retry
+        self.block_since: float | None = None  # the reference has stopped there
         self.last_error = ""  # why the last plan failed
 
     def end(self, outcome: Outcome, reason: str) -> None:
@@ -604,7 +636,7 @@ class _Loop:
         goal_g = self._goal_in_ground(mount)
         subgoal = False
         try:
-            res = plan(mi, pose, goal_g, limits, self.planner, rrt=self.rrt)
+            res = plan(mi, pose, goal_g, limits, self.planner, path_config=self.path, rrt=self.rrt)
         except (InputError, PlanningError) as exc:
             unseen = isinstance(exc, InputError) and _unseen_goal(exc.problem)
             steps = (
@@ -633,7 +665,9 @@ class _Loop:
             errors = []
             for sub in steps:  # the goal is beyond the map: a step toward it on the map first
                 try:
-                    res = plan(mi, pose, sub, limits, self.planner, rrt=self.rrt)
+                    res = plan(
+                        mi, pose, sub, limits, self.planner, path_config=self.path, rrt=self.rrt
+                    )
                     subgoal = True
                     break
                 except (InputError, PlanningError) as sub_exc:
@@ -643,6 +677,7 @@ class _Loop:
                 self.last_error = f"toward {len(steps)} steps, the first at {errors[0]}"
                 return False
         self.subgoal = subgoal
+        self.block_tau = self.block_since = None
         if self.goal_start is None:  # an automatic goal is fixed at the first plan
             self.goal_start = compose(g_in_s, res.goal)
         self.plan, self.mi, self.plan_t, self.tau = res, mi, self.t, 0.0
@@ -681,7 +716,10 @@ class _Loop:
         # the rest of the path, from the plan's ground frame to the new map's (via the map)
         old = np.c_[rest[1], rest[2], np.zeros(rest.shape[1])]
         xy = mi.ground.sim3.apply(self.mi.ground.sim3.inverse().apply(old))[:, :2]  # type: ignore[union-attr]
-        if not mi.grid.inside_free_space(xy).all():
+        free = mi.grid.inside_free_space(xy)
+        if not free.all():
+            self.block_tau = _stop_short(rest[0], xy, int(np.argmin(free)), self.c.stop_short_m)
+            self.block_tried = self.t  # the replan this triggers is the first try
             return Trigger.BLOCKED, mi
         turn = mi.ground.sim3.R @ self.mi.ground.sim3.R.T  # type: ignore[union-attr]
         theta = rest[3] + math.atan2(turn[1, 0], turn[0, 0])
@@ -717,6 +755,7 @@ class _Loop:
             return 0.0, 0.0
         if result.new_keyframe is not None:
             self.pending_keyframe = True
+            self.kf_heading = self.odo_heading
         if self.phase == "warmup":
             # the first try at warmup_m, then again after a keyframe, at most every
             # replan_min_s (a failed try can take seconds: the map has to change first)
@@ -759,17 +798,9 @@ class _Loop:
                 self.end(Outcome.LOST, f"tracking lost for {c.lost_timeout_s:g} s")
                 return 0.0, 0.0
             self.phase = "lost"
-            # on the spot: first turn back to the heading of the last tracked frame (by the
-            # robot's own odometry: the camera looks where the map is), then a small turn
-            # back and forth, to see the map again
-            back = self.good_heading - self.odo_heading
-            if abs(back) > SEARCH_SETTLED_RAD:
-                return 0.0, float(np.clip(back / self.dt, -c.search_rate, c.search_rate))
-            return 0.0, c.search_rate * math.copysign(
-                1.0, math.sin(math.pi * (t - self.lost_since))
-            )
+            return 0.0, self._search(t)
         self.lost_since = None
-        self.good_heading = self.odo_heading
+        self.sweep_since = None
         if self.phase == "lost":
             self.phase = "follow"
             self.relocalised = True  # replan from where tracking came back
@@ -778,7 +809,10 @@ class _Loop:
         ref = _reference(self.profile, self.tau)
         off = math.hypot(ref[0] - pose[0], ref[1] - pose[1])
         trigger, mi = None, None
-        if t - self.plan_t >= c.replan_min_s:
+        if self.block_tau is not None and t - self.block_tried >= c.replan_min_s:
+            trigger = Trigger.BLOCKED  # no path around the block yet: again, on the grown map
+            self.block_tried = t
+        elif t - self.plan_t >= c.replan_min_s:
             if self.relocalised:
                 trigger = Trigger.RELOCALISED
             elif off > c.off_path_m:
@@ -818,14 +852,39 @@ class _Loop:
             if close or t - self.settle_since >= c.settle_s:
                 self.end(Outcome.REACHED, "stopped at the goal")  # judged on the true pose
                 return 0.0, 0.0
-        # the reference runs at ``speed`` of the profile's own pace
+        # the reference runs at ``speed`` of the profile's own pace (short of a block: stopped)
         xr, yr, thr, vr, wr = ref
+        if self.block_tau is not None and self.tau >= self.block_tau:
+            speed = 0.0
+            if self.block_since is None:
+                self.block_since = t
+            if t - self.block_since > c.blocked_timeout_s:
+                self.end(
+                    Outcome.NO_PATH,
+                    f"the map blocks the path and no path around it is found ({self.last_error})",
+                )
+                return 0.0, 0.0
         v, w = kanayama(pose, (xr, yr, thr, speed * vr, speed * wr), c)
         self.tau += speed * self.dt
         robot = limits.robot
         v = float(np.clip(v, -robot.v_max, robot.v_max))
         w = float(np.clip(w, -robot.omega_max, robot.omega_max))
         return v, w
+
+    def _search(self, t: float) -> float:
+        """The turn rate while lost, on the spot: first back to the heading of the last
+        keyframe (by the robot's own odometry: the camera looks where the map is), then
+        back and forth ``search_amplitude`` around it at up to ``search_rate``."""
+        c = self.c
+        target = self.kf_heading
+        if self.sweep_since is None:
+            if abs(target - self.odo_heading) <= SEARCH_SETTLED_RAD:
+                self.sweep_since = t
+        else:
+            period = 2.0 * math.pi * c.search_amplitude / c.search_rate  # peak rate: search_rate
+            target += c.search_amplitude * math.sin(2.0 * math.pi * (t - self.sweep_since) / period)
+        rate = (target - self.odo_heading) / self.dt
+        return float(np.clip(rate, -c.search_rate, c.search_rate))
 
     def drive(self, v: float, w: float, dt: float, world: World, radius: float) -> None:
         """Move the true robot by (v, omega) over dt (exact unicycle motion)."""

@@ -43,6 +43,30 @@ def _warmup_start(pose: tuple[float, float, float], config: ExperimentConfig) ->
     return np.array(pose[:2]) - config.warmup_m * np.array([math.cos(pose[2]), math.sin(pose[2])])
 
 
+WARMUP_STEP_M = 0.02
+"""The straight run ahead of a warm-up is checked free at this spacing (m)."""
+
+
+def _warmup_room(
+    world, begin: np.ndarray, heading: float, warmup_m: float, config: VsplamConfig
+) -> float:
+    """How far the SLAM loop's warm-up may go on straight from ``begin`` (world frame) while
+    its map cannot be planned on yet: past the start pose (``warmup_m`` ahead, free by the
+    pair's choice) as far as the world is free for the robot, at most
+    ``SplamConfig.max_warmup_m``. The operator's setup, as the start and goal are: the robot
+    is set down with a straight run ahead of it."""
+    from vsplam.tools.splam import SplamConfig
+
+    limit = max(SplamConfig().max_warmup_m, warmup_m)
+    d = np.arange(warmup_m, limit + 1e-9, WARMUP_STEP_M)
+    xy = begin + d[:, None] * np.array([math.cos(heading), math.sin(heading)])
+    free = world.inside_free_space(xy, config.planning.robot_radius)
+    if free.all():
+        return float(limit)
+    n = int(np.argmin(free))  # free samples before the first blocked one
+    return float(d[n - 2]) if n >= 2 else warmup_m  # a step short of it
+
+
 PAIR_CLEARANCE_M = 0.35
 """Start and goal lie this far (m) beyond the robot radius inside the free space."""
 
@@ -330,7 +354,7 @@ def run_splam(
     sc = SplamConfig(
         warmup_m=config.warmup_m,
         warmup_speed=config.warmup_speed,
-        max_warmup_m=config.warmup_m,  # the pair is free up to the start, not beyond
+        max_warmup_m=_warmup_room(world, w0, float(start[2]), config.warmup_m, whole),
         noise_sigma=config.noise_sigma,
         seed=int(np.random.SeedSequence([config.seed, index, 1]).generate_state(1)[0]),
     )
