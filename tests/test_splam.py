@@ -167,8 +167,13 @@ def test_the_robot_reaches_a_goal_on_its_own_map(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_the_loops_run_log_is_what_vsplam_run_makes_of_its_images(tmp_path: Path) -> None:
     """Deterministic, and the same frontend and backend as ``vsplam run``: the run log the
-    loop writes frame by frame is byte-identical to ``vsplam run`` on its simulator log, and
-    a second drive writes the same logs."""
+    loop writes frame by frame is byte-identical to ``vsplam run`` on its simulator log with
+    the frontend configuration the loop logs (its relocalisation lasts as long as the
+    robot's search), and a second drive writes the same logs."""
+    from mcap.reader import make_reader
+
+    from vsplam.datasets.log import topics
+    from vsplam.frontend.config import FrontendConfig
     from vsplam.tools.run import run_log
 
     cfg = SplamConfig(max_duration_s=12)
@@ -179,7 +184,11 @@ def test_the_loops_run_log_is_what_vsplam_run_makes_of_its_images(tmp_path: Path
     assert a.frames == b.frames and a.final_world == b.final_world
     for name, data in first.items():
         assert (out / name).read_bytes() == data, name
-    run_log(out / "sim.mcap", tmp_path / "replay.mcap")
+    with open(out / "run.mcap", "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    logged = FrontendConfig.from_dict(yaml.safe_load(meta[topics.METADATA_CONFIG]["yaml"]))
+    assert logged.reloc.max_reloc_frames == math.ceil(cfg.lost_timeout_s * 30.0) + 1
+    run_log(out / "sim.mcap", tmp_path / "replay.mcap", config=logged)
     assert (tmp_path / "replay.mcap").read_bytes() == first["run.mcap"]
 
 
