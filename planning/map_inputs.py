@@ -416,7 +416,13 @@ class GridConfig:
         resolution: cell side.
         min_points: map points a cell needs to be occupied (one stray point is noise).
         min_observations: keyframes that must observe a map point for it to count (points
-            seen by two keyframes only are the worst triangulated).
+            seen by two keyframes only are the worst triangulated), unless its rays open
+            ``min_parallax_deg``.
+        min_parallax_deg: a point seen by fewer than ``min_observations`` keyframes (but at
+            least two) counts when the rays from its keyframes span at least this angle
+            (:func:`well_observed`): its depth is then known to a few per cent, and the
+            points the robot has only just mapped (an obstacle seen from two keyframes as it
+            comes into view) are obstacles too. None: ``min_observations`` alone.
         min_height, max_height: heights above the floor that count as obstacles (below: the
             floor itself; above: the ceiling, which a ground robot passes under).
         carve_radius: occupied cells within this distance (metres) of a keyframe camera's
@@ -435,6 +441,7 @@ class GridConfig:
     resolution: float = 0.1
     min_points: int = 2
     min_observations: int = 3
+    min_parallax_deg: float | None = 5.0
     min_height: float = 0.15
     max_height: float = 2.0
     carve_radius: float | None = None
@@ -453,6 +460,8 @@ class GridConfig:
             )
         if self.floor_close_cells < 0:
             raise ValueError(f"floor_close_cells must be >= 0, got {self.floor_close_cells}")
+        if self.min_parallax_deg is not None and not 0 < self.min_parallax_deg < 180:
+            raise ValueError(f"min_parallax_deg must be in (0, 180), got {self.min_parallax_deg}")
 
 
 @dataclass(frozen=True)
@@ -968,6 +977,35 @@ def dense_points_ground(dense: DenseMap, ground: GroundFrame, voxel_m: float) ->
     return P[np.sort(first)]
 
 
+def well_observed(
+    snap: MapSnapshot, min_observations: int, min_parallax_deg: float | None = None
+) -> np.ndarray:
+    """(N,) bool over ``snap.points``: the points observed by at least ``min_observations``
+    keyframes, or by two or more whose rays to the point span ``min_parallax_deg`` (the
+    widest angle between the ray of the point's first observation and another's; for two
+    observations, the triangulation angle)."""
+    obs = snap.observations
+    ids, n_obs = np.unique(obs.point_ids, return_counts=True)
+    seen = np.zeros(len(snap.points), np.int64)
+    if len(ids):
+        seen[snap.point_index(ids)] = n_obs
+    well = seen >= min_observations
+    if min_parallax_deg is None or not len(obs.point_ids):
+        return well
+    row = snap.point_index(obs.point_ids)
+    order = np.argsort(snap.keyframes.ids)
+    kf = order[np.searchsorted(snap.keyframes.ids, obs.keyframe_ids, sorter=order)]
+    rays = snap.keyframes.T_world_cam[kf, :3, 3] - snap.points.xyz_world[row]
+    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-12)
+    first = np.zeros(len(snap.points), np.int64)
+    with_obs, first_obs = np.unique(row, return_index=True)
+    first[with_obs] = first_obs  # each point's first observation
+    cos = np.einsum("ij,ij->i", rays, rays[first[row]])
+    widest = np.ones(len(snap.points))
+    np.minimum.at(widest, row, cos)
+    return well | ((seen >= 2) & (widest <= math.cos(math.radians(min_parallax_deg))))
+
+
 def map_inputs(
     run: RunMap,
     robot_radius: float,
@@ -1003,15 +1041,17 @@ def map_inputs(
         resolved = FreeSpaceRule.SEEN if dense is not None else FreeSpaceRule.HULL
         config = dataclasses.replace(config, free_space=resolved)
     snap = run.snapshot
-    ids, n_obs = np.unique(snap.observations.point_ids, return_counts=True)
-    seen = np.zeros(len(snap.points), np.int64)
-    if len(ids):
-        seen[snap.point_index(ids)] = n_obs
-    well = seen >= config.min_observations
+    well = well_observed(snap, config.min_observations, config.min_parallax_deg)
     if not well.any():
         raise InputError(
             run.path,
-            f"no map point is observed by {config.min_observations} or more keyframes: nothing to plan on",
+            f"no map point is observed by {config.min_observations} or more keyframes"
+            + (
+                f" or from rays {config.min_parallax_deg:g} deg apart"
+                if config.min_parallax_deg is not None
+                else ""
+            )
+            + ": nothing to plan on",
         )
     P = g.to_ground(snap.points.xyz_world[well])
     cams = g.to_ground(run.camera_centres)[:, :2]

@@ -29,7 +29,7 @@ def test_convert_and_info_on_7scenes(tmp_path: Path, capsys) -> None:
     assert "frames: 600 on /camera/image" in text
     assert "ground truth: yes (600 poses on /groundtruth/pose)" in text
     assert "frame rate: 30.00 Hz" in text and "damage: none" in text
-    assert "camera: 640x480 fx=585.000" in text
+    assert "camera: 640x480 fx=525.000" in text
 
 
 def test_info_reports_damage(tmp_path: Path, capsys) -> None:
@@ -206,6 +206,28 @@ def test_run_and_eval_on_the_demo(tmp_path: Path, capsys) -> None:
     assert code == 0, err
     assert text.count(str(out)) == 2 and "ATE cm" in text
     assert (tmp_path / "report" / "map.png").stat().st_size > 1000
+    # a reference trajectory file: here the log's own ground truth, so the same figures
+    ref = tmp_path / "gt.tum"
+    code, _, err = run(
+        capsys,
+        "export",
+        str(log),
+        "--format",
+        "tum",
+        "--topic",
+        "/groundtruth/pose",
+        "-o",
+        str(ref),
+    )
+    assert code == 0, err
+    code, text, err = run(capsys, "eval", str(out), "--gt-file", str(ref))
+    assert code == 0, err
+    ate_line = f"ATE rmse {metrics['segments']['map0']['ate_rmse'] * 100:.2f} cm"
+    assert f"against {ref}" in text and ate_line in text and "map (" not in text
+    code, text, err = run(capsys, "compare", str(out), "--gt-file", str(ref))
+    assert code == 0 and f"{metrics['segments']['map0']['ate_rmse'] * 100:.2f}" in text, err
+    code, _, err = run(capsys, "eval", str(out))
+    assert code == 2 and "give the ground truth: --gt LOG, --gt-file REF.tum, or both" in err
 
 
 # ----------------------------------------------------------------- vsplam plan on a run's map

@@ -153,3 +153,94 @@ def test_format_eval_prints_every_segment_the_whole_run_and_the_map() -> None:
 def test_an_unknown_alignment_is_an_input_error(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="unknown alignment 'affine'; valid: sim3, se3"):
         evaluate(tmp_path / "run.mcap", tmp_path / "gt.mcap", "affine")
+
+
+# ------------------------------------------------------------ a reference trajectory file
+def _run_with_poses(path: Path, noise_m: float) -> Path:
+    """A run log of the map-input scene (tests/test_map_inputs.py): its map snapshot, and
+    /slam/pose at every ground-truth time, the true poses in the map frame moved by
+    ``noise_m`` (a fixed pattern, so the ATE is known to be nonzero)."""
+    from test_map_inputs import S_TRUE, _scene, _snapshot, _write_run_log
+
+    from vsplam.datasets.log import messages, topics
+    from vsplam.datasets.log.reader import LogReader
+    from vsplam.datasets.log.writer import LogWriter
+
+    t, T, _, _ = _scene()
+    est = S_TRUE.inverse().apply_to_poses(T)
+    est[:, :3, 3] += (
+        noise_m * np.c_[np.sin(np.arange(len(t))), np.cos(3 * np.arange(len(t))), 0 * t]
+    )
+    snap_log = _write_run_log(path.with_suffix(".snap.mcap"), _snapshot())
+    with LogReader(snap_log) as r, LogWriter(path, metadata=dict(r.metadata)) as w:
+        for m in r.messages():
+            w.write(m.topic, m.message, m.log_time_ns)
+        for tk, Tk in zip(t, est, strict=True):
+            w.write(
+                topics.SLAM_POSE, messages.pose_in_frame(int(tk), Tk, topics.MAP_FRAME), int(tk)
+            )
+    return path
+
+
+def test_a_tum_reference_replaces_the_logs_poses_and_the_map_keeps_the_logs_truth(
+    tmp_path: Path,
+) -> None:
+    """The poses are compared with the TUM file (here the truth seen from another world
+    frame, with 2 cm of error added: the ATE is that error's), the map with the log's world in
+    the log's frame (its figures are the log-only evaluation's)."""
+    from test_map_inputs import _scene, _write_sim_log
+
+    from vsplam.datasets.exporters import format_tum
+    from vsplam.datasets.log import topics
+    from vsplam.datasets.log.reader import LogReader
+    from vsplam.datasets.metrics import ate
+    from vsplam.datasets.trajectory import Trajectory
+    from vsplam.tools.evaluate import run_segments
+
+    sim = _write_sim_log(tmp_path / "sim.mcap")
+    run_log = _run_with_poses(tmp_path / "run.mcap", 0.001)
+    t, T, _, _ = _scene()
+    own = evaluate(run_log, sim)
+    same = tmp_path / "same.tum"
+    same.write_text(format_tum(Trajectory(t, T)))
+    ev = evaluate(run_log, sim, gt_file=same)
+    assert ev.gt == same and ev.gt_log == sim
+    assert ev.main.ate.rmse == pytest.approx(own.main.ate.rmse, abs=1e-6)
+    assert ev.map is not None and ev.map.accuracy_median_m == pytest.approx(
+        own.map.accuracy_median_m
+    )
+
+    frame = Sim3(1.0, _rotation_z(0.8), np.array([3.0, -1.0, 0.2]))  # another world frame
+    ref_T = frame.apply_to_poses(T)
+    ref_T[:, :3, 3] += 0.02 * np.c_[np.cos(2 * np.arange(len(t))), 0 * t, np.sin(np.arange(len(t)))]
+    ref = Trajectory(t, ref_T)
+    other = tmp_path / "other.tum"
+    other.write_text(format_tum(ref))
+    with_file = evaluate(run_log, sim, gt_file=other)
+    with LogReader(run_log) as r:
+        est = run_segments(r)[topics.MAP_FRAME]
+    assert with_file.main.ate.rmse == pytest.approx(ate(est, ref, "sim3").rmse, rel=1e-6)
+    assert with_file.main.ate.rmse > 2 * own.main.ate.rmse
+    assert with_file.map.accuracy_median_m == pytest.approx(own.map.accuracy_median_m)
+    alone = evaluate(run_log, None, gt_file=other)
+    assert alone.map is None and alone.gt_log is None
+    assert alone.main.ate.rmse == pytest.approx(with_file.main.ate.rmse)
+    assert alone.to_dict()["ground_truth"] == str(other)
+
+
+def test_a_missing_or_empty_reference_is_an_input_error(tmp_path: Path) -> None:
+    run_log = _run_with_poses(tmp_path / "run.mcap", 0.0)
+    with pytest.raises(InputError, match="no ground truth: give"):
+        evaluate(run_log, None)
+    empty = tmp_path / "empty.tum"
+    empty.write_text("# timestamp tx ty tz qx qy qz qw\n")
+    with pytest.raises(InputError, match="no poses in the trajectory file") as info:
+        evaluate(run_log, None, gt_file=empty)
+    assert str(empty) in str(info.value)
+    with pytest.raises(InputError, match="trajectory file not found"):
+        evaluate(run_log, None, gt_file=tmp_path / "nope.tum")
+
+
+def _rotation_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -296,7 +296,7 @@ def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
 
     src = shared("7scenes_redkitchen") / "data"
     log = tmp_path / "k.mcap"
-    convert_7scenes(src, log, intrinsics=(525.0, 525.0, 320.0, 240.0))
+    convert_7scenes(src, log)  # the colour camera, fx = 525
     with LogReader(log) as r:
         gt = read_trajectory(r, topics.GT_POSE)
     cfg = FrontendConfig()

@@ -57,9 +57,12 @@ def test_7scenes_gives_back_exact_jpeg_bytes_and_poses(tmp_path: Path) -> None:
             assert f.t_ns == round(i * 1e9 / 30)
         traj = read_trajectory(r, topics.GT_POSE)
         cam = read_camera(r)
+        depth_cam = read_camera(r, topics.DEPTH_CALIBRATION)
         depth = list(r.messages([topics.DEPTH]))
         assert r.metadata["vsplam.depth"]["scale_m"] == "0.001"
-    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (585.0, 585.0, 320.0, 240.0)
+    # the colour camera's focal length; camera-intrinsics.txt (585) is the depth camera's
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (525.0, 525.0, 320.0, 240.0)
+    assert (depth_cam.fx, depth_cam.fy, depth_cam.cx, depth_cam.cy) == (585.0, 585.0, 320.0, 240.0)
     assert (
         len(depth) == 60 and depth[1].message.data == (src / "frame-000010.depth.png").read_bytes()
     )
@@ -85,9 +88,10 @@ def test_7scenes_intrinsics_override(tmp_path: Path) -> None:
                 (src / f"frame-{i:06d}.{kind}").read_bytes()
             )
     out = tmp_path / "k.mcap"
-    convert_7scenes(sub, out, intrinsics=(525.0, 525.0, 320.0, 240.0))
+    convert_7scenes(sub, out, intrinsics=(540.0, 541.0, 319.5, 239.5))
     with LogReader(out) as r:
-        assert read_camera(r).fx == 525.0
+        cam = read_camera(r)
+        assert (cam.fx, cam.fy, cam.cx, cam.cy) == (540.0, 541.0, 319.5, 239.5)
 
 
 def test_tum_interpolates_ground_truth_at_image_times(tmp_path: Path) -> None:

@@ -36,6 +36,7 @@ from vsplam.planning.map_inputs import (
     map_inputs,
     occupancy_grid,
     plan_path_on_grid,
+    well_observed,
 )
 from vsplam.planning.viewpoints import distance_band, find_viewpoints
 from vsplam.planning.world_inputs import clearance, median_depth
@@ -382,3 +383,23 @@ def test_run_map_is_in_the_logged_calibration(tmp_path: Path) -> None:
     run = load_run_map(path)
     assert run.camera == refined and run.snapshot.camera == refined
     assert len(run.snapshot.points) == len(snap.points)
+
+
+def test_a_point_seen_twice_counts_when_its_rays_open_the_parallax() -> None:
+    """Keyframes at x = 0, 0.35 and 0.07 m (ids 5, 9, 2; looking along z); points at 2 m depth
+    in front of the first: seen by 5 and 9 the rays are 9.9 deg apart, by 5 and 2 2.0 deg,
+    and one point is seen by all three."""
+    T = np.repeat(np.eye(4)[None], 3, axis=0)
+    T[:, 0, 3] = [0.0, 0.35, 0.07]
+    kf = Keyframes(np.array([5, 9, 2]), np.array([0, 1, 2]), T, np.zeros(3, np.int64))
+    P = np.array([[0.0, 0.0, 2.0], [0.0, 0.1, 2.0], [0.0, -0.1, 2.0], [0.0, 0.2, 2.0]])
+    ids = np.array([30, 10, 20, 40])
+    pts = MapPoints(ids, P, np.full(4, 5), np.zeros(4, np.int64), np.zeros((4, 2)))
+    obs_pt = np.array([30, 10, 30, 10, 20, 20, 20, 40])
+    obs_kf = np.array([9, 5, 5, 2, 5, 9, 2, 5])
+    obs = Observations(obs_pt, obs_kf, np.zeros((8, 2)), np.zeros(8, np.int64))
+    snap = MapSnapshot(3, CameraModel(640, 480, 500, 500, 320, 240), kf, pts, obs).check()
+    assert well_observed(snap, 3).tolist() == [False, False, True, False]
+    assert well_observed(snap, 3, 5.0).tolist() == [True, False, True, False]
+    assert well_observed(snap, 3, 1.5).tolist() == [True, True, True, False]
+    assert well_observed(snap, 2, None).tolist() == [True, True, True, False]

@@ -77,7 +77,7 @@ def seven_scenes_problem() -> MapSnapshot | None:
 
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "k.mcap"
-        convert_7scenes(SEVEN_SCENES, log, intrinsics=(525.0, 525.0, 320.0, 240.0))
+        convert_7scenes(SEVEN_SCENES, log)  # the colour camera, fx = 525
         run_log(log, Path(tmp) / "o.mcap", backend=NoBackend())
         with LogReader(Path(tmp) / "o.mcap") as r:
             snap = read_map_snapshot(r)

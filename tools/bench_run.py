@@ -38,7 +38,7 @@ def default_log(tmp: Path) -> Path:
         from vsplam.datasets.importers.sevenscenes import convert_7scenes
 
         out = tmp / "7scenes.mcap"
-        convert_7scenes(SEVEN_SCENES, out, intrinsics=(525.0, 525.0, 320.0, 240.0))
+        convert_7scenes(SEVEN_SCENES, out)  # the colour camera, fx = 525
         return out
     from vsplam.datasets.sim.specs import DEMO_TRAJECTORY, DEMO_WORLD, simulate_from_specs
 

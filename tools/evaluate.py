@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
 import math
@@ -251,7 +252,9 @@ class Evaluation:
     """A run against ground truth.
 
     Attributes:
-        run, gt: the run output and the ground-truth log.
+        run: the run output.
+        gt: where the reference trajectory came from: the ground-truth log, or a TUM file
+            (``gt_file`` of :func:`evaluate`).
         align: how each segment is aligned to the ground truth.
         frames: evaluated frames (tracking statistics at or after ``t_from_ns``).
         tracked: evaluated poses over all segments.
@@ -267,6 +270,9 @@ class Evaluation:
         map_points: (P, 3) the main segment's map points in the ground truth's world frame.
         truth_points: (T, 3) the truth cloud fused from depth images (world frame), if used.
         t_from_ns: log time, ns: only frames at or after it are evaluated (None: all).
+        gt_log: the log whose world or depth images gave the map's truth (None: none given).
+        gt_trajectory: the reference trajectory (T_world_cam) the segments are compared
+            with, from ``gt``.
     """
 
     run: Path
@@ -285,6 +291,8 @@ class Evaluation:
     map_points: np.ndarray | None = None
     truth_points: np.ndarray | None = None
     t_from_ns: int | None = None
+    gt_log: Path | None = None
+    gt_trajectory: Trajectory | None = None
 
     @property
     def main(self) -> SegmentEval | None:
@@ -308,6 +316,7 @@ class Evaluation:
         return {
             "run": str(self.run),
             "ground_truth": str(self.gt),
+            "ground_truth_log": None if self.gt_log is None else str(self.gt_log),
             "align": str(self.align),
             "from_s": None if self.t_from_ns is None else self.t_from_ns * 1e-9,
             "frames": self.frames,
@@ -371,16 +380,36 @@ def _segment(name: str, est: Trajectory, gt: Trajectory, align: Alignment) -> Se
         return SegmentEval(name, len(est), error=str(exc))
 
 
+def _log_truth(gt_log: Path) -> tuple[Trajectory, Any, np.ndarray | None]:
+    """A ground-truth log's camera trajectory, its simulator world (or None) and, without a
+    world, the truth cloud fused from its depth images (None without depth)."""
+    with LogReader(gt_log) as r:
+        if r.schema_of(topics.GT_POSE) is None:
+            raise InputError(gt_log, f"no ground truth ({topics.GT_POSE}) in the log")
+        gt = next(iter(read_segments(r, topics.GT_POSE).values()))
+        if r.schema_of(topics.SIM_WORLD_DESCRIPTION):
+            from vsplam.datasets.sim.world import World
+
+            yaml = next(r.messages([topics.SIM_WORLD_DESCRIPTION])).message.yaml
+            return gt, World.from_yaml(yaml, gt_log), None
+        return gt, None, depth_ground_truth(r, gt)
+
+
 def evaluate(
     run: str | Path,
-    gt_log: str | Path,
+    gt_log: str | Path | None,
     align: Alignment | str = Alignment.SIM3,
     tau: float = 0.05,
     t_from_ns: int | None = None,
     from_start_s: float | None = None,
+    gt_file: str | Path | None = None,
 ) -> Evaluation:
-    """A run against the ground truth of ``gt_log``. With ``t_from_ns`` (log time, ns) or
-    ``from_start_s`` (seconds after the first ground-truth pose) only the frames from then on
+    """A run against the ground truth of ``gt_log`` or of a TUM trajectory file ``gt_file``
+    (``t tx ty tz qx qy qz qw``, camera-to-world, seconds on the log's clock; e.g. an
+    independent SfM reference). With ``gt_file`` the poses are compared with the file and the
+    map, when ``gt_log`` is given too, with that log's world or depth images (aligned to that
+    log's own ground truth, whose frame they are in). With ``t_from_ns`` (log time, ns) or
+    ``from_start_s`` (seconds after the first reference pose) only the frames from then on
     count (poses, alignment, breaks, Q1-Q3): e.g. the planned part of a drive that began with
     a warm-up; the map is the whole run's (aligned by the window's alignment). ``tau`` is the
     map completeness threshold, metres."""
@@ -391,25 +420,27 @@ def evaluate(
     except ValueError:
         valid = ", ".join(Alignment)
         raise InputError(None, f"unknown alignment {align!r}; valid: {valid}") from None
-    run, gt_log = Path(run), Path(gt_log)
-    with LogReader(gt_log) as r:
-        if r.schema_of(topics.GT_POSE) is None:
-            raise InputError(gt_log, f"no ground truth ({topics.GT_POSE}) in the log")
-        gts = read_segments(r, topics.GT_POSE)
-        gt = next(iter(gts.values()))
-        if from_start_s is not None:
-            # past the end of any log (300 years) is as good as past this one's end
-            t_from_ns = int(gt.t_ns[0]) + round(min(from_start_s, 1e10) * 1e9)
-        world = None
-        truth_cloud = None
-        if r.schema_of(topics.SIM_WORLD_DESCRIPTION):
-            from vsplam.datasets.sim.world import World
+    if gt_log is None and gt_file is None:
+        raise InputError(
+            None, "no ground truth: give a ground-truth log (--gt) or a TUM file (--gt-file)"
+        )
+    run = Path(run)
+    gt_log = None if gt_log is None else Path(gt_log)
+    log_gt = world = truth_cloud = None
+    if gt_log is not None:
+        log_gt, world, truth_cloud = _log_truth(gt_log)
+    if gt_file is not None:
+        from vsplam.datasets.importers.tum import read_tum_trajectory
 
-            world = World.from_yaml(
-                next(r.messages([topics.SIM_WORLD_DESCRIPTION])).message.yaml, gt_log
-            )
-        else:
-            truth_cloud = depth_ground_truth(r, gt)
+        source = Path(gt_file)
+        gt = read_tum_trajectory(source)
+        if len(gt) == 0:
+            raise InputError(source, "no poses in the trajectory file")
+    else:
+        source, gt = gt_log, log_gt
+    if from_start_s is not None:
+        # past the end of any log (300 years) is as good as past this one's end
+        t_from_ns = int(gt.t_ns[0]) + round(min(from_start_s, 1e10) * 1e9)
     with LogReader(run) as r:
         segs = run_segments(r)
         stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
@@ -419,7 +450,7 @@ def evaluate(
         gt = _since(gt, t_from_ns)
         if gt is None:
             raise InputError(
-                gt_log, f"no ground truth at or after log time {t_from_ns * 1e-9:.3f} s"
+                source, f"no ground truth at or after log time {t_from_ns * 1e-9:.3f} s"
             )
         segs = {k: w for k, v in segs.items() if (w := _since(v, t_from_ns)) is not None}
         stats = [s for s in stats if s.timestamp_ns >= t_from_ns]
@@ -445,7 +476,7 @@ def evaluate(
     )
     res = Evaluation(
         run,
-        gt_log,
+        source,
         align,
         len(stats),
         sum(len(t) for t in segs.values()),
@@ -457,6 +488,8 @@ def evaluate(
         whole,
         track_lengths=ts.track_lengths,
         t_from_ns=t_from_ns,
+        gt_log=gt_log,
+        gt_trajectory=gt,
     )
     main = res.main
     if (
@@ -466,10 +499,19 @@ def evaluate(
         or (world is None and truth_cloud is None)
     ):
         return res
+    alignment = main.alignment
+    if gt_file is not None:  # the map's truth is in the frame of the log's own ground truth
+        log_window = _since(log_gt, t_from_ns)
+        own = _segment(
+            main.name, segs[main.name], log_gt if log_window is None else log_window, align
+        )
+        if own.alignment is None:
+            return res
+        alignment = own.alignment
     # The map of the main (largest) segment, in the ground truth's frame.
     seg_id = int(main.name.removeprefix(topics.MAP_FRAME) or 0)
     part = snap.restricted(snap.keyframes.ids[snap.keyframes.segment == seg_id])
-    P = main.alignment.apply(part.points.xyz_world)
+    P = alignment.apply(part.points.xyz_world)
     if world is not None:
         d = _surface_distance(P, world.surfaces())
         completeness, samples = _completeness(world, P, tau)
@@ -572,15 +614,18 @@ def write_report(r: Evaluation, folder: str | Path, overwrite: bool = False) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    with atomic_path(folder, overwrite, inputs=[r.run, r.gt], folder=True) as tmp:
+    inputs = [r.run, r.gt, *([r.gt_log] if r.gt_log is not None else [])]
+    with atomic_path(folder, overwrite, inputs=inputs, folder=True) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(_clean(r.to_dict()), indent=2))
         (tmp / "summary.md").write_text(
             "# vsplam evaluation\n\n```\n"
             + format_eval(r)
             + "\n```\n\n![trajectory](trajectory.png)\n![error](error.png)\n![map](map.png)\n![tracks](tracks.png)\n"
         )
-        with LogReader(r.gt) as g:
-            gt = next(iter(read_segments(g, topics.GT_POSE).values()))
+        gt = r.gt_trajectory
+        if gt is None:
+            with LogReader(r.gt) as g:
+                gt = next(iter(read_segments(g, topics.GT_POSE).values()))
         with LogReader(r.run) as rr:
             segs = run_segments(rr)
         fig, ax = plt.subplots(figsize=(7, 6))
@@ -619,8 +664,9 @@ def write_report(r: Evaluation, folder: str | Path, overwrite: bool = False) -> 
         if r.truth_points is not None:
             T = r.truth_points[:: max(1, len(r.truth_points) // 20000)]
             ax.scatter(T[:, 0], T[:, 1], s=1, c="0.75", label="truth (depth)")
-        with LogReader(r.gt) as g:
-            if g.schema_of(topics.SIM_WORLD_DESCRIPTION):
+        truth_log = r.gt_log if r.gt_log is not None else r.gt if r.gt_trajectory is None else None
+        with contextlib.nullcontext(None) if truth_log is None else LogReader(truth_log) as g:
+            if g is not None and g.schema_of(topics.SIM_WORLD_DESCRIPTION):
                 from vsplam.datasets.sim.world import World
 
                 w = World.from_yaml(next(g.messages([topics.SIM_WORLD_DESCRIPTION])).message.yaml)
@@ -637,7 +683,11 @@ def write_report(r: Evaluation, folder: str | Path, overwrite: bool = False) -> 
                 c="tab:red",
                 label="map points (aligned)",
             )
-        ax.plot(gt.positions[:, 0], gt.positions[:, 1], "b-", lw=1, label="camera (GT)")
+        map_gt = gt  # the map is in the frame of the log's ground truth
+        if r.gt_log is not None and r.gt_log != r.gt:
+            with LogReader(r.gt_log) as g:
+                map_gt = next(iter(read_segments(g, topics.GT_POSE).values()))
+        ax.plot(map_gt.positions[:, 0], map_gt.positions[:, 1], "b-", lw=1, label="camera (GT)")
         ax.set_aspect("equal")
         ax.legend(loc="best", fontsize=8)
         ax.set_title("map, top view")
@@ -708,20 +758,24 @@ def depth_ground_truth(
 
 
 def compare_runs(
-    runs: list[Path], gt: Path | None = None, align: Alignment | str = Alignment.SIM3
+    runs: list[Path],
+    gt: Path | None = None,
+    align: Alignment | str = Alignment.SIM3,
+    gt_file: Path | None = None,
 ) -> str:
-    """A side-by-side table of runs (like evo_res). Each run is compared with ``gt``, or
-    with the input log named in its metadata."""
+    """A side-by-side table of runs (like evo_res). Each run is compared with the TUM
+    trajectory ``gt_file``, or with the ground truth of ``gt``, or with that of the input log
+    named in its metadata."""
     rows = []
     for run in runs:
         target = gt
-        if target is None:
+        if target is None and gt_file is None:
             with LogReader(run) as r:
                 src = r.metadata.get(topics.METADATA_SOURCE, {}).get("input")
             if not src:
                 raise InputError(run, "no --gt given and the run does not name its input log")
             target = Path(src)
-        res = evaluate(run, target, align)
+        res = evaluate(run, None if gt_file is not None else target, align, gt_file=gt_file)
         m = res.main
         rf = m.rpe_per_frame if m is not None else None
         rpe_m = rf.trans_rmse if rf is not None and rf.trans_rmse is not None else math.nan

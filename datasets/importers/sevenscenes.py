@@ -1,10 +1,14 @@
 """Microsoft 7-Scenes sequences: ``frame-NNNNNN.color.{png,jpg}`` + ``frame-NNNNNN.pose.txt``.
 
 Poses are 4x4 camera-to-world (T_world_cam) in metres. The sequences carry no timestamps;
-frames are 1/fps apart (30 Hz). Intrinsics come from ``camera-intrinsics.txt`` in the folder
-when present (these are the *depth* camera's 585/320/240, which several works also use for
-colour); they can be overridden, since the colour focal length of this data is quoted
-anywhere from 525 to 585 px.
+frames are 1/fps apart (30 Hz).
+
+Intrinsics: the colour camera defaults to fx = fy = 525, cx = 320, cy = 240
+(:data:`COLOUR_INTRINSICS`), the focal length of the SfM pseudo ground truth of Brachmann et
+al. (ICCV 2021, 525.5 px) and of the Kinect's colour camera. ``camera-intrinsics.txt`` in the
+folder holds the *depth* camera's 585/320/240: it is used for the depth images only (several
+works use it for colour too; at 585 px the colour images are about 11% off and tracking
+breaks where it holds at 525). ``intrinsics`` overrides the colour camera's.
 """
 
 from __future__ import annotations
@@ -24,13 +28,10 @@ from vsplam.datasets.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 
-DEFAULT_INTRINSICS = (585.0, 585.0, 320.0, 240.0)
-DEPTH_INTRINSICS = (
-    585.0,
-    585.0,
-    320.0,
-    240.0,
-)  # the depth camera (SOURCE.md), whose poses are the GT
+COLOUR_INTRINSICS = (525.0, 525.0, 320.0, 240.0)
+"""(fx, fy, cx, cy) of the colour images unless given."""
+DEPTH_INTRINSICS = (585.0, 585.0, 320.0, 240.0)
+"""(fx, fy, cx, cy) of the depth images without a ``camera-intrinsics.txt`` (SOURCE.md)."""
 WIDTH, HEIGHT = 640, 480
 _FRAME = re.compile(r"frame-(\d+)\.color\.(png|jpg)$")
 
@@ -74,20 +75,16 @@ def convert_7scenes(
     """Convert a 7-Scenes sequence folder to a log.
 
     Args:
-        intrinsics: (fx, fy, cx, cy) to use instead of camera-intrinsics.txt / the default.
+        intrinsics: (fx, fy, cx, cy) of the colour images (default :data:`COLOUR_INTRINSICS`).
+            The depth images take ``camera-intrinsics.txt`` (default :data:`DEPTH_INTRINSICS`).
     """
     src = require_dir(src, "7-Scenes sequence")
     frames = sorted((int(m.group(1)), p) for p in src.iterdir() if (m := _FRAME.search(p.name)))
     if not frames:
         raise InputError(src, "no frame-*.color.png/jpg images in the folder")
-    if intrinsics is None:
-        kfile = src / "camera-intrinsics.txt"
-        if kfile.is_file():
-            intrinsics = read_intrinsics(kfile)
-        else:
-            intrinsics = DEFAULT_INTRINSICS
-            log.warning("%s: no camera-intrinsics.txt; using fx=fy=585, cx=320, cy=240", src)
-    camera = CameraModel(WIDTH, HEIGHT, *intrinsics)
+    camera = CameraModel(WIDTH, HEIGHT, *(intrinsics or COLOUR_INTRINSICS))
+    kfile = src / "camera-intrinsics.txt"
+    depth_intrinsics = read_intrinsics(kfile) if kfile.is_file() else DEPTH_INTRINSICS
     source_frames, gt_t, gt_T = [], [], []
     for index, path in frames:
         t_ns = round(index * 1e9 / fps)
@@ -104,6 +101,12 @@ def convert_7scenes(
         for index, _ in frames
         if (src / f"frame-{index:06d}.depth.png").is_file()
     ]
+    if depth and not kfile.is_file():
+        log.warning(
+            "%s: no camera-intrinsics.txt; the depth images take fx=fy=%g, cx=%g, cy=%g",
+            src,
+            *(DEPTH_INTRINSICS[i] for i in (0, 2, 3)),
+        )
     return write_sequence(
         output,
         camera,
@@ -114,6 +117,6 @@ def convert_7scenes(
         overwrite=overwrite,
         recompress=recompress,
         depth_frames=depth,
-        depth_camera=CameraModel(WIDTH, HEIGHT, *DEPTH_INTRINSICS),
+        depth_camera=CameraModel(WIDTH, HEIGHT, *depth_intrinsics),
         depth_scale=0.001,
     )

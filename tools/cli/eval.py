@@ -13,7 +13,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="compare a run with ground truth (ATE/RPE, Q1-Q3, map)")
     p.add_argument("log", type=Path, help="output log of vsplam run (or of vsplam dense)")
     p.add_argument(
-        "--gt", type=Path, required=True, help="log with /groundtruth/pose (the run's input)"
+        "--gt",
+        type=Path,
+        help="log with /groundtruth/pose (the run's input); with --gt-file, the map's truth",
+    )
+    p.add_argument(
+        "--gt-file",
+        type=Path,
+        metavar="REF.tum",
+        help="reference trajectory, TUM (t tx ty tz qx qy qz qw, camera-to-world, the log's "
+        "clock in seconds): the poses are compared with it instead of the log's ground truth",
     )
     p.add_argument("--align", default="sim3", choices=("sim3", "se3", "scale", "none"))
     p.add_argument(
@@ -31,16 +40,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vsplam.datasets.errors import InputError
     from vsplam.datasets.fileio import check_output
     from vsplam.tools.evaluate import evaluate, format_eval, write_report
 
+    if args.gt is None and args.gt_file is None:
+        raise InputError(None, "give the ground truth: --gt LOG, --gt-file REF.tum, or both")
+    inputs = [f for f in (args.log, args.gt, args.gt_file) if f is not None]
     if args.output:  # refuse an output that cannot be written before the work
-        check_output(args.output, args.overwrite, inputs=[args.log, args.gt], folder=True)
+        check_output(args.output, args.overwrite, inputs=inputs, folder=True)
     from vsplam.tools.dense_eval import is_dense_log
 
     if is_dense_log(args.log):
+        if args.gt is None:
+            raise InputError(args.log, "a dense map is evaluated against a log (--gt LOG)")
         return _dense(args)
-    res = evaluate(args.log, args.gt, args.align, from_start_s=args.t_from)
+    res = evaluate(args.log, args.gt, args.align, from_start_s=args.t_from, gt_file=args.gt_file)
     print(format_eval(res))
     if args.output:
         print(write_report(res, args.output, args.overwrite))
