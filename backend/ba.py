@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import logging
+import os
+import sys
+import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import gtsam
@@ -82,6 +87,32 @@ def reprojection_errors(
         e[~valid] = np.inf
         err[sel] = e
     return err
+
+
+@contextlib.contextmanager
+def _cheirality_messages() -> Iterator[None]:
+    """Keep GTSAM's calibration-refining factors off standard output: they print a line for
+    every trial step that puts a point behind a camera (C++ std::cout, not a Python warning);
+    the count goes to the debug log. Standard output (file descriptor 1) is redirected while
+    the optimiser runs."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # no real stdout (captured): nothing to keep
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), fd)
+        try:
+            yield
+        finally:
+            os.dup2(saved, fd)
+            os.close(saved)
+            sink.seek(0)
+            lines = sink.read().decode(errors="replace").splitlines()
+    if lines:
+        log.debug("GTSAM: %d cheirality messages (%s)", len(lines), lines[0])
 
 
 K_KEY = gtsam.symbol("k", 0)
@@ -163,7 +194,8 @@ def bundle_adjust(
     Fixed keyframes that see those points enter as constants (strong priors). With
     ``scale_pair`` (fixed keyframe, free keyframe) their distance is held: the monocular
     scale when no two keyframes are fixed. ``refine_intrinsics`` makes the calibration a
-    variable (focal lengths; with the principal point; or all, distortion included);
+    variable (focal lengths, one focal length for a camera with square pixels and no
+    distortion; with the principal point; or all, distortion included);
     ``covariance`` returns the marginal covariances of the free keyframe poses.
     """
     try:
@@ -172,6 +204,10 @@ def bundle_adjust(
         raise ValueError(
             f"refine_intrinsics must be one of {INTRINSICS}, got {refine_intrinsics!r}"
         ) from None
+    if intrinsics == Intrinsics.AUTO:
+        raise ValueError(
+            "refine_intrinsics 'auto' is the backend's to resolve (Intrinsics.resolved)"
+        )
     refine = intrinsics != Intrinsics.NONE
     t0 = time.perf_counter()
     obs = snap.observations
@@ -193,8 +229,23 @@ def bundle_adjust(
     xyz = {int(p): snap.points.xyz_world[i] for p, i in zip(points, pidx, strict=True)}
     cal = calibration(snap.camera, with_distortion=intrinsics == Intrinsics.ALL)
     meas = cal.measurement(snap.camera, obs.uv[rows])
+    # square pixels refine one focal length (fx and fy alone drift apart on small maps)
+    one_focal = (
+        intrinsics == Intrinsics.FOCAL
+        and cal.model == CalModel.PINHOLE
+        and snap.camera.fx == snap.camera.fy
+    )
+    general = gtsam.GeneralSFMFactor2Cal3f if one_focal else _GENERAL.get(cal.model)
     initial_err = reprojection_errors(snap, rows, poses, xyz)
     sigma0 = pixel_sigma(config, initial_err, obs.level[rows])  # weights and kernel
+    use = np.ones(len(rows), bool)
+    if refine:
+        # GTSAM's calibration-refining factors print every point behind a camera; such an
+        # observation adds nothing (no gradient) and is culled as an outlier afterwards
+        use = np.isfinite(initial_err)
+        ids, n_use = np.unique(obs.point_ids[rows[use]], return_counts=True)
+        kept = ids[n_use >= 2]
+        use &= np.isin(obs.point_ids[rows], kept)
     noises = {}
     graph = gtsam.NonlinearFactorGraph()
     for r, (p, k, lv) in enumerate(
@@ -205,22 +256,28 @@ def bundle_adjust(
             strict=True,
         )
     ):
+        if not use[r]:
+            continue
         if lv not in noises:
             noises[lv] = robust_noise(config, sigma0 * 2.0**lv)
         if not refine:
             graph.add(cal.factor(gtsam.Point2(meas[r]), noises[lv], X(k), L(p), cal.K))
         else:
-            graph.add(_GENERAL[cal.model](gtsam.Point2(meas[r]), noises[lv], X(k), L(p), K_KEY))
+            graph.add(general(gtsam.Point2(meas[r]), noises[lv], X(k), L(p), K_KEY))
     values = gtsam.Values()
-    if refine:
+    if one_focal:  # Cal3f: the focal length is the one variable
+        values.insert(K_KEY, gtsam.Cal3f(cal.K.fx(), cal.K.px(), cal.K.py()))
+    elif refine:
         values.insert(K_KEY, cal.K)
         graph.add(_intrinsics_prior(cal, intrinsics))
     for k, T in poses.items():
         values.insert(X(k), gtsam.Pose3(T))
         if k in fixed:
             graph.add(pose_prior(X(k), T))
+    in_graph = set(obs.point_ids[rows[use]].tolist())
     for p, P in xyz.items():
-        values.insert(L(p), gtsam.Point3(P))
+        if p in in_graph:
+            values.insert(L(p), gtsam.Point3(P))
     if scale_pair is not None:
         a, b = scale_pair
         d = float(np.linalg.norm(poses[b][:3, 3] - poses[a][:3, 3]))
@@ -231,7 +288,7 @@ def bundle_adjust(
     params.setRelativeErrorTol(config.relative_tolerance)
     if config.ordering == Ordering.SCHUR:
         ordering = gtsam.Ordering()
-        for p in sorted(xyz):
+        for p in sorted(in_graph):
             ordering.push_back(L(p))
         for k in sorted(poses):
             ordering.push_back(X(k))
@@ -243,17 +300,20 @@ def bundle_adjust(
     status = BAStatus.CONVERGED
     try:
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-        result = optimizer.optimize()
+        with _cheirality_messages() if refine else contextlib.nullcontext():
+            result = optimizer.optimize()
+            final_cost = graph.error(result)
         its = optimizer.iterations()
         if its >= iterations:
             status = BAStatus.MAX_ITERATIONS
     except RuntimeError as exc:  # an indeterminate system (e.g. an unconstrained point)
         log.warning("bundle adjustment failed: %s", exc)
         result, its, status = values, 0, BAStatus.FAILED
+        final_cost = initial_cost
     new_poses = {k: result.atPose3(X(k)).matrix() for k in poses}
     refined_camera = None
     if refine and status != BAStatus.FAILED:
-        K_new = _AT_CAL[cal.model](result, K_KEY)
+        K_new = result.atCal3f(K_KEY) if one_focal else _AT_CAL[cal.model](result, K_KEY)
         try:
             refined_camera = _camera_from(cal.model, K_new, snap.camera)
         except CalibrationError as exc:  # diverged (e.g. a focal length far off)
@@ -265,7 +325,7 @@ def bundle_adjust(
             covs = {k: np.asarray(marginals.marginalCovariance(X(k))) for k in sorted(free)}
         except RuntimeError as exc:
             log.warning("marginal covariances unavailable (%s)", str(exc).strip().splitlines()[0])
-    new_xyz = {p: np.asarray(result.atPoint3(L(p))) for p in xyz}
+    new_xyz = {p: np.asarray(result.atPoint3(L(p))) if p in in_graph else P for p, P in xyz.items()}
     err_snap = (
         snap
         if refined_camera is None
@@ -279,7 +339,7 @@ def bundle_adjust(
         status,
         its,
         float(initial_cost),
-        float(graph.error(result)),
+        float(final_cost),
         float(np.sqrt(np.mean(np.square(initial_err[np.isfinite(initial_err)]))))
         if len(rows)
         else 0.0,

@@ -3,6 +3,7 @@ every new keyframe and a global one periodically and at the end of a run."""
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 
@@ -10,6 +11,7 @@ import numpy as np
 
 from vsplam.backend.ba import BAResult, BAStatus, bundle_adjust
 from vsplam.backend.config import BAConfig, Intrinsics
+from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.mapdata import MapSnapshot
 from vsplam.frontend.interface import FinalUpdate, MapUpdate
 
@@ -40,10 +42,26 @@ class GtsamBackend:
         self.config = config or BAConfig()
         self.results: list[tuple[BAKind, BAResult]] = []
         self._keyframes = 0
+        self.intrinsics = self.config.refine_intrinsics.resolved(approximate=False)
+        self._calibrating = self.intrinsics != Intrinsics.NONE
+        self._given: CameraModel | None = None  # the calibration the run started with
+
+    def set_calibration_approximate(self, approximate: bool) -> None:
+        """Whether the run's calibration is approximate (nominal intrinsics): with
+        ``refine_intrinsics`` auto, it decides whether the focal length is refined. Called
+        before the first keyframe."""
+        self.intrinsics = self.config.refine_intrinsics.resolved(approximate)
+        self._calibrating = self._keyframes == 0 and self.intrinsics != Intrinsics.NONE
 
     def on_keyframe(self, snapshot: MapSnapshot, keyframe_id: int) -> MapUpdate | None:
         self._keyframes += 1
         c = self.config
+        if self._given is None:
+            self._given = snapshot.camera
+        if self._calibrating and self._keyframes > c.online_intrinsics_keyframes:
+            self._calibrating = False
+        if self._calibrating:
+            return self._calibrate(snapshot)
         if c.global_every and self._keyframes % c.global_every == 0:
             res = self._global(snapshot)
             return None if res is None else res[0]
@@ -52,13 +70,44 @@ class GtsamBackend:
     def on_finish(self, snapshot: MapSnapshot) -> FinalUpdate:
         """The final global BA, with the configured intrinsics and covariances."""
         c = self.config
-        res = self._global(snapshot, c.refine_intrinsics, c.covariance)
+        res = self._global(snapshot, self.intrinsics, c.covariance)
         if res is None:  # fewer than two keyframes
             return FinalUpdate()
         update, ba = res
         return FinalUpdate(update, ba.camera, ba.covariances)
 
     # -------------------------------------------------------------------------
+    def _calibrate(self, snap: MapSnapshot) -> MapUpdate | None:
+        """The online refinement of the calibration: a global BA that refines it, its
+        estimate in the update (unless implausible); it ends once the focal length settles."""
+        c = self.config
+        res = self._global(snap, self.intrinsics)
+        if res is None:
+            return None
+        update, ba = res
+        cam = ba.camera
+        if update is None or cam is None:
+            return update
+        given = self._given or snap.camera
+        change = max(abs(cam.fx / given.fx - 1), abs(cam.fy / given.fy - 1))
+        if change > c.max_intrinsics_change:
+            log.warning(
+                "online calibration rejected: fx %.1f, fy %.1f are more than %.0f%% from the "
+                "given %.1f, %.1f; the calibration is kept",
+                cam.fx,
+                cam.fy,
+                100 * c.max_intrinsics_change,
+                given.fx,
+                given.fy,
+            )
+            self._calibrating = False
+            return dataclasses.replace(update, camera=None)
+        step = max(abs(cam.fx / snap.camera.fx - 1), abs(cam.fy / snap.camera.fy - 1))
+        if step < c.online_intrinsics_settle:
+            self._calibrating = False
+        log.debug("online calibration: fx %.2f fy %.2f (step %.4f)", cam.fx, cam.fy, step)
+        return dataclasses.replace(update, camera=cam)
+
     def _local(self, snap: MapSnapshot, kid: int) -> MapUpdate | None:
         c = self.config
         free = [kid, *covisible(snap, kid)[: c.local_window - 1]]

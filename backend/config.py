@@ -32,6 +32,13 @@ class Intrinsics(enum.StrEnum):
     FOCAL = "focal"
     FOCAL_PP = "focal_pp"  # focal lengths and principal point
     ALL = "all"  # and the distortion
+    AUTO = "auto"  # focal when the log marks its calibration approximate, else none
+
+    def resolved(self, approximate: bool) -> Intrinsics:
+        """What ``auto`` means for a calibration that is (or is not) marked approximate."""
+        if self is Intrinsics.AUTO:
+            return Intrinsics.FOCAL if approximate else Intrinsics.NONE
+        return self
 
 
 KERNELS = tuple(k.value for k in Kernel)
@@ -64,7 +71,17 @@ class BAConfig:
         Schur-complement solver does): the fastest of the three on maps, whose points far
         outnumber their keyframes.
     relative_tolerance: stop when an iteration lowers the cost by less than this fraction.
-    refine_intrinsics: which calibration parameters the final global BA refines.
+    refine_intrinsics: which calibration parameters are refined: online, by a global BA at
+        each of the first ``online_intrinsics_keyframes`` keyframes (the tracker goes on with
+        each estimate), and in the final global BA. ``auto``: the focal length when the log
+        marks its calibration approximate (nominal intrinsics, as 7-Scenes'), else none.
+    online_intrinsics_keyframes: the keyframes whose BA refines the calibration online (a
+        global BA over a young map is cheap); 0: the final BA alone. The estimate of a map
+        built with a wrong focal length keeps part of the error, so it is made early.
+    online_intrinsics_settle: the online refinement ends sooner, once the focal length
+        changes by less than this fraction from one keyframe to the next.
+    max_intrinsics_change: an estimate whose focal length is further than this fraction
+        from the given calibration's is rejected (a diverged BA), the calibration kept.
     covariance: compute the marginal covariances of the keyframe poses in the final BA.
 
     String fields take their enum's values (``kernel="huber"``) and hold the enum member.
@@ -83,16 +100,31 @@ class BAConfig:
     min_observations: int = 2
     ordering: Ordering = Ordering.SCHUR
     relative_tolerance: float = 1e-3
-    refine_intrinsics: Intrinsics = Intrinsics.NONE
+    refine_intrinsics: Intrinsics = Intrinsics.AUTO
+    online_intrinsics_keyframes: int = 12
+    online_intrinsics_settle: float = 0.002
+    max_intrinsics_change: float = 0.3
     covariance: bool = False
 
     def __post_init__(self) -> None:
+        if self.online_intrinsics_keyframes < 0:
+            raise ConfigError(
+                f"backend.online_intrinsics_keyframes must be >= 0, got {self.online_intrinsics_keyframes}"
+            )
+        if not 0 <= self.online_intrinsics_settle < 1:
+            raise ConfigError(
+                f"backend.online_intrinsics_settle must be in [0, 1), got {self.online_intrinsics_settle}"
+            )
+        if not 0 < self.max_intrinsics_change < 1:
+            raise ConfigError(
+                f"backend.max_intrinsics_change must be in (0, 1), got {self.max_intrinsics_change}"
+            )
         _set_enum(self, "kernel", Kernel, f"backend.kernel must be one of {KERNELS}")
         _set_enum(
             self,
             "refine_intrinsics",
             Intrinsics,
-            "backend.refine_intrinsics must be none, focal, focal_pp or all",
+            f"backend.refine_intrinsics must be one of {INTRINSICS}",
         )
         _set_enum(self, "ordering", Ordering, f"backend.ordering must be one of {ORDERINGS}")
 

@@ -62,6 +62,11 @@ class Initializer:
         self.ref_index = -1
         self.last_reason = ""
 
+    def set_camera(self, camera: CameraModel) -> None:
+        """Initialise with ``camera`` from now on (a refined calibration)."""
+        self.camera = camera
+        self.colmap_camera = colmap_camera(camera)
+
     def reset(self, gray: np.ndarray, index: int, corners: np.ndarray | None = None) -> None:
         """Make this frame the reference. ``corners`` (M, 2) are its level-0 FAST corners:
         map points are centred on FAST corners, where the tracker searches for them."""

@@ -27,6 +27,8 @@ class MapUpdate:
         point_ids: (N,) ids whose position changes; xyz_world (N, 3) the new positions.
         removed_points: ids of points to delete.
         removed_observations: (M, 2) (point id, keyframe id) observations to delete.
+        camera: the refined calibration the new poses and points belong to, which the
+            tracker goes on with (None: the calibration is unchanged).
     """
 
     keyframe_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
@@ -35,6 +37,7 @@ class MapUpdate:
     xyz_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     removed_points: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     removed_observations: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    camera: CameraModel | None = None
 
 
 @dataclass(frozen=True)

@@ -283,10 +283,24 @@ class Frontend:
             out.append((a.t_ns, a.segment, T))
         return out
 
+    def use_camera(self, camera: CameraModel) -> None:
+        """Track, map and initialise with ``camera`` from now on (a calibration refined
+        online, :attr:`MapUpdate.camera`); the map's poses and points already belong to it."""
+        if (camera.width, camera.height) != (self.camera.width, self.camera.height):
+            raise ValueError(
+                f"a {camera.width}x{camera.height} calibration for "
+                f"{self.camera.width}x{self.camera.height} images"
+            )
+        t = self.config.tracking
+        self.camera = camera
+        self.map.camera = camera
+        self.pose = PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations)
+        self.initializer.set_camera(camera)
+
     def finish(self) -> FinalUpdate:
         """End of the run: let the backend do its final (global) refinement and apply it.
-        A refined calibration becomes the map's (its snapshots carry it); tracking keeps
-        the calibration it was given."""
+        A refined calibration becomes the map's (its snapshots carry it); the tracker's
+        stays the one it last tracked with."""
         final = self.backend.on_finish(self.map.snapshot(0)) or FinalUpdate()
         if final.map is not None:
             self.map.apply(final.map)
@@ -771,6 +785,8 @@ class Frontend:
         update = self.backend.on_keyframe(self.map.snapshot(0, self.segment), kid)
         if update is not None:
             self.map.apply(update)
+            if update.camera is not None:
+                self.use_camera(update.camera)
             if kid in self.map.keyframes and self.T_cw is not None and len(update.keyframe_ids):
                 # Keep the current pose consistent with the refined keyframe it was taken at.
                 self.T_cw = invert_transform(self.map.keyframes[kid].T_world_cam)

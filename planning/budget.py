@@ -17,7 +17,7 @@ import yaml
 
 from vsplam.datasets.errors import InputError
 from vsplam.datasets.log import topics
-from vsplam.datasets.log.access import read_camera
+from vsplam.datasets.log.access import read_camera, refined_camera
 from vsplam.datasets.log.reader import LogReader
 from vsplam.planning.limits import TrackerBudget
 
@@ -45,8 +45,7 @@ def budget_from_run_log(
             raise InputError(path, "no resolved configuration (vsplam.config): not a run output")
         b = tracking_search_radius(meta["yaml"], path)
         if focal_px is None:
-            refined = reader.schema_of(topics.SLAM_CALIBRATION) is not None
-            focal_px = read_camera(reader, topics.SLAM_CALIBRATION if refined else None).fx
+            focal_px = (refined_camera(reader) or read_camera(reader)).fx
         if fps is None:
             t = np.array(
                 [m.log_time_ns for m in reader.messages([topics.SLAM_TRACKING], decode=False)]

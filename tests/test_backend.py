@@ -202,6 +202,81 @@ def test_intrinsics_refinement_recovers_the_focal_length() -> None:
     assert (res.camera.cx, res.camera.cy) == pytest.approx((wrong.cx, wrong.cy), abs=1e-3)  # held
 
 
+def _applied(snap: MapSnapshot, update) -> MapSnapshot:
+    """``snap`` with a backend's update applied (poses, points and calibration)."""
+    from dataclasses import replace
+
+    T = snap.keyframes.T_world_cam.copy()
+    T[np.searchsorted(snap.keyframes.ids, update.keyframe_ids)] = update.T_world_cam
+    xyz = snap.points.xyz_world.copy()
+    xyz[np.searchsorted(snap.points.ids, update.point_ids)] = update.xyz_world
+    return MapSnapshot(
+        snap.t_ns,
+        update.camera or snap.camera,
+        replace(snap.keyframes, T_world_cam=T),
+        replace(snap.points, xyz_world=xyz),
+        snap.observations,
+    )
+
+
+SQUARE = CameraModel(640, 480, 500.0, 500.0, 320.0, 240.0)  # square pixels: one focal
+
+
+def test_online_calibration_recovers_a_focal_length_10_percent_off() -> None:
+    """With ``refine_intrinsics="focal"`` the backend's keyframe BA refines the calibration
+    of a young map (one focal length for square pixels) and hands it to the tracker; once
+    the estimate settles, or after ``online_intrinsics_keyframes``, it runs local BAs."""
+    from dataclasses import replace
+
+    snap, (_T, _P), _ = scene(n_kf=12, n_pts=800, seed=7, turn=0.08, camera=SQUARE)
+    given = replace(SQUARE, fx=550.0, fy=550.0)  # 10% off
+    bad = MapSnapshot(snap.t_ns, given, snap.keyframes, snap.points, snap.observations)
+    backend = GtsamBackend(BAConfig(refine_intrinsics="focal", online_intrinsics_keyframes=3))
+    update = backend.on_keyframe(bad, 11)
+    assert update is not None and update.camera is not None
+    assert update.camera.fx == update.camera.fy == pytest.approx(SQUARE.fx, rel=0.01)
+    assert (update.camera.cx, update.camera.cy) == (SQUARE.cx, SQUARE.cy)
+    assert len(update.keyframe_ids) == 11  # a global BA (keyframe 0 holds the gauge)
+    # the map in the refined calibration: a second BA from it settles (step < 0.2%)
+    refined = _applied(bad, update)
+    second = backend.on_keyframe(refined, 11)
+    assert second is not None and second.camera is not None
+    assert abs(second.camera.fx / update.camera.fx - 1) < 0.002
+    third = backend.on_keyframe(refined, 11)  # settled: a local BA, the calibration kept
+    assert third is not None and third.camera is None
+    assert len(third.keyframe_ids) < 11
+
+
+def test_online_calibration_rejects_an_implausible_estimate() -> None:
+    """An estimate further than ``max_intrinsics_change`` from the given calibration is
+    refused (the map's update goes through, the calibration stays), and refinement ends."""
+    from dataclasses import replace
+
+    snap, _truth, _ = scene(n_kf=12, n_pts=800, seed=7, turn=0.08, camera=SQUARE)
+    given = replace(SQUARE, fx=550.0, fy=550.0)
+    bad = MapSnapshot(snap.t_ns, given, snap.keyframes, snap.points, snap.observations)
+    backend = GtsamBackend(BAConfig(refine_intrinsics="focal", max_intrinsics_change=0.05))
+    update = backend.on_keyframe(bad, 11)
+    assert update is not None and update.camera is None and len(update.keyframe_ids) == 11
+    assert backend.on_keyframe(bad, 11).camera is None
+
+
+def test_auto_refines_the_focal_length_of_an_approximate_calibration_only() -> None:
+    from vsplam.backend.config import Intrinsics
+
+    backend = GtsamBackend()
+    assert backend.config.refine_intrinsics is Intrinsics.AUTO
+    assert backend.intrinsics is Intrinsics.NONE  # an exact calibration unless told
+    backend.set_calibration_approximate(True)
+    assert backend.intrinsics is Intrinsics.FOCAL
+    fixed = GtsamBackend(BAConfig(refine_intrinsics="none"))
+    fixed.set_calibration_approximate(True)
+    assert fixed.intrinsics is Intrinsics.NONE  # an explicit choice stands
+    snap, _truth, _ = scene(n_kf=4, n_pts=100)
+    with pytest.raises(ValueError, match="auto"):
+        bundle_adjust(snap, np.arange(1, 4), np.array([0]), BAConfig(), 5, (0, 1), "auto")
+
+
 def test_refining_all_intrinsics_gives_an_undistorted_camera_its_distortion() -> None:
     """``refine_intrinsics="all"`` on a camera calibrated without distortion estimates
     radial-tangential coefficients (from zero) instead of refining the pinhole part only."""
@@ -266,7 +341,9 @@ def test_ba_config_string_fields_are_enums() -> None:
     assert c.kernel is Kernel.CAUCHY and c.ordering is Ordering.COLAMD and c.kernel == "cauchy"
     with pytest.raises(ConfigError, match=r"backend\.kernel must be one of"):
         BAConfig(kernel="l2")
-    with pytest.raises(ConfigError, match=r"backend\.refine_intrinsics must be none, focal"):
+    with pytest.raises(
+        ConfigError, match=r"backend\.refine_intrinsics must be one of \('none', 'focal'"
+    ):
         BAConfig(refine_intrinsics="principal")
     with pytest.raises(ValueError, match="refine_intrinsics must be one of"):
         bundle_adjust(

@@ -156,10 +156,11 @@ def test_an_unknown_alignment_is_an_input_error(tmp_path: Path) -> None:
 
 
 # ------------------------------------------------------------ a reference trajectory file
-def _run_with_poses(path: Path, noise_m: float) -> Path:
+def _run_with_poses(path: Path, noise_m: float, refined_noise_m: float | None = None) -> Path:
     """A run log of the map-input scene (tests/test_map_inputs.py): its map snapshot, and
     /slam/pose at every ground-truth time, the true poses in the map frame moved by
-    ``noise_m`` (a fixed pattern, so the ATE is known to be nonzero)."""
+    ``noise_m`` (a fixed pattern, so the ATE is known to be nonzero); with
+    ``refined_noise_m``, /slam/pose_refined too, moved by that much."""
     from test_map_inputs import S_TRUE, _scene, _snapshot, _write_run_log
 
     from vsplam.datasets.log import messages, topics
@@ -179,6 +180,12 @@ def _run_with_poses(path: Path, noise_m: float) -> Path:
             w.write(
                 topics.SLAM_POSE, messages.pose_in_frame(int(tk), Tk, topics.MAP_FRAME), int(tk)
             )
+        if refined_noise_m is not None:
+            ref = S_TRUE.inverse().apply_to_poses(T)
+            ref[:, :3, 3] += refined_noise_m * np.c_[np.cos(np.arange(len(t))), 0 * t, 0 * t]
+            for tk, Tk in zip(t, ref, strict=True):
+                msg = messages.pose_in_frame(int(tk), Tk, topics.MAP_FRAME)
+                w.write(topics.SLAM_POSE_REFINED, msg, int(tk))
     return path
 
 
@@ -226,6 +233,30 @@ def test_a_tum_reference_replaces_the_logs_poses_and_the_map_keeps_the_logs_trut
     assert alone.map is None and alone.gt_log is None
     assert alone.main.ate.rmse == pytest.approx(with_file.main.ate.rmse)
     assert alone.to_dict()["ground_truth"] == str(other)
+
+
+def test_the_refined_poses_by_default_the_online_ones_on_request(tmp_path: Path, capsys) -> None:
+    from test_map_inputs import _write_sim_log
+
+    from vsplam.datasets.log import topics
+    from vsplam.tools.cli import main
+
+    sim = _write_sim_log(tmp_path / "sim.mcap")
+    run_log = _run_with_poses(tmp_path / "run.mcap", 0.02, refined_noise_m=0.002)
+    default = evaluate(run_log, sim)
+    online = evaluate(run_log, sim, pose_topic=topics.SLAM_POSE)
+    assert default.pose_topic == topics.SLAM_POSE_REFINED and online.pose_topic == topics.SLAM_POSE
+    assert 0 < default.main.ate.rmse < 0.2 * online.main.ate.rmse  # 2 mm against 2 cm
+    assert online.to_dict()["poses"] == topics.SLAM_POSE
+    with pytest.raises(InputError, match="unknown pose topic"):
+        evaluate(run_log, sim, pose_topic="/slam/pose_smoothed")
+    only_online = _run_with_poses(tmp_path / "online.mcap", 0.02)
+    assert evaluate(only_online, sim).pose_topic == topics.SLAM_POSE
+    with pytest.raises(InputError, match=r"no estimated poses \(/slam/pose_refined\)"):
+        evaluate(only_online, sim, pose_topic=topics.SLAM_POSE_REFINED)
+    assert main(["eval", str(run_log), "--gt", str(sim), "--poses", "online"]) == 0
+    out = capsys.readouterr().out
+    assert "poses /slam/pose)" in out and f"ATE rmse {100 * online.main.ate.rmse:.2f} cm" in out
 
 
 def test_a_missing_or_empty_reference_is_an_input_error(tmp_path: Path) -> None:

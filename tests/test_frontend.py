@@ -142,7 +142,8 @@ def test_final_map_carries_the_refined_calibration(demo_run) -> None:
     report = run_log(demo_run["src"], out, backend=backend, max_frames=150)
     assert report.refined_camera is not None
     with LogReader(out) as r:
-        [cal] = [m.message for m in r.messages([topics.SLAM_CALIBRATION])]
+        # refined online at the first keyframes, then by the final BA: the last one holds
+        *_online, cal = [m.message for m in r.messages([topics.SLAM_CALIBRATION])]
         final = read_map_snapshot(r)
     refined = messages.camera_from_calibration_msg(cal)
     assert refined.fx != DEFAULT_CAMERA.fx
@@ -150,6 +151,54 @@ def test_final_map_carries_the_refined_calibration(demo_run) -> None:
     assert (final.camera.fx, final.camera.fy) == pytest.approx(
         (report.refined_camera.fx, report.refined_camera.fy)
     )
+
+
+def _with_calibration(src: Path, dst: Path, camera: CameraModel) -> None:
+    """A copy of log ``src`` whose calibration is ``camera``, marked approximate."""
+    with LogReader(src) as r:
+        meta = {k: v for k, v in r.metadata.items() if k != topics.METADATA_VSPLAM}
+        meta[topics.METADATA_CALIBRATION] = {"approximate": "true", "note": "a test"}
+        with LogWriter(dst, metadata=meta) as w:
+            for topic in r.topics():
+                w.register_channel(topic, *r.channel_schema(topic))
+            for m in r.messages():
+                if m.topic == topics.CALIBRATION:
+                    w.write(m.topic, messages.calibration_msg(camera, m.log_time_ns), m.log_time_ns)
+                else:
+                    w.write_raw(m.topic, bytes(m.data), m.log_time_ns)
+
+
+@pytest.mark.slow
+def test_a_focal_length_10_percent_off_is_estimated_online(demo_run) -> None:
+    """A log whose calibration is marked approximate, and 10% off: by default the backend
+    refines the focal length at the first keyframes and the tracker goes on with each
+    estimate (/slam/calibration at the frame it changes). Measured: 550 -> 504.1, 498.4,
+    498.9 px, 499.2 after the final BA (true 500); ATE 0.97 cm online (0.18 cm with the
+    exact calibration), 0.12 cm refined (0.12 cm)."""
+    from dataclasses import replace
+
+    src = demo_run["src"]
+    off = demo_run["tmp"] / "off.mcap"
+    cam = DEFAULT_CAMERA
+    _with_calibration(src, off, replace(cam, fx=1.1 * cam.fx, fy=1.1 * cam.fy))
+    out = demo_run["tmp"] / "off_run.mcap"
+    report = run_log(off, out)
+    assert report.segments == 1
+    assert report.refined_camera.fx == pytest.approx(cam.fx, rel=0.01)
+    with LogReader(out) as r:
+        cals = [
+            messages.camera_from_calibration_msg(m.message)
+            for m in r.messages([topics.SLAM_CALIBRATION])
+        ]
+        online = read_trajectory(r, topics.SLAM_POSE)
+        refined = read_trajectory(r, topics.SLAM_POSE_REFINED)
+    assert len(cals) >= 2 and cals[0].fx == pytest.approx(cam.fx, rel=0.03)  # the first BA
+    with LogReader(src) as r:
+        gt = read_trajectory(r, topics.GT_POSE)
+    with LogReader(demo_run["out"]) as r:
+        exact = ate(read_trajectory(r, topics.SLAM_POSE_REFINED), gt).rmse
+    assert ate(online, gt).rmse < 0.02
+    assert ate(refined, gt).rmse < max(1.5 * exact, 0.003)
 
 
 def test_patch_search_and_subpixel_refinement_find_a_known_shift() -> None:

@@ -24,7 +24,12 @@ from vsplam.datasets.importers.ros2 import convert_ros2
 from vsplam.datasets.importers.sevenscenes import convert_7scenes
 from vsplam.datasets.importers.tum import FREIBURG, convert_tum, read_tum_trajectory, seconds_to_ns
 from vsplam.datasets.log import topics
-from vsplam.datasets.log.access import iter_images, read_camera, read_trajectory
+from vsplam.datasets.log.access import (
+    calibration_approximate,
+    iter_images,
+    read_camera,
+    read_trajectory,
+)
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.poses import interpolate_poses, make_transform
 
@@ -60,6 +65,7 @@ def test_7scenes_gives_back_exact_jpeg_bytes_and_poses(tmp_path: Path) -> None:
         depth_cam = read_camera(r, topics.DEPTH_CALIBRATION)
         depth = list(r.messages([topics.DEPTH]))
         assert r.metadata["vsplam.depth"]["scale_m"] == "0.001"
+        assert calibration_approximate(r)  # nominal intrinsics: runs refine the focal length
     # the colour camera's focal length; camera-intrinsics.txt (585) is the depth camera's
     assert (cam.fx, cam.fy, cam.cx, cam.cy) == (525.0, 525.0, 320.0, 240.0)
     assert (depth_cam.fx, depth_cam.fy, depth_cam.cx, depth_cam.cy) == (585.0, 585.0, 320.0, 240.0)
@@ -105,6 +111,7 @@ def test_tum_interpolates_ground_truth_at_image_times(tmp_path: Path) -> None:
     gt = read_tum_trajectory(src / "data/groundtruth.txt")
     with LogReader(out) as r:
         assert read_camera(r) == FREIBURG["freiburg3"]
+        assert not calibration_approximate(r)
         traj = read_trajectory(r, topics.GT_POSE)
         frames = list(iter_images(r))
     assert frames[0].t_ns == seconds_to_ns("1341847980.722988")

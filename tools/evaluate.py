@@ -44,15 +44,21 @@ def read_segments(reader: LogReader, topic: str) -> dict[str, Trajectory]:
     return {k: Trajectory(np.array(v[0]), np.stack(v[1])) for k, v in sorted(by.items()) if v[0]}
 
 
-def run_segments(reader: LogReader) -> dict[str, Trajectory]:
-    """A run output's estimated poses per segment: the poses re-solved after BA
-    (/slam/pose_refined) when the run has them, else the online ones."""
-    topic = (
-        topics.SLAM_POSE_REFINED if reader.schema_of(topics.SLAM_POSE_REFINED) else topics.SLAM_POSE
-    )
+POSE_TOPICS = (topics.SLAM_POSE_REFINED, topics.SLAM_POSE)
+"""The estimated poses a run output holds: re-solved after the final BA, and online."""
+
+
+def run_segments(reader: LogReader, topic: str | None = None) -> dict[str, Trajectory]:
+    """A run output's estimated poses per segment, from ``topic`` (one of
+    :data:`POSE_TOPICS`); by default the poses re-solved after BA (/slam/pose_refined) when
+    the run has them, else the online ones."""
+    if topic is None:
+        topic = next((t for t in POSE_TOPICS if reader.schema_of(t)), topics.SLAM_POSE)
+    elif topic not in POSE_TOPICS:
+        raise InputError(None, f"unknown pose topic {topic!r}; valid: {', '.join(POSE_TOPICS)}")
     if reader.schema_of(topic) is None:
         raise InputError(
-            reader.path, "no estimated poses (/slam/pose) in the log: is it a vsplam run output?"
+            reader.path, f"no estimated poses ({topic}) in the log: is it a vsplam run output?"
         )
     return read_segments(reader, topic)
 
@@ -273,6 +279,7 @@ class Evaluation:
         gt_log: the log whose world or depth images gave the map's truth (None: none given).
         gt_trajectory: the reference trajectory (T_world_cam) the segments are compared
             with, from ``gt``.
+        pose_topic: the run's topic the estimated poses came from (:data:`POSE_TOPICS`).
     """
 
     run: Path
@@ -293,6 +300,7 @@ class Evaluation:
     t_from_ns: int | None = None
     gt_log: Path | None = None
     gt_trajectory: Trajectory | None = None
+    pose_topic: str | None = None
 
     @property
     def main(self) -> SegmentEval | None:
@@ -317,6 +325,7 @@ class Evaluation:
             "run": str(self.run),
             "ground_truth": str(self.gt),
             "ground_truth_log": None if self.gt_log is None else str(self.gt_log),
+            "poses": self.pose_topic,
             "align": str(self.align),
             "from_s": None if self.t_from_ns is None else self.t_from_ns * 1e-9,
             "frames": self.frames,
@@ -403,6 +412,7 @@ def evaluate(
     t_from_ns: int | None = None,
     from_start_s: float | None = None,
     gt_file: str | Path | None = None,
+    pose_topic: str | None = None,
 ) -> Evaluation:
     """A run against the ground truth of ``gt_log`` or of a TUM trajectory file ``gt_file``
     (``t tx ty tz qx qy qz qw``, camera-to-world, seconds on the log's clock; e.g. an
@@ -412,7 +422,7 @@ def evaluate(
     ``from_start_s`` (seconds after the first reference pose) only the frames from then on
     count (poses, alignment, breaks, Q1-Q3): e.g. the planned part of a drive that began with
     a warm-up; the map is the whole run's (aligned by the window's alignment). ``tau`` is the
-    map completeness threshold, metres."""
+    map completeness threshold, metres. ``pose_topic``: which estimate (:func:`run_segments`)."""
     if from_start_s is not None and not (math.isfinite(from_start_s) and from_start_s >= 0):
         raise InputError(None, f"--from must be a finite time >= 0 s, got {from_start_s}")
     try:
@@ -442,7 +452,9 @@ def evaluate(
         # past the end of any log (300 years) is as good as past this one's end
         t_from_ns = int(gt.t_ns[0]) + round(min(from_start_s, 1e10) * 1e9)
     with LogReader(run) as r:
-        segs = run_segments(r)
+        segs = run_segments(r, pose_topic)
+        if pose_topic is None:
+            pose_topic = next(t for t in POSE_TOPICS if r.schema_of(t))
         stats = [m.message for m in r.messages([topics.SLAM_TRACKING])]
         tracks = [m.message for m in r.messages([topics.SLAM_FEATURE_TRACKS])]
         snap = read_map_snapshot(r)
@@ -490,6 +502,7 @@ def evaluate(
         t_from_ns=t_from_ns,
         gt_log=gt_log,
         gt_trajectory=gt,
+        pose_topic=pose_topic,
     )
     main = res.main
     if (
@@ -564,7 +577,9 @@ def _completeness(
 def format_eval(r: Evaluation) -> str:
     """The evaluation as text (distances in cm or mm, as labelled)."""
     lines = [
-        f"{r.run} against {r.gt} (alignment {r.align})"
+        f"{r.run} against {r.gt} (alignment {r.align}"
+        + ("" if r.pose_topic is None else f", poses {r.pose_topic}")
+        + ")"
         + ("" if r.t_from_ns is None else f", from log time {r.t_from_ns * 1e-9:.3f} s"),
         f"  frames {r.frames}, tracked {r.tracked} ({100 * r.tracked / max(r.frames, 1):.1f}%), breaks {r.breaks}",
     ]
@@ -627,7 +642,7 @@ def write_report(r: Evaluation, folder: str | Path, overwrite: bool = False) -> 
             with LogReader(r.gt) as g:
                 gt = next(iter(read_segments(g, topics.GT_POSE).values()))
         with LogReader(r.run) as rr:
-            segs = run_segments(rr)
+            segs = run_segments(rr, r.pose_topic)
         fig, ax = plt.subplots(figsize=(7, 6))
         ax.plot(gt.positions[:, 0], gt.positions[:, 1], "k-", lw=1, label="ground truth")
         evaluated = r.evaluated

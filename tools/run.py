@@ -3,7 +3,8 @@
 Per frame: /slam/pose (T_map_cam; frame ``map<segment>``), /slam/tracking (statistics and
 events), /slam/feature_tracks (found points, for Q1-Q3), /slam/features (ImageAnnotations).
 At every keyframe: /slam/keyframes, /slam/map (PointCloud) and /slam/map_snapshot (the
-whole map with observations). At the end, after the backend's final refinement: the final
+whole map with observations); /slam/calibration at the frame whose keyframe BA refined the
+calibration online (the snapshots from then on are in it). At the end, after the backend's final refinement: the final
 map (its snapshot with the refined calibration, if there is one), /slam/calibration (the
 refined calibration), /slam/keyframe_covariance (if computed) and /slam/pose_refined (every
 tracked frame re-solved against the final map). Everything computed is in the log even if
@@ -28,7 +29,12 @@ from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import InputError, VsplamError
 from vsplam.datasets.fileio import check_output
 from vsplam.datasets.log import messages, schemas, topics
-from vsplam.datasets.log.access import image_topic, iter_images, read_camera
+from vsplam.datasets.log.access import (
+    calibration_approximate,
+    image_topic,
+    iter_images,
+    read_camera,
+)
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.log.writer import LogWriter
 from vsplam.datasets.planes import DenseMap
@@ -50,7 +56,7 @@ class RunReport:
     seconds: float = 0.0
     stage_ms: dict[str, list[float]] = field(default_factory=dict)
     decode_ms: list[float] = field(default_factory=list)
-    refined_camera: CameraModel | None = None  # the backend's final calibration, if refined
+    refined_camera: CameraModel | None = None  # the backend's calibration, if it refined it
     dense: DenseMap | None = None  # the dense planar map (``run_log(dense=True)``)
 
     @property
@@ -183,6 +189,7 @@ class RunSession:
         self.frontend = Frontend(camera, config, backend)
         self.keyframe_rgb: dict[int, np.ndarray] = {}  # keyframe id -> RGB image (dense only)
         self.last_t = 0
+        self._camera = self._given = camera  # the frames' calibration: tracked with, given
         writer.write(topics.CALIBRATION, messages.calibration_msg(camera, 0), 0)
 
     def step(
@@ -192,6 +199,11 @@ class RunSession:
         gives the frame's colour image when it becomes a keyframe of a dense run."""
         result = self.frontend.process(t_ns, gray)
         _write_frame(self.writer, result, self.frontend.map.size(result.segment))
+        if self.frontend.camera != self._camera:  # refined online (BAConfig.refine_intrinsics)
+            self._camera = self.frontend.camera
+            self.writer.write(
+                topics.SLAM_CALIBRATION, messages.calibration_msg(self._camera, t_ns), t_ns
+            )
         if result.new_keyframe is not None:
             _write_map(self.writer, self.frontend, t_ns)
             if self.dense and rgb is not None:
@@ -217,7 +229,9 @@ class RunSession:
             writer.write(
                 topics.SLAM_CALIBRATION, messages.calibration_msg(final.camera, t_end), t_end
             )
-            report.refined_camera = final.camera
+        report.refined_camera = final.camera or (
+            self._camera if self._camera != self._given else None
+        )
         covs = final.covariances
         if covs:
             ids = sorted(covs)
@@ -259,11 +273,21 @@ def run_log(
     config = config or FrontendConfig()
     with LogReader(src) as reader:
         check_output(output, overwrite, inputs=[src])  # before any work
-        if backend is None:
-            from vsplam.backend.backend import GtsamBackend
+        from vsplam.backend.backend import GtsamBackend
+        from vsplam.backend.config import Intrinsics
 
+        if backend is None:
             backend = GtsamBackend()
         camera = read_camera(reader)
+        if isinstance(backend, GtsamBackend):
+            approximate = calibration_approximate(reader)
+            backend.set_calibration_approximate(approximate)
+            if approximate and backend.intrinsics != Intrinsics.NONE:
+                log.info(
+                    "%s: the calibration is marked approximate; BA refines it (%s)",
+                    src,
+                    backend.intrinsics,
+                )
         topic = image_topic(reader)
         total = reader.topics()[topic].message_count
         if total == 0:

@@ -147,6 +147,7 @@ def write_sequence(
     depth_frames: list[SourceFrame] | None = None,
     depth_camera: CameraModel | None = None,
     depth_scale: float = 0.001,
+    approximate_calibration: str | None = None,
 ) -> ImportReport:
     """Write calibration, images and ground truth to a new log.
 
@@ -162,13 +163,22 @@ def write_sequence(
         depth_frames: 16-bit PNG depth images (bytes passed through) for /camera/depth, with
             the depth camera's calibration on /camera/depth_calibration and ``depth_scale``
             (metres per unit) in the ``vsplam.depth`` metadata.
+        approximate_calibration: why ``camera`` holds nominal intrinsics, not a calibration
+            of this camera; marks the calibration approximate (``vsplam.calibration``
+            metadata), and runs refine its focal length by default.
     """
     output = Path(output)
     if output.exists() and not overwrite:
         raise OutputExistsError(output)
     report = ImportReport(output)
     frame_times: list[int] = []
-    meta = {topics.METADATA_SOURCE: {k: str(v) for k, v in (source or {}).items()}}
+    meta = {
+        topics.METADATA_SOURCE: {k: str(v) for k, v in (source or {}).items()},
+        topics.METADATA_CALIBRATION: {
+            "approximate": str(approximate_calibration is not None).lower(),
+            "note": approximate_calibration or "",
+        },
+    }
     with LogWriter(output, overwrite=overwrite, metadata=meta) as writer:
         first = True
         for frame in _increasing(frames, report):

@@ -8,7 +8,8 @@ Intrinsics: the colour camera defaults to fx = fy = 525, cx = 320, cy = 240
 al. (ICCV 2021, 525.5 px) and of the Kinect's colour camera. ``camera-intrinsics.txt`` in the
 folder holds the *depth* camera's 585/320/240: it is used for the depth images only (several
 works use it for colour too; at 585 px the colour images are about 11% off and tracking
-breaks where it holds at 525). ``intrinsics`` overrides the colour camera's.
+breaks where it holds at 525). ``intrinsics`` overrides the colour camera's. Either is
+nominal: the log marks its calibration approximate, and runs refine the focal length online.
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ COLOUR_INTRINSICS = (525.0, 525.0, 320.0, 240.0)
 DEPTH_INTRINSICS = (585.0, 585.0, 320.0, 240.0)
 """(fx, fy, cx, cy) of the depth images without a ``camera-intrinsics.txt`` (SOURCE.md)."""
 WIDTH, HEIGHT = 640, 480
+APPROXIMATE = "7-Scenes publishes no calibration of its colour camera: nominal intrinsics"
+"""Why the log's calibration is marked approximate, whether default or given: runs refine
+its focal length by default."""
 _FRAME = re.compile(r"frame-(\d+)\.color\.(png|jpg)$")
 
 
@@ -119,4 +123,5 @@ def convert_7scenes(
         depth_frames=depth,
         depth_camera=CameraModel(WIDTH, HEIGHT, *depth_intrinsics),
         depth_scale=0.001,
+        approximate_calibration=APPROXIMATE,
     )

@@ -223,6 +223,31 @@ def read_camera(reader: LogReader, topic: str | None = None) -> CameraModel:
     raise CalibrationError(reader.path, f"calibration topic {found} has no messages")
 
 
+def calibration_approximate(reader: LogReader) -> bool:
+    """Whether the log marks its calibration approximate (nominal intrinsics, the
+    ``vsplam.calibration`` metadata an importer writes)."""
+    meta = reader.metadata.get(topics.METADATA_CALIBRATION, {})
+    return meta.get("approximate", "false").lower() == "true"
+
+
+def refined_camera(reader: LogReader) -> CameraModel | None:
+    """A run output's last refined calibration (/slam/calibration: refined online, then by
+    the final BA), or None when the run did not refine it."""
+    if reader.schema_of(topics.SLAM_CALIBRATION) not in CALIBRATION_SCHEMAS:
+        return None
+    last = None
+    for m in reader.messages([topics.SLAM_CALIBRATION]):
+        last = m.message  # log-time order: the last one wins
+    if last is None:
+        return None
+    try:
+        return camera_from_calibration_msg(last)
+    except VsplamError as exc:
+        raise CalibrationError(
+            reader.path, f"calibration on {topics.SLAM_CALIBRATION}: {exc}"
+        ) from None
+
+
 def valid_pose(pose: Any) -> np.ndarray | None:
     """The 4x4 transform of a Pose message, or None when its position is not finite or its
     quaternion is not finite or has zero norm (a pose no one can use)."""

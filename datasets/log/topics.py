@@ -47,3 +47,6 @@ METADATA_CONFIG = "vsplam.config"
 """Metadata record with the resolved configuration (YAML under key ``yaml``)."""
 METADATA_SOURCE = "vsplam.source"
 """Metadata record describing where an imported log came from."""
+METADATA_CALIBRATION = "vsplam.calibration"
+"""Metadata record on the camera calibration of an imported log: ``approximate`` ("true" when
+the intrinsics are nominal values, not a calibration of this camera) and ``note`` (why)."""

@@ -24,6 +24,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="reference trajectory, TUM (t tx ty tz qx qy qz qw, camera-to-world, the log's "
         "clock in seconds): the poses are compared with it instead of the log's ground truth",
     )
+    p.add_argument(
+        "--poses",
+        choices=("refined", "online"),
+        help="which estimate: /slam/pose_refined (re-solved after the final BA) or /slam/pose "
+        "(as tracked); default the refined poses when the run has them",
+    )
     p.add_argument("--align", default="sim3", choices=("sim3", "se3", "scale", "none"))
     p.add_argument(
         "--from",
@@ -42,7 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from vsplam.datasets.errors import InputError
     from vsplam.datasets.fileio import check_output
-    from vsplam.tools.evaluate import evaluate, format_eval, write_report
+    from vsplam.tools.evaluate import POSE_TOPICS, evaluate, format_eval, write_report
 
     if args.gt is None and args.gt_file is None:
         raise InputError(None, "give the ground truth: --gt LOG, --gt-file REF.tum, or both")
@@ -55,7 +61,15 @@ def run(args: argparse.Namespace) -> int:
         if args.gt is None:
             raise InputError(args.log, "a dense map is evaluated against a log (--gt LOG)")
         return _dense(args)
-    res = evaluate(args.log, args.gt, args.align, from_start_s=args.t_from, gt_file=args.gt_file)
+    topic = None if args.poses is None else POSE_TOPICS[("refined", "online").index(args.poses)]
+    res = evaluate(
+        args.log,
+        args.gt,
+        args.align,
+        from_start_s=args.t_from,
+        gt_file=args.gt_file,
+        pose_topic=topic,
+    )
     print(format_eval(res))
     if args.output:
         print(write_report(res, args.output, args.overwrite))

@@ -27,7 +27,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--refine-intrinsics",
         choices=[str(i) for i in Intrinsics],
-        help="in the final global BA (default: the config's backend.refine_intrinsics)",
+        help="which calibration parameters BA refines, online over the first keyframes and "
+        "in the final BA; auto: the focal length when the log marks its calibration "
+        "approximate (7-Scenes), else none (default: the config's backend.refine_intrinsics, "
+        "auto)",
     )
     p.add_argument(
         "--covariance",
