@@ -540,6 +540,7 @@ class Frontend:
             + np.linalg.norm(self.velocity[3:]) * self.camera.fx
         )
         use_coarse = coarse if coarse is not None else speed > t.coarse_speed_px
+        hypotheses = [(T_pred, uv, uv_search)]  # where the fine stage starts from
         if use_coarse:
             # Coarse stage: a few points searched at the top levels (any point can be: its
             # template comes from a coarser source level), with a large radius.
@@ -562,37 +563,82 @@ class Frontend:
                     Xc = X[cand[ok]]
                     T_new = self.pose.refine(T_cw, self._global(T_cw, twist, Xc, fu[ok]), Xc)
                     if T_new is not None:
-                        T_cw = T_new
-                        uv, _ = project_points(self.camera, T_cw, X)
-                        uv_search = self._raw(T_cw, twist, X, uv)
-        # Fine stage: every visible point (spread over the image if there are too many).
+                        uv_c, _ = project_points(self.camera, T_new, X)
+                        coarse_start = (T_new, uv_c, self._raw(T_new, twist, X, uv_c))
+                        # The coarse pose, from a few matches at 1/4-1/8 resolution, can be
+                        # wrong: the fine stage from the prediction competes (more inliers
+                        # wins).
+                        hypotheses = [coarse_start, *hypotheses]
+        radius = coarse_radius if coarse_radius and not use_coarse else t.fine_radius
+        best = None
+        for start in hypotheses:
+            found = self._fine_stage(levels, X, L, templates, radius, twist, *start)
+            if found is not None and (best is None or len(found[1]) > len(best[1])):
+                best = found
+        if best is None:  # too few matches for a pose
+            good = self._fine_rows(hypotheses[0][1])
+            return _Tracked(
+                hypotheses[0][0],
+                ids[:0],
+                np.zeros((0, 2)),
+                L[:0],
+                len(good),
+                np.bincount(L[good], minlength=len(levels)),
+                np.zeros(len(levels), np.int64),
+                np.zeros((0, 2)),
+            )
+        T_cw, rows, meas, raw, twist, good = best
+        attempted_per_level = np.bincount(L[good], minlength=len(levels))
+        found_per_level = np.bincount(L[rows], minlength=len(levels))
+        m = self.map
+        m.attempts[ids[good]] += 1
+        m.found[ids[rows]] += 1
+        return _Tracked(
+            T_cw,
+            ids[rows],
+            meas,
+            L[rows],
+            len(good),
+            attempted_per_level,
+            found_per_level,
+            raw,
+        )
+
+    def _fine_rows(self, uv: np.ndarray) -> np.ndarray:
+        """The visible points the fine stage searches (projections ``uv``): those in the
+        image, spread over it if there are too many."""
+        t = self.config.tracking
         good = np.flatnonzero(
             np.all(np.isfinite(uv), axis=1)
             & self.camera.in_image(np.nan_to_num(uv, nan=-1e9), t.border)
         )
         if len(good) > t.fine_max_points:
             good = good[np.linspace(0, len(good) - 1, t.fine_max_points).round().astype(int)]
-        fu = self._search(
-            levels,
-            good,
-            uv_search,
-            L,
-            templates,
-            coarse_radius if coarse_radius and not use_coarse else t.fine_radius,
-        )
+        return good
+
+    def _fine_stage(
+        self,
+        levels,
+        X: np.ndarray,
+        L: np.ndarray,
+        templates: np.ndarray,
+        radius: float,
+        twist: np.ndarray,
+        T_cw: np.ndarray,
+        uv: np.ndarray,
+        uv_search: np.ndarray,
+    ):
+        """The fine stage from pose ``T_cw`` (``uv``: the points' projections, ``uv_search``:
+        where to search): every visible point searched, the robust pose, and while poor,
+        passes that search again around the pose found. Then (pose, inlier rows, their
+        global-shutter and image measurements, the motion per frame, the rows searched), or
+        None with too few matches for a pose."""
+        t = self.config.tracking
+        good = self._fine_rows(uv)
+        fu = self._search(levels, good, uv_search, L, templates, radius)
         ok = np.all(np.isfinite(fu), axis=1)
-        attempted_per_level = np.bincount(L[good], minlength=len(levels))
         if ok.sum() < t.min_found_for_pose:
-            return _Tracked(
-                T_cw,
-                ids[:0],
-                np.zeros((0, 2)),
-                L[:0],
-                len(good),
-                attempted_per_level,
-                np.zeros(len(levels), np.int64),
-                np.zeros((0, 2)),
-            )
+            return None
         T_cw, rows, meas, raw, twist = self._fine_pose(T_cw, X, L, good[ok], fu[ok], twist)
         for _ in range(t.poor_fine_passes):
             if len(rows) >= t.quality_good * len(good):
@@ -611,20 +657,7 @@ class Frontend:
             if len(found2[1]) <= len(rows):
                 break
             T_cw, rows, meas, raw, twist = found2
-        found_per_level = np.bincount(L[rows], minlength=len(levels))
-        m = self.map
-        m.attempts[ids[good]] += 1
-        m.found[ids[rows]] += 1
-        return _Tracked(
-            T_cw,
-            ids[rows],
-            meas,
-            L[rows],
-            len(good),
-            attempted_per_level,
-            found_per_level,
-            raw,
-        )
+        return T_cw, rows, meas, raw, twist, good
 
     def _fine_pose(
         self,

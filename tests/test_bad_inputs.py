@@ -70,6 +70,7 @@ IN_PROCESS_TIMEOUT_S = 20.0
 SUBPROCESS_TIMEOUT_S = (
     30.0  # a fresh interpreter importing pycolmap and gtsam on a loaded 2-core machine
 )
+RUNS_TIMEOUT_S = 12.0  # a long job given a valid input: long enough to have started its work
 LONG_JOBS = {"bench", "demo", "experiment", "splam"}  # never run in-process once parsed
 MEMORY_HEADROOM = 4 << 30  # bytes of address space an in-process case may add
 SUBPROCESS_MEMORY = 8 << 30  # address-space limit of a subprocess
@@ -941,7 +942,9 @@ def run_in_process(argv: tuple[str, ...], cwd: Path) -> Result:
     )
 
 
-def run_subprocess(argv: tuple[str, ...], cwd: Path) -> Result:
+def run_subprocess(
+    argv: tuple[str, ...], cwd: Path, timeout_s: float = SUBPROCESS_TIMEOUT_S
+) -> Result:
     t0 = time.perf_counter()
     proc = subprocess.Popen(
         [sys.executable, "-m", "vsplam.tools.cli", *argv],
@@ -956,7 +959,7 @@ def run_subprocess(argv: tuple[str, ...], cwd: Path) -> Result:
     with contextlib.suppress(OSError, ValueError):  # the process may have exited already
         resource.prlimit(proc.pid, resource.RLIMIT_AS, (soft, hard))
     try:
-        out, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+        out, err = proc.communicate(timeout=timeout_s)
         code: object = proc.returncode
     except subprocess.TimeoutExpired:
         with contextlib.suppress(ProcessLookupError):
@@ -978,8 +981,12 @@ def execute(case: Case, corpus: Corpus, root: Path, in_subprocess: bool) -> Resu
     try:
         corpus.materialize(case, folder)
         before = checksums(folder)
-        run = run_subprocess if in_subprocess else run_in_process
-        res = run((*case.command.split(), *case.argv), folder)
+        argv = (*case.command.split(), *case.argv)
+        if not in_subprocess:
+            res = run_in_process(argv, folder)
+        else:
+            limit = RUNS_TIMEOUT_S if case.expect == "runs" else SUBPROCESS_TIMEOUT_S
+            res = run_subprocess(argv, folder, limit)
         after = checksums(folder)
         res.changed = sorted(
             f"{name} ({'deleted' if name not in after else 'changed'})"
