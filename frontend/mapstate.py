@@ -85,6 +85,34 @@ class MapState:
         )
         return kid
 
+    def load(self, snapshot: MapSnapshot, keyframes: list[KeyframeData]) -> None:
+        """Start from a saved map: ``keyframes`` (its keyframes with their images' pyramids,
+        ids and poses as in ``snapshot``), its points (ids kept; each in its source
+        keyframe's segment) and its observations. The map must be empty."""
+        if self.keyframes or self.n:
+            raise ValueError("a saved map loads into an empty map only")
+        self.keyframes = {k.id: k for k in keyframes}
+        self._next_kf = 1 + max(self.keyframes, default=-1)
+        pts = snapshot.points
+        segment_of = {k.id: k.segment for k in keyframes}
+        keep = np.isin(pts.source_keyframe, list(segment_of))
+        ids = pts.ids[keep]
+        n = int(ids.max()) + 1 if len(ids) else 0
+        while n > len(self.xyz):
+            self._grow()
+        self.xyz[ids] = pts.xyz_world[keep]
+        self.src_kf[ids] = pts.source_keyframe[keep]
+        self.src_level[ids] = pts.source_level[keep]
+        self.src_uv[ids] = pts.source_uv[keep]
+        self.segment[ids] = [segment_of[int(k)] for k in pts.source_keyframe[keep]]
+        self.alive[ids] = True
+        self.n = n
+        obs = snapshot.observations
+        ok = np.isin(obs.point_ids, ids) & np.isin(obs.keyframe_ids, list(segment_of))
+        for kid in np.unique(obs.keyframe_ids[ok]).tolist():
+            sel = ok & (obs.keyframe_ids == kid)
+            self.add_observations(obs.point_ids[sel], kid, obs.uv[sel], obs.level[sel])
+
     def segment_keyframes(self, segment: int) -> list[KeyframeData]:
         return [k for k in self.keyframes.values() if k.segment == segment]
 

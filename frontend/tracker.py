@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.mapdata import MapSnapshot
 from vsplam.datasets.poses import invert_transform
 from vsplam.frontend import motion
 from vsplam.frontend import rolling_shutter as rs
@@ -29,7 +30,7 @@ from vsplam.frontend.geometry import (
 from vsplam.frontend.initializer import Initializer
 from vsplam.frontend.interface import FinalUpdate, KeyframeSink, NoBackend
 from vsplam.frontend.mapping import new_points, partner_keyframe, view_overlap
-from vsplam.frontend.mapstate import MapState
+from vsplam.frontend.mapstate import KeyframeData, MapState
 from vsplam.frontend.patches import PATCH, best_matches, refine_subpixel, sample, zero_mean
 from vsplam.frontend.pose import PoseSolver
 
@@ -283,6 +284,38 @@ class Frontend:
             out.append((a.t_ns, a.segment, T))
         return out
 
+    def start_in(self, snapshot: MapSnapshot, images: dict[int, np.ndarray]) -> None:
+        """Start in a saved map instead of initialising one: its keyframes (``images``:
+        keyframe id -> grey image, for their patches), points and observations, tracked
+        with the map's calibration. The first frames relocalise in the segment with the
+        most keyframes; if that fails for ``reloc.max_reloc_frames`` frames a new segment
+        is initialised (a place the map does not know)."""
+        if self.index >= 0 or self.map.keyframes:
+            raise ValueError("a saved map is loaded before the first frame")
+        self.use_camera(snapshot.camera)
+        cfg = self.config
+        kfs = snapshot.keyframes
+        loaded = []
+        for k, kid in enumerate(kfs.ids.tolist()):
+            gray = images[kid]
+            loaded.append(
+                KeyframeData(
+                    kid,
+                    int(kfs.t_ns[k]),
+                    kfs.T_world_cam[k].copy(),
+                    detect_levels(
+                        build_pyramid(gray, cfg.features.levels), cfg.features, cfg.tracking.border
+                    ),
+                    small_blurry_image(gray, cfg.reloc.sbi_size, cfg.reloc.sbi_blur_sigma),
+                    int(kfs.segment[k]),
+                )
+            )
+        self.map.load(snapshot, loaded)
+        counts = np.bincount(kfs.segment)
+        self.segment = int(np.argmax(counts))
+        self.last_keyframe = max(k.id for k in loaded if k.segment == self.segment)
+        self.state = TrackingState.LOST
+
     def use_camera(self, camera: CameraModel) -> None:
         """Track, map and initialise with ``camera`` from now on (a calibration refined
         online, :attr:`MapUpdate.camera`); the map's poses and points already belong to it."""
@@ -408,7 +441,7 @@ class Frontend:
         return T_cur, X, uv_ref, uv_cur, twist
 
     def _new_segment(self) -> None:
-        self.segment += 1
+        self.segment = 1 + max([self.segment, *(k.segment for k in self.map.keyframes.values())])
         self.state = TrackingState.INITIALIZING
         self.initializer.ref_image = None
         self.T_cw = None
@@ -432,12 +465,9 @@ class Frontend:
         ids, X, uv = ids[vis], X[vis], uv[vis]
         if len(ids) == 0:
             return None
-        kf_ids = m.src_kf[ids]
-        T_sw = (
-            np.stack([invert_transform(m.keyframes[k].T_world_cam) for k in kf_ids.tolist()])
-            if len(ids)
-            else np.zeros((0, 4, 4))
-        )
+        # the source keyframes' T_cw, one inversion per keyframe
+        src, which = np.unique(m.src_kf[ids], return_inverse=True)
+        T_sw = np.stack([invert_transform(m.keyframes[k].T_world_cam) for k in src.tolist()])[which]
         J = patch_warps(self.camera, T_cw, T_sw, X, m.src_uv[ids])
         det = np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0])
         ok = det > self.config.tracking.min_warp_determinant

@@ -335,12 +335,48 @@ def test_config_round_trips_and_rejects_unknown_keys() -> None:
         FrontendConfig.from_dict({"tracking": {"radius": 3}})
 
 
+SFM_REFERENCE = "reference/sfm_pgt_000_599.tum"  # in ../shared/data/7scenes_redkitchen
+
+
+def _sfm_ate(run: Path) -> tuple[float, float, float]:
+    """ATE (m) of a 7-Scenes run's refined and online poses against the SfM reference of
+    Brachmann et al., and its share of frames with an online pose."""
+    from vsplam.datasets.importers.tum import read_tum_trajectory
+
+    path = shared("7scenes_redkitchen") / SFM_REFERENCE
+    if not path.is_file():
+        pytest.skip(f"real data not available: {path} (see ../shared/data/README.md)")
+    ref = read_tum_trajectory(path)
+    with LogReader(run) as r:
+        refined = read_trajectory(r, topics.SLAM_POSE_REFINED)
+        online = read_trajectory(r, topics.SLAM_POSE)
+    return ate(refined, ref).rmse, ate(online, ref).rmse, len(online) / len(ref)
+
+
+@pytest.mark.slow
+def test_7scenes_from_585_px_keeps_one_segment_and_finds_the_focal_length(tmp_path: Path) -> None:
+    """Started at 585 px (the depth camera's, as several works use for colour), the nominal
+    calibration is refined online: one segment, measured 92.3% of the frames with a pose,
+    0.54 cm after BA and 1.00 cm online against the SfM reference, focal length 543.8 px
+    (COLMAP refining its own on these frames: 545; the reference's 525.5, over the scene)."""
+    from vsplam.datasets.importers.sevenscenes import convert_7scenes
+
+    log = tmp_path / "k585.mcap"
+    convert_7scenes(shared("7scenes_redkitchen") / "data", log, intrinsics=(585, 585, 320, 240))
+    report = run_log(log, tmp_path / "o585.mcap")
+    assert report.segments == 1
+    assert report.refined_camera.fx == pytest.approx(544.0, rel=0.02)
+    refined, online, share = _sfm_ate(tmp_path / "o585.mcap")
+    assert share > 0.92 and refined < 0.0065 and online < 0.012, (refined, online, share)
+
+
 @pytest.mark.slow
 def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
     """The real benchmark (about 50 s, and 2 min for the check of the ground truth): every
-    frame after initialisation tracked in one segment; ATE with bundle adjustment, measured
-    3.73 cm as a global shutter (fx = 525) and 3.40 cm with the rolling shutter modelled
-    (readout 0.8); issue 4's target is 3 cm."""
+    frame after initialisation tracked in one segment, the focal length refined online (the
+    nominal 525 px to 542 px); ATE with bundle adjustment against the SfM reference 0.60 cm
+    (1.16 cm online), against KinectFusion's poses 3.5 cm as a global shutter and 3.2 cm with
+    the rolling shutter modelled (readout 0.8)."""
     from vsplam.datasets.importers.sevenscenes import convert_7scenes
 
     src = shared("7scenes_redkitchen") / "data"
@@ -360,8 +396,10 @@ def test_7scenes_one_segment_and_ate(tmp_path: Path) -> None:
         assert {s.segment for s in stats[init:]} == {0}
         assert len(est) == len(stats) - init  # every frame after initialisation has a pose
         errors[readout] = ate(est, gt).rmse
-    assert errors[0.0] < 0.042, errors
+    assert errors[0.0] < 0.04, errors
     assert errors[0.8] < 0.036, errors
+    refined, online, share = _sfm_ate(tmp_path / "o0.0.mcap")
+    assert share > 0.93 and refined < 0.007 and online < 0.013, (refined, online, share)
     # Why 3 cm is not the measure here: against the sequence's own colour and depth images
     # (vsplam gtcheck) the ground truth's 5-frame translations are off by a median 8.9 mm and
     # its local scale swings to 1.44 in frames 150-199; the global-shutter run's by 3.2 mm,

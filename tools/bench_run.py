@@ -1,8 +1,11 @@
 """``vsplam bench run``: end-to-end frames/s of ``vsplam run`` (log decode, tracking,
 mapping, bundle adjustment) in one process, and milliseconds per frame for each stage.
 
-The peer measured in the same run is decoding the log alone (read + JPEG decode of every
-frame), the floor that no tracker can go below.
+Two peers are timed in the same run on the same frames: decoding the log alone (read +
+JPEG decode of every frame), the floor that no tracker can go below, and a minimal OpenCV
+visual odometry (:mod:`vsplam.tools.vo_peer`: FAST, pyramidal Lucas-Kanade,
+``solvePnPRansac`` against triangulated points); vsplam's per-frame cost (decode excluded) is
+printed as a ratio to the odometry's, beside the machine's Python loop time.
 """
 
 from __future__ import annotations
@@ -16,7 +19,9 @@ import numpy as np
 
 from vsplam.datasets.log.access import iter_images
 from vsplam.datasets.log.reader import LogReader
+from vsplam.tools.machine import python_loop_seconds
 from vsplam.tools.run import RunReport, run_log
+from vsplam.tools.vo_peer import VoResult, opencv_odometry
 
 SEVEN_SCENES = (
     Path(__file__).resolve().parents[2] / "shared" / "data" / "7scenes_redkitchen" / "data"
@@ -29,6 +34,14 @@ class RunBenchResult:
     report: RunReport
     decode_only_fps: float
     ba_ms_per_keyframe: float
+    odometry: VoResult
+    loop_s: float  # the machine's pure-Python loop of 10^7 additions, seconds
+
+    @property
+    def vsplam_ms_per_frame(self) -> float:
+        """vsplam's cost per frame without the decode (tracking, mapping, BA, log writing)."""
+        rep = self.report
+        return rep.seconds * 1e3 / max(rep.frames, 1) - float(np.mean(rep.decode_ms))
 
 
 def default_log(tmp: Path) -> Path:
@@ -63,6 +76,7 @@ def run(log: Path | None = None) -> RunBenchResult:
         backend = GtsamBackend()
         report = run_log(src, tmp / "out.mcap", backend=backend)
         ba = [res.seconds * 1e3 for _, res in backend.results]
+        odometry = opencv_odometry(src)
     return RunBenchResult(
         Path(src)
         if log
@@ -70,16 +84,25 @@ def run(log: Path | None = None) -> RunBenchResult:
         report,
         decode_fps,
         float(np.mean(ba)) if ba else 0.0,
+        odometry,
+        python_loop_seconds(),
     )
 
 
 def format_result(r: RunBenchResult) -> str:
     rep = r.report
+    vo = r.odometry
     lines = [
-        f"bench run: {r.log}, {rep.frames} frames, one process",
+        f"bench run: {r.log}, {rep.frames} frames, one process; a pure-Python loop of 10^7 "
+        f"additions takes {r.loop_s:.2f} s here",
         f"  vsplam run end to end   {rep.fps:8.1f} frames/s   (target >= 30)",
         f"  peer: decode only       {r.decode_only_fps:8.1f} frames/s   (ratio {rep.fps / r.decode_only_fps:.2f})",
         f"  decode                  {np.mean(rep.decode_ms):8.2f} ms/frame",
+        f"  vsplam without decode   {r.vsplam_ms_per_frame:8.2f} ms/frame",
+        f"  peer: OpenCV odometry   {vo.ms_per_frame:8.2f} ms/frame over {vo.frames} frames, "
+        f"{vo.tracked} with a pose{'' if not vo.stopped else f'; stopped at {vo.stopped}'}"
+        f"   (vsplam / odometry {r.vsplam_ms_per_frame / max(vo.ms_per_frame, 1e-9):.2f}, "
+        "target <= 2)",
     ]
     for k, v in rep.stage_ms.items():
         lines.append(

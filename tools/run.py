@@ -34,9 +34,11 @@ from vsplam.datasets.log.access import (
     image_topic,
     iter_images,
     read_camera,
+    read_map_snapshot,
 )
 from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.log.writer import LogWriter
+from vsplam.datasets.mapdata import Keyframes, MapSnapshot
 from vsplam.datasets.planes import DenseMap
 from vsplam.frontend.config import FrontendConfig
 from vsplam.frontend.interface import KeyframeSink
@@ -58,6 +60,9 @@ class RunReport:
     decode_ms: list[float] = field(default_factory=list)
     refined_camera: CameraModel | None = None  # the backend's calibration, if it refined it
     dense: DenseMap | None = None  # the dense planar map (``run_log(dense=True)``)
+    prior_map: Path | None = None  # the saved map the run started in (``run_log(prior_map=)``)
+    prior_segment: int = 0  # the prior map's segment it relocalised in
+    localised_at: int | None = None  # first frame with a pose in that segment (None: never)
 
     @property
     def fps(self) -> float:
@@ -70,7 +75,84 @@ class RunReport:
         )
         if self.dense is not None:
             line += f"; {len(self.dense.planes)} planes, {len(self.dense.points)} dense points"
+        if self.prior_map is not None:
+            line += f"\nin the prior map {self.prior_map}: " + (
+                f"localised from frame {self.localised_at}, {self.frames - self.tracked} "
+                "frames without a pose"
+                if self.localised_at is not None
+                else "not localised (another place?): the run initialised a map of its own"
+            )
         return line
+
+
+@dataclass(frozen=True)
+class PriorMap:
+    """A saved map to start a run in: a run output's final map and its keyframes' grey
+    images (from that run's input log)."""
+
+    path: Path
+    snapshot: MapSnapshot
+    images: dict[int, np.ndarray]  # keyframe id -> (H, W) uint8
+
+
+def load_prior_map(path: str | Path, camera: CameraModel) -> PriorMap:
+    """The final map of run output ``path``, for a log whose calibration is ``camera``.
+
+    Raises InputError naming the file when it holds no map, when its run tracked another
+    camera (another calibration or image size), or when its input log (the keyframe
+    images) is not found; keyframes whose image is missing are left out with a warning."""
+    from vsplam.planning.map_inputs import input_log_of
+
+    path = Path(path)
+    with LogReader(path) as r:
+        snap = read_map_snapshot(r)
+        if snap is None or len(snap.keyframes) == 0:
+            raise InputError(path, "no map (/slam/map_snapshot): not a vsplam run output")
+        given = read_camera(r)  # the calibration the run was given
+    if given != camera:
+        raise InputError(
+            path,
+            f"a map of another camera: {given.width}x{given.height} fx {given.fx:g} fy "
+            f"{given.fy:g} cx {given.cx:g} cy {given.cy:g} {given.distortion}, the log's "
+            f"{camera.width}x{camera.height} fx {camera.fx:g} fy {camera.fy:g} cx "
+            f"{camera.cx:g} cy {camera.cy:g} {camera.distortion}",
+        )
+    src = input_log_of(path)
+    if src is None:
+        raise InputError(path, "the run's input log (its keyframe images) is not found")
+    kfs = snap.keyframes
+    want = {int(t): int(k) for k, t in zip(kfs.ids, kfs.t_ns, strict=True)}
+    images: dict[int, np.ndarray] = {}
+    with LogReader(src) as r:
+        topic = kfs.image_topic if r.schema_of(kfs.image_topic) else None
+        for frame in iter_images(r, topic, min(want), max(want) + 1):
+            k = want.get(int(frame.t_ns))
+            if k is not None:
+                images[k] = frame.decode(gray=True, source=f"{src}: keyframe {k}")
+    if not images:
+        raise InputError(src, f"holds none of the keyframe images of {path}")
+    if len(images) < len(want):
+        log.warning(
+            "%s: %d of %d keyframe images missing; their keyframes are left out",
+            src,
+            len(want) - len(images),
+            len(want),
+        )
+        keep = np.isin(kfs.ids, list(images))
+        snap = MapSnapshot(
+            snap.t_ns,
+            snap.camera,
+            Keyframes(
+                kfs.ids[keep],
+                kfs.t_ns[keep],
+                kfs.T_world_cam[keep],
+                kfs.segment[keep],
+                kfs.image_topic,
+            ),
+            snap.points,
+            snap.observations,
+        )
+    return PriorMap(path, snap, images)
 
 
 def _annotations(r: FrameResult) -> ImageAnnotations:
@@ -184,9 +266,13 @@ class RunSession:
         backend: KeyframeSink,
         report: RunReport,
         dense: bool = False,
+        prior: PriorMap | None = None,
     ) -> None:
         self.writer, self.report, self.dense = writer, report, dense
         self.frontend = Frontend(camera, config, backend)
+        if prior is not None:
+            self.frontend.start_in(prior.snapshot, prior.images)
+            report.prior_map, report.prior_segment = prior.path, self.frontend.segment
         self.keyframe_rgb: dict[int, np.ndarray] = {}  # keyframe id -> RGB image (dense only)
         self.last_t = 0
         self._camera = self._given = camera  # the frames' calibration: tracked with, given
@@ -210,6 +296,14 @@ class RunSession:
                 self.keyframe_rgb[result.new_keyframe] = rgb()
         for k, v in result.stage_ms.items():
             self.report.stage_ms.setdefault(k, []).append(v)
+        r = self.report
+        if (
+            r.prior_map is not None
+            and r.localised_at is None
+            and result.T_world_cam is not None
+            and result.segment == r.prior_segment
+        ):
+            r.localised_at = r.frames
         self.report.frames += 1
         self.report.tracked += result.T_world_cam is not None
         self.last_t = t_ns
@@ -265,20 +359,27 @@ def run_log(
     max_frames: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     dense: bool = False,
+    prior_map: str | Path | None = None,
 ) -> RunReport:
     """Run the frontend over every image of ``src`` and write the results to ``output``;
     with ``dense``, also the dense planar map of the final map's largest segment
-    (:func:`vsplam.tools.dense.dense_map_of`, on the keyframes' colour images)."""
+    (:func:`vsplam.tools.dense.dense_map_of`, on the keyframes' colour images). With
+    ``prior_map`` (a run output of the same camera, :func:`load_prior_map`) the run starts
+    in that map: it relocalises in it from its first frames and extends it; if it cannot, it
+    initialises a map of its own and says so."""
     src, output = Path(src), Path(output)
     config = config or FrontendConfig()
     with LogReader(src) as reader:
-        check_output(output, overwrite, inputs=[src])  # before any work
+        check_output(
+            output, overwrite, inputs=[src] if prior_map is None else [src, Path(prior_map)]
+        )  # before any work
         from vsplam.backend.backend import GtsamBackend
         from vsplam.backend.config import Intrinsics
 
         if backend is None:
             backend = GtsamBackend()
         camera = read_camera(reader)
+        prior = None if prior_map is None else load_prior_map(prior_map, camera)
         if isinstance(backend, GtsamBackend):
             approximate = calibration_approximate(reader)
             backend.set_calibration_approximate(approximate)
@@ -297,9 +398,11 @@ def run_log(
             topics.METADATA_CONFIG: {"yaml": config.to_yaml()},
             topics.METADATA_SOURCE: {"kind": "run", "input": str(src)},
         }
+        if prior is not None:
+            meta[topics.METADATA_SOURCE]["map"] = str(prior.path)
         start = time.perf_counter()
         with LogWriter(output, overwrite=overwrite, metadata=meta, inputs=[src]) as writer:
-            session = RunSession(writer, camera, config, backend, report, dense)
+            session = RunSession(writer, camera, config, backend, report, dense, prior)
             for i, frame in enumerate(iter_images(reader, topic)):
                 session.last_t = frame.t_ns  # the log's end time: the last frame read
                 if max_frames is not None and i >= max_frames:

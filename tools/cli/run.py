@@ -45,6 +45,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--max-frames", type=POSITIVE_INT, help="stop after this many frames")
     p.add_argument(
+        "--map",
+        type=Path,
+        metavar="PRIOR.mcap",
+        help="start in the map of an earlier run of the same camera (its output log; its "
+        "input log gives the keyframe images): relocalise in it and extend it",
+    )
+    p.add_argument(
         "--dense",
         action="store_true",
         help="also the dense planar map of the final map (/slam/planes, /slam/dense_cloud; "
@@ -104,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             progress=progress,
             dense=args.dense,
+            prior_map=args.map,
         )
     finally:
         if bar is not None:
