@@ -230,13 +230,14 @@ def calibration_approximate(reader: LogReader) -> bool:
     return meta.get("approximate", "false").lower() == "true"
 
 
-def refined_camera(reader: LogReader) -> CameraModel | None:
+def refined_camera(reader: LogReader, end_ns: int | None = None) -> CameraModel | None:
     """A run output's last refined calibration (/slam/calibration: refined online, then by
-    the final BA), or None when the run did not refine it."""
+    the final BA) before log time ``end_ns`` (default: the end), or None when the run did
+    not refine it by then."""
     if reader.schema_of(topics.SLAM_CALIBRATION) not in CALIBRATION_SCHEMAS:
         return None
     last = None
-    for m in reader.messages([topics.SLAM_CALIBRATION]):
+    for m in reader.messages([topics.SLAM_CALIBRATION], end_ns=end_ns):
         last = m.message  # log-time order: the last one wins
     if last is None:
         return None
@@ -318,17 +319,9 @@ def snapshot_camera(reader: LogReader, t_ns: int, msg: Any = None) -> CameraMode
         ) from None
     if own is not None:
         return own
-    refined = None
-    if reader.schema_of(topics.SLAM_CALIBRATION) in CALIBRATION_SCHEMAS:
-        for m in reader.messages([topics.SLAM_CALIBRATION], end_ns=int(t_ns) + 1):
-            refined = m.message  # log-time order: the last one wins
+    refined = refined_camera(reader, int(t_ns) + 1)
     if refined is not None:
-        try:
-            return camera_from_calibration_msg(refined)
-        except VsplamError as exc:
-            raise CalibrationError(
-                reader.path, f"calibration on {topics.SLAM_CALIBRATION}: {exc}"
-            ) from None
+        return refined
     if reader.schema_of(topics.CALIBRATION) not in CALIBRATION_SCHEMAS:
         raise CalibrationError(
             reader.path,
