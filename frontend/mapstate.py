@@ -60,7 +60,8 @@ class MapState:
         self._obs: list[
             tuple[np.ndarray, int, np.ndarray, np.ndarray]
         ] = []  # (pids, kf, uv, level)
-        self._removed_obs: set[tuple[int, int]] = set()
+        # removed (point id, keyframe id) observations as sorted keys (_obs_key)
+        self._removed_obs = np.zeros(0, np.int64)
 
     # -------------------------------------------------------------- keyframes
     def add_keyframe(
@@ -172,14 +173,8 @@ class MapState:
         uv = np.concatenate([o[2] for o in self._obs])
         lv = np.concatenate([o[3] for o in self._obs])
         keep = self.alive[pids] & np.isin(kfs, list(self.keyframes))
-        if self._removed_obs:
-            removed = np.array(
-                [
-                    (p, k) in self._removed_obs
-                    for p, k in zip(pids.tolist(), kfs.tolist(), strict=True)
-                ]
-            )
-            keep &= ~removed
+        if len(self._removed_obs):
+            keep &= ~np.isin(_obs_key(pids, kfs), self._removed_obs, assume_unique=False)
         return Observations(pids[keep], kfs[keep], uv[keep], lv[keep])
 
     # ------------------------------------------------------------------ depth
@@ -249,8 +244,14 @@ class MapState:
             self.xyz[update.point_ids] = update.xyz_world
         if len(update.removed_points):
             self.alive[update.removed_points] = False
-        for p, k in update.removed_observations.tolist():
-            self._removed_obs.add((int(p), int(k)))
+        if len(update.removed_observations):
+            pk = np.asarray(update.removed_observations, np.int64)
+            self._removed_obs = np.union1d(self._removed_obs, _obs_key(pk[:, 0], pk[:, 1]))
+
+
+def _obs_key(point_ids: np.ndarray, keyframe_ids: np.ndarray) -> np.ndarray:
+    """One int64 per (point id, keyframe id) pair (ids below 2^31)."""
+    return (np.asarray(point_ids, np.int64) << 31) | np.asarray(keyframe_ids, np.int64)
 
 
 def _depth_percentiles(z: np.ndarray) -> DepthStats:
