@@ -205,6 +205,11 @@ class RelocConfig:
     """After this many frames without recovery a new map segment starts."""
     good_frames_to_recover: int = 2
     """Consecutive good frames that end the lost state."""
+    merge_every: int = 15
+    """While older map segments exist, every this many frames the frame is also relocalised
+    in them; found well, the current segment is joined to that one (0: never)."""
+    merge_min_found: int = 60
+    """Fewest points found, in the older segment and in the current one, for a merge."""
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import numpy as np
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.mapdata import Keyframes, MapPoints, MapSnapshot, Observations
-from vsplam.datasets.poses import invert_transform
+from vsplam.datasets.poses import Sim3, invert_transform
 from vsplam.frontend.features import Level
 from vsplam.frontend.interface import MapUpdate
 
@@ -113,6 +113,17 @@ class MapState:
         for kid in np.unique(obs.keyframe_ids[ok]).tolist():
             sel = ok & (obs.keyframe_ids == kid)
             self.add_observations(obs.point_ids[sel], kid, obs.uv[sel], obs.level[sel])
+
+    def merge_segment(self, segment: int, into: int, S: Sim3) -> None:
+        """Join ``segment`` to segment ``into``: its keyframes and points moved by ``S``
+        (X_into = S(X_segment)) and relabelled."""
+        for k in self.keyframes.values():
+            if k.segment == segment:
+                k.T_world_cam = S.apply_to_poses(k.T_world_cam[None])[0]
+                k.segment = into
+        ids = np.flatnonzero(self.segment[: self.n] == segment)
+        self.xyz[ids] = S.apply(self.xyz[ids])
+        self.segment[ids] = into
 
     def segment_keyframes(self, segment: int) -> list[KeyframeData]:
         return [k for k in self.keyframes.values() if k.segment == segment]

@@ -7,6 +7,7 @@ points, relocalise when lost, and start a new map segment when relocalisation ke
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import time
@@ -16,7 +17,7 @@ import numpy as np
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.mapdata import MapSnapshot
-from vsplam.datasets.poses import invert_transform
+from vsplam.datasets.poses import Sim3, invert_transform
 from vsplam.frontend import motion
 from vsplam.frontend import rolling_shutter as rs
 from vsplam.frontend.config import FrontendConfig
@@ -62,6 +63,7 @@ class TrackingEvent(enum.StrEnum):
     LOST = "lost"
     RELOCALIZED = "relocalized"
     NEW_MAP = "new_map"
+    MERGED = "merged"  # the segment was joined to an older one (Frontend.merges)
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,17 @@ class _Tracked:
     # image positions of the found points (uv holds their global-shutter positions; the
     # same array without a rolling shutter)
     uv_image: np.ndarray
+
+
+@dataclass(frozen=True)
+class Merge:
+    """A segment joined to an older one: at frame ``frame`` segment ``segment`` went into
+    ``into``, its keyframes and points moved by ``S`` (X_into = S(X_segment))."""
+
+    frame: int
+    segment: int
+    into: int
+    S: Sim3
 
 
 @dataclass(frozen=True)
@@ -154,6 +167,7 @@ class Frontend:
         # Per tracked frame: its keyframe, pose relative to it and matches (for the
         # trajectory after BA, see refined_trajectory).
         self.anchors: list[_Anchor] = []
+        self.merges: list[Merge] = []  # the segments joined to older ones
 
     # ------------------------------------------------------------------ frames
     def process(self, t_ns: int, gray: np.ndarray) -> FrameResult:
@@ -230,6 +244,16 @@ class Frontend:
                 new_kf = self._add_keyframe(t_ns, gray, levels, tracked)
                 events.append(TrackingEvent.KEYFRAME)
                 stages["mapping"] = (time.perf_counter() - t2) * 1e3
+        if (
+            not (lost or recovering)
+            and self.state == TrackingState.TRACKING
+            and quality == TrackingQuality.GOOD
+            and self._merge_due()
+        ):
+            T_new = self._merge(gray, levels, tracked)
+            if T_new is not None:
+                events.append(TrackingEvent.MERGED)
+                tracked = dataclasses.replace(tracked, T_cw=T_new)
         pose = None if tracked is None or lost or recovering else invert_transform(tracked.T_cw)
         if pose is not None:
             self._anchor(t_ns, pose, tracked.ids, tracked.uv)
@@ -450,9 +474,9 @@ class Frontend:
         log.warning("tracking could not be recovered: starting map segment %d", self.segment)
 
     # ---------------------------------------------------------------- tracking
-    def _visible(self, T_cw: np.ndarray):
+    def _visible(self, T_cw: np.ndarray, segment: int | None = None):
         m = self.map
-        ids = m.live_ids(self.segment)
+        ids = m.live_ids(self.segment if segment is None else segment)
         if len(ids) == 0:
             return None
         X = m.xyz[ids]
@@ -553,12 +577,15 @@ class Frontend:
         coarse: bool | None,
         coarse_radius: float | None = None,
         twist: np.ndarray | None = None,
+        segment: int | None = None,
+        count: bool = True,
     ) -> _Tracked | None:
-        """Track the map from the predicted pose T_pred; ``twist``: the camera's motion per
-        frame (for the rolling shutter; none when relocalising)."""
+        """Track the map (``segment``, default the current one) from the predicted pose
+        T_pred; ``twist``: the camera's motion per frame (for the rolling shutter; none when
+        relocalising); ``count``: count the points' attempts and finds (for culling)."""
         t = self.config.tracking
         twist = np.zeros(6) if twist is None else twist
-        vis = self._visible(T_pred)
+        vis = self._visible(T_pred, segment)
         if vis is None:
             return None
         ids, X, uv, J, Ls, L = vis
@@ -621,8 +648,9 @@ class Frontend:
         attempted_per_level = np.bincount(L[good], minlength=len(levels))
         found_per_level = np.bincount(L[rows], minlength=len(levels))
         m = self.map
-        m.attempts[ids[good]] += 1
-        m.found[ids[rows]] += 1
+        if count:
+            m.attempts[ids[good]] += 1
+            m.found[ids[rows]] += 1
         return _Tracked(
             T_cw,
             ids[rows],
@@ -738,6 +766,71 @@ class Frontend:
             m.found[: m.n] < t.cull_min_found_fraction * m.attempts[: m.n]
         )
         m.alive[: m.n] &= ~bad
+
+    # ------------------------------------------------------------------ merging
+    def _merge_due(self) -> bool:
+        every = self.config.reloc.merge_every
+        return (
+            every > 0
+            and self.index % every == 0
+            and any(k.segment != self.segment for k in self.map.keyframes.values())
+        )
+
+    def _merge(self, gray, levels, tracked: _Tracked) -> np.ndarray | None:
+        """Relocalise the frame in the older segments (the keyframe whose small blurry image
+        is nearest, as :meth:`_relocalize` does); where it is found well
+        (``reloc.merge_min_found`` points and a good quality), join the current segment to
+        that one through the Sim(3) of the two poses of this frame, its scale the ratio of
+        the median depths of the points found in each. Returns the frame's T_cw in the
+        joined segment, or None (no merge)."""
+        cfg = self.config.reloc
+        older = [k for k in self.map.keyframes.values() if k.segment != self.segment]
+        sbi = small_blurry_image(gray, cfg.sbi_size, cfg.sbi_blur_sigma)
+        best = older[int(np.argmin([float(((k.sbi - sbi) ** 2).sum()) for k in older]))]
+        old = self._track(
+            levels,
+            invert_transform(best.T_world_cam),
+            coarse=True,
+            coarse_radius=cfg.search_radius_factor * self.config.tracking.coarse_radius,
+            segment=best.segment,
+            count=False,
+        )
+        if (
+            self._quality(old) != TrackingQuality.GOOD
+            or len(old.ids) < cfg.merge_min_found
+            or len(tracked.ids) < cfg.merge_min_found
+        ):
+            return None
+        m = self.map
+        z_old = m.xyz[old.ids] @ old.T_cw[2, :3] + old.T_cw[2, 3]
+        z_new = m.xyz[tracked.ids] @ tracked.T_cw[2, :3] + tracked.T_cw[2, 3]
+        if np.median(z_new) <= 0 or np.median(z_old) <= 0:
+            return None
+        s = float(np.median(z_old) / np.median(z_new))
+        T_old, T_cur = invert_transform(old.T_cw), invert_transform(tracked.T_cw)
+        R = T_old[:3, :3] @ T_cur[:3, :3].T
+        S = Sim3(s, R, T_old[:3, 3] - s * R @ T_cur[:3, 3])
+        joined, gone = best.segment, self.segment
+        m.merge_segment(gone, joined, S)
+        for i, a in enumerate(self.anchors):
+            if a.segment == gone:
+                T = a.T_kf_cam.copy()
+                T[:3, 3] *= s
+                self.anchors[i] = dataclasses.replace(a, segment=joined, T_kf_cam=T)
+        self.velocity = np.concatenate([self.velocity[:3], s * self.velocity[3:]])
+        self.segment = joined
+        self.merges.append(Merge(self.index, gone, joined, S))
+        log.info(
+            "frame %d: map segment %d joined to segment %d (scale %.3f, %d and %d points found)",
+            self.index,
+            gone,
+            joined,
+            s,
+            len(old.ids),
+            len(tracked.ids),
+        )
+        self.T_cw = invert_transform(S.apply_to_poses(T_cur[None])[0])
+        return self.T_cw
 
     # ------------------------------------------------------------ relocalisation
     def _relocalize(self, gray, levels, events) -> _Tracked | None:

@@ -91,3 +91,78 @@ def test_the_second_half_of_a_drive_runs_in_the_map_of_the_first(tmp_path: Path)
     other = run_log(elsewhere, tmp_path / "relse.mcap", prior_map=ra)
     assert other.localised_at is None and other.tracked > 0
     assert "not localised" in other.summary()
+
+
+def test_merge_segment_moves_a_segment_by_its_sim3() -> None:
+    from vsplam.datasets.camera import CameraModel
+    from vsplam.datasets.poses import Sim3, make_transform
+    from vsplam.frontend.mapstate import KeyframeData, MapState
+
+    m = MapState(CameraModel(64, 48, 50.0, 50.0, 32.0, 24.0))
+    for seg in (0, 1):
+        m.keyframes[seg] = KeyframeData(
+            seg, seg, make_transform(np.eye(3), [seg, 0, 0]), [], np.zeros(1), seg
+        )
+        m.add_points(np.array([[seg, 1.0, 2.0]]), seg, np.zeros(1, np.int64), np.zeros((1, 2)), seg)
+    c, s = np.cos(0.3), np.sin(0.3)
+    S = Sim3(2.0, np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), np.array([0.5, 0.0, 1.0]))
+    m.merge_segment(1, 0, S)
+    assert {k.segment for k in m.keyframes.values()} == {0}
+    np.testing.assert_allclose(
+        m.keyframes[1].T_world_cam[:3, 3], S.apply(np.array([[1.0, 0, 0]]))[0]
+    )
+    np.testing.assert_allclose(m.keyframes[1].T_world_cam[:3, :3], S.R)
+    np.testing.assert_allclose(m.xyz[1], S.apply(np.array([[1.0, 1.0, 2.0]]))[0])
+    np.testing.assert_allclose(m.xyz[0], [0.0, 1.0, 2.0])  # the older segment stays
+    assert list(m.live_ids(0)) == [0, 1]
+
+
+@pytest.mark.slow
+def test_a_new_segment_is_joined_to_the_old_one_where_it_sees_its_place(tmp_path: Path) -> None:
+    """A camera sliding sideways along the room and back, covered for 0.5 s on the way back
+    (and a tracker that starts a new map after 5 lost frames): the new map initialises
+    after the cover, relocalises in the old one where the views meet again and is joined
+    to it. Measured: lost at frame 150, new map 155, initialised 180, joined at 195; every
+    refined pose in map0, ATE 0.05 cm."""
+    import cv2
+
+    from vsplam.datasets.log import messages
+    from vsplam.datasets.log.writer import LogWriter
+    from vsplam.datasets.sim.robot import Mount, RobotPath
+    from vsplam.datasets.sim.simulate import SimConfig, simulate
+    from vsplam.datasets.sim.world import demo_world
+    from vsplam.frontend.config import FrontendConfig
+
+    t = np.arange(0, 8.0, 0.01)
+    x = np.where(t < 4, 2.5 + 0.3 * t, 3.7 - 0.3 * (t - 4))
+    path = RobotPath(
+        (t * 1e9).astype(np.int64), np.c_[x, np.full_like(x, 3.0)], np.full_like(x, np.pi / 2)
+    )
+    clear, covered = tmp_path / "clear.mcap", tmp_path / "covered.mcap"
+    simulate(demo_world(), path.camera_trajectory(Mount()), clear, config=SimConfig())
+    black = cv2.imencode(".png", np.zeros((480, 640), np.uint8))[1].tobytes()
+    with LogReader(clear) as r, LogWriter(covered, metadata=dict(r.metadata)) as w:
+        for topic in r.topics():
+            w.register_channel(topic, *r.channel_schema(topic))
+        for m in r.messages():
+            if m.topic == topics.IMAGE and 5.0e9 <= m.log_time_ns < 5.5e9:
+                w.write(
+                    m.topic,
+                    messages.compressed_image_msg(m.log_time_ns, black, "png"),
+                    m.log_time_ns,
+                )
+            else:
+                w.write_raw(m.topic, bytes(m.data), m.log_time_ns)
+    cfg = FrontendConfig.from_dict({"reloc": {"max_reloc_frames": 5}})
+    out = tmp_path / "run.mcap"
+    report = run_log(covered, out, config=cfg)
+    assert report.segments == 2 and report.merges == 1
+    with LogReader(out) as r:
+        events = [e for m in r.messages([topics.SLAM_TRACKING]) for e in m.message.events]
+        frames = {m.message.frame_id for m in r.messages([topics.SLAM_POSE_REFINED])}
+        refined = read_trajectory(r, topics.SLAM_POSE_REFINED)
+    assert events.count("new_map") == 1 and events.count("merged") == 1
+    assert frames == {f"{topics.MAP_FRAME}0"}  # one trajectory in the old map's frame
+    with LogReader(clear) as r:
+        gt = read_trajectory(r, topics.GT_POSE)
+    assert len(refined.t_ns) >= 180 and ate(refined, gt).rmse < 0.01

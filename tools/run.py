@@ -60,6 +60,7 @@ class RunReport:
     decode_ms: list[float] = field(default_factory=list)
     refined_camera: CameraModel | None = None  # the backend's calibration, if it refined it
     dense: DenseMap | None = None  # the dense planar map (``run_log(dense=True)``)
+    merges: int = 0  # segments joined to an older one (Frontend.merges)
     prior_map: Path | None = None  # the saved map the run started in (``run_log(prior_map=)``)
     prior_segment: int = 0  # the prior map's segment it relocalised in
     localised_at: int | None = None  # first frame with a pose in that segment (None: never)
@@ -71,7 +72,9 @@ class RunReport:
     def summary(self) -> str:
         line = (
             f"{self.output}: {self.frames} frames, {self.tracked} tracked, {self.keyframes} keyframes, "
-            f"{self.points} map points, {self.segments} segment(s), {self.fps:.1f} frames/s"
+            f"{self.points} map points, {self.segments} segment(s)"
+            + (f" ({self.merges} joined to an older one)" if self.merges else "")
+            + f", {self.fps:.1f} frames/s"
         )
         if self.dense is not None:
             line += f"; {len(self.dense.planes)} planes, {len(self.dense.points)} dense points"
@@ -346,7 +349,8 @@ class RunSession:
             )
         report.keyframes = len(frontend.map.keyframes)
         report.points = int(frontend.map.alive[: frontend.map.n].sum())
-        report.segments = frontend.segment + 1
+        report.segments = 1 + max([frontend.segment, *(mg.segment for mg in frontend.merges)])
+        report.merges = len(frontend.merges)
 
 
 def run_log(
