@@ -70,7 +70,7 @@ IN_PROCESS_TIMEOUT_S = 20.0
 SUBPROCESS_TIMEOUT_S = (
     30.0  # a fresh interpreter importing pycolmap and gtsam on a loaded 2-core machine
 )
-RUNS_TIMEOUT_S = 12.0  # a long job given a valid input: long enough to have started its work
+RUNS_TIMEOUT_S = 8.0  # a long job given a valid input: long enough to have started its work
 LONG_JOBS = {"bench", "demo", "experiment", "splam"}  # never run in-process once parsed
 MEMORY_HEADROOM = 4 << 30  # bytes of address space an in-process case may add
 SUBPROCESS_MEMORY = 8 << 30  # address-space limit of a subprocess

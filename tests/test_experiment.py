@@ -304,7 +304,7 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
     from vsplam.datasets.errors import VsplamError
 
     with pytest.raises(VsplamError, match="cannot reach the Dask scheduler"):
-        executor._Pool(1, "tcp://127.0.0.1:9")
+        executor._Pool(1, "tcp://127.0.0.1:9", connect_timeout_s=1.0)
 
 
 def _table1_config(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, *options: str):

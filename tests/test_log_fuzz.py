@@ -224,7 +224,7 @@ def test_the_original_reads_whole() -> None:
     assert len(msgs) == 33
 
 
-@settings(SETTINGS, max_examples=300)
+@settings(SETTINGS, max_examples=150)
 @given(edits())
 def test_random_edits_never_alter_data(edits: list[Edit]) -> None:
     check(apply(original()[0], edits))

@@ -45,7 +45,7 @@ if TYPE_CHECKING:
 class _Pool:
     """Local processes, or a Dask cluster through its concurrent.futures executor."""
 
-    def __init__(self, jobs: int, scheduler: str | None):
+    def __init__(self, jobs: int, scheduler: str | None, connect_timeout_s: float = 10.0):
         self.client = None
         if scheduler:
             try:
@@ -53,7 +53,7 @@ class _Pool:
             except ImportError:
                 raise VsplamError("--scheduler needs Dask: pip install -e '.[cluster]'") from None
             try:
-                self.client = Client(scheduler, timeout="10s")
+                self.client = Client(scheduler, timeout=f"{connect_timeout_s}s")
             except OSError as exc:
                 raise VsplamError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
             # tasks write files: never cache or deduplicate them (pure=False)
