@@ -79,23 +79,21 @@ class DubinsPath(FreeTest):
         (rad, unwrapped: continuous along the path), kappa (rad/m, of the piece s falls in;
         the later piece at a junction)."""
         s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length)
-        x = np.full(s.shape, float(self.start[0]))
-        y = np.full(s.shape, float(self.start[1]))
-        th = np.full(s.shape, float(self.start[2]))
-        kappa = np.zeros(s.shape)
-        px, py, pth = (float(v) for v in self.start)
-        s0 = 0.0
-        for k, (seg_len, curv) in enumerate(zip(self.lengths, self.curvatures(), strict=True)):
-            last = k == len(self.lengths) - 1
-            in_seg = (s >= s0) & ((s < s0 + seg_len) | last)
-            u = np.where(in_seg, s - s0, 0.0)
-            ex, ey, eth = _advance(px, py, pth, u, curv)
-            x = np.where(in_seg, ex, x)
-            y = np.where(in_seg, ey, y)
-            th = np.where(in_seg, eth, th)
-            kappa = np.where(in_seg, curv, kappa)
-            px, py, pth = (float(v) for v in _advance(px, py, pth, np.array(seg_len), curv))
-            s0 += seg_len
+        curvatures = self.curvatures()
+        starts = [tuple(float(v) for v in self.start)]  # the pose where each piece begins
+        begins = [0.0]  # the arc length where each piece begins
+        for seg_len, curv in zip(self.lengths[:-1], curvatures[:-1], strict=True):
+            starts.append(_advance_scalar(*starts[-1], seg_len, curv))
+            begins.append(begins[-1] + seg_len)
+        k = np.clip(np.searchsorted(np.array(begins), s, side="right") - 1, 0, len(begins) - 1)
+        px, py, pth = (np.array(v)[k] for v in zip(*starts, strict=True))
+        kappa = np.array(curvatures)[k]
+        u = s - np.array(begins)[k]
+        th = pth + kappa * u
+        straight = kappa == 0.0
+        r = 1.0 / np.where(straight, 1.0, kappa)
+        x = np.where(straight, px + u * np.cos(pth), px + r * (np.sin(th) - np.sin(pth)))
+        y = np.where(straight, py + u * np.sin(pth), py - r * (np.cos(th) - np.cos(pth)))
         return {"s": s, "x": x, "y": y, "theta": th, "kappa": kappa}
 
     def end(self) -> tuple[float, float, float]:
@@ -104,18 +102,6 @@ class DubinsPath(FreeTest):
         for seg_len, curv in zip(self.lengths, self.curvatures(), strict=True):
             x, y, th = _advance_scalar(x, y, th, seg_len, curv)
         return x, y, _wrap(th)
-
-
-def _advance(
-    x: float, y: float, th: float, u: np.ndarray, curv: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pose after arc length u (m) at constant curvature ``curv`` (rad/m) from (x, y, th)."""
-    u = np.asarray(u, dtype=np.float64)
-    if curv == 0.0:
-        return x + u * math.cos(th), y + u * math.sin(th), th + 0.0 * u
-    r = 1.0 / curv
-    th1 = th + curv * u
-    return x + r * (np.sin(th1) - math.sin(th)), y - r * (np.cos(th1) - math.cos(th)), th1
 
 
 def _advance_scalar(

@@ -423,6 +423,7 @@ def _chebyshev(deg: int) -> tuple[list[np.polynomial.Chebyshev], np.ndarray]:
     return fs, T
 
 
+@functools.lru_cache(maxsize=256)
 def _rows(qv: float) -> tuple[np.ndarray, ...]:
     """At q = qv, the values of the Chebyshev bases of x and zeta and of their derivatives,
     and the matrix M with y(qv) = cx^T M cz (cx, cz: the Chebyshev coefficients)."""

@@ -37,14 +37,7 @@ def obstacle_circles(world: World, robot_radius: float) -> tuple[Obstacle2D, ...
 
 def _segments(world: World) -> np.ndarray:
     """(S, 2, 2) wall and obstacle edges in the floor plane."""
-    segs = []
-    outline = world.boundary()
-    for i in range(len(outline)):
-        segs.append((outline[i], outline[(i + 1) % len(outline)]))
-    for fp in world.obstacle_polygons():
-        for i in range(4):
-            segs.append((fp[i], fp[(i + 1) % 4]))
-    return np.array(segs)
+    return world.floor_segments
 
 
 def median_depth(

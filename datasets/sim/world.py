@@ -11,6 +11,8 @@ follow from it deterministically, so the YAML description is small and round-tri
 
 from __future__ import annotations
 
+import functools
+
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -209,13 +211,17 @@ class World:
 
     def inside_free_space(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """(N,) bool: points (N, 2) inside the rooms, at least ``margin`` from every wall
-        and from every obstacle footprint."""
+        and from every obstacle footprint (each footprint grown by ``margin`` along its
+        edge normals)."""
         xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
         inside = self._inside_union(xy)
         if margin > 0:
             inside &= self._distance_to_outline(xy) >= margin
-        for ob in self.obstacles:
-            inside &= ~_inside_polygon(xy, ob.footprint(), margin)
+        if self.obstacles:
+            a, n = self._obstacle_edges
+            # (N, K, 4): signed distances to the edge lines, outward positive
+            side = np.einsum("nkec,kec->nke", xy[:, None, None, :] - a[None], n)
+            inside &= ~np.all(side <= margin, axis=2).any(axis=1)
         return inside
 
     def _inside_union(self, xy: np.ndarray) -> np.ndarray:
@@ -225,11 +231,35 @@ class World:
         return inside
 
     def _distance_to_outline(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) distance of each point to the nearest edge of the outline."""
+        a, ab = self._outline_edges
+        d = xy[:, None, :] - a[None]  # (N, M, 2)
+        t = np.clip(np.einsum("nmc,mc->nm", d, ab) / np.einsum("mc,mc->m", ab, ab), 0.0, 1.0)
+        return np.min(np.linalg.norm(d - t[:, :, None] * ab[None], axis=2), axis=1)
+
+    @functools.cached_property
+    def floor_segments(self) -> np.ndarray:
+        """(S, 2, 2) wall and obstacle edges in the floor plane: the outline's, then each
+        footprint's (end points, metres)."""
+        a = self._outline_edges[0]
+        segs = [np.stack([a, np.roll(a, -1, axis=0)], axis=1)]
+        segs += [np.stack([fp, np.roll(fp, -1, axis=0)], axis=1) for fp in self.obstacle_polygons()]
+        return np.concatenate(segs)
+
+    @functools.cached_property
+    def _outline_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M, 2) start points and (M, 2) vectors of the outline's edges."""
         poly = self.boundary()
-        return np.min(
-            [_segment_distance(xy, poly[i], poly[(i + 1) % len(poly)]) for i in range(len(poly))],
-            axis=0,
-        )
+        return poly, np.roll(poly, -1, axis=0) - poly
+
+    @functools.cached_property
+    def _obstacle_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """(K, 4, 2) start points and (K, 4, 2) outward unit normals of the footprints' edges
+        (counter-clockwise footprints)."""
+        a = np.array([ob.footprint() for ob in self.obstacles])
+        e = np.roll(a, -1, axis=1) - a
+        n = np.stack([e[..., 1], -e[..., 0]], axis=-1)
+        return a, n / np.linalg.norm(n, axis=-1, keepdims=True)
 
     def obstacle_polygons(self) -> list[np.ndarray]:
         """Footprints (4, 2) of the obstacles, for the planner."""
@@ -507,23 +537,6 @@ def _random_obstacles(
         ):
             placed.append(ob)
     return tuple(placed)
-
-
-def _inside_polygon(xy: np.ndarray, poly: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """Points inside a convex CCW polygon grown by ``margin``."""
-    inside = np.ones(len(xy), dtype=bool)
-    for i in range(len(poly)):
-        a, b = poly[i], poly[(i + 1) % len(poly)]
-        e = b - a
-        n = np.array([e[1], -e[0]]) / np.linalg.norm(e)  # outward normal of a CCW polygon
-        inside &= (xy - a) @ n <= margin
-    return inside
-
-
-def _segment_distance(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = np.clip(((xy - a) @ ab) / (ab @ ab), 0.0, 1.0)
-    return np.linalg.norm(xy - (a + t[:, None] * ab), axis=1)
 
 
 def _union_outline(rooms: tuple[tuple[float, float, float, float], ...]) -> np.ndarray:
