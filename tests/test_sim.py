@@ -296,6 +296,21 @@ def test_patterns_and_mount() -> None:
         pattern("spiral", (0, 0), 1.0)
 
 
+@pytest.mark.parametrize("name", ["circle", "figure8"])
+def test_laps_drive_a_closed_pattern_again_without_stopping(name: str) -> None:
+    one, three = pattern(name, (1.0, 2.0), 2.0, 0.4), pattern(name, (1.0, 2.0), 2.0, 0.4, laps=3)
+    assert three.t_ns[-1] == pytest.approx(3 * one.t_ns[-1], rel=1e-3)
+    np.testing.assert_allclose(three.xy[-1], one.xy[0], atol=1e-9)  # back where it started
+    speed = np.linalg.norm(np.diff(three.xy, axis=0), axis=1) / (np.diff(three.t_ns) * 1e-9)
+    np.testing.assert_allclose(speed, 0.4, rtol=1e-3)  # no stop between laps
+    half = three.t_ns <= one.t_ns[-1]  # the first lap is the one-lap pattern
+    np.testing.assert_allclose(three.xy[half][-1], one.xy[-1], atol=1e-2)  # a sample apart
+    with pytest.raises(InputError, match="laps"):
+        pattern(name, (0, 0), 1.0, laps=0)
+    with pytest.raises(InputError, match="not a closed pattern"):
+        pattern("line-turn", (0, 0), 1.0, laps=2)
+
+
 def test_colour_rendering_uses_surface_tints() -> None:
     world = World(((0.0, -3.0, 6.0, 3.0),), 3.0, True, seed=1)
     T = look((1.0, 0.0, 1.5))

@@ -87,26 +87,33 @@ def _timed(points: np.ndarray, speed: float, start_ns: int = 0) -> RobotPath:
     return RobotPath(t, points[keep], theta[keep])
 
 
-def pattern(name: str, center: tuple[float, float], radius: float, speed: float = 0.3) -> RobotPath:
-    """A built-in path centred at ``center`` (world xy) within ``radius`` metres.
+def pattern(
+    name: str, center: tuple[float, float], radius: float, speed: float = 0.3, laps: int = 1
+) -> RobotPath:
+    """A built-in path centred at ``center`` (world xy) within ``radius`` metres, driven
+    ``laps`` times without stopping (the closed patterns).
 
-    - ``circle``: one loop of radius ``radius``, counter-clockwise.
+    - ``circle``: a loop of radius ``radius``, counter-clockwise.
     - ``figure8``: a lemniscate of half-width ``radius`` (turns both ways).
     - ``line-turn``: a straight line, a sharp 90-degree turn in place (1.5 rad/s), and a
-      straight line: the motion that breaks monocular tracking in the paper.
+      straight line: the motion that breaks monocular tracking in the paper (one lap only).
     """
     cx, cy = center
     if speed <= 0 or radius <= 0:
         raise InputError(None, f"speed and radius must be positive, got {speed}, {radius}")
+    if not (isinstance(laps, int) and laps >= 1):
+        raise InputError(None, f"laps must be a whole number >= 1, got {laps}")
     if name == "circle":
-        a = np.linspace(-np.pi / 2, 1.5 * np.pi, 2000)
+        a = np.linspace(-np.pi / 2, -np.pi / 2 + 2 * np.pi * laps, 2000 * laps)
         return _timed(np.c_[cx + radius * np.cos(a), cy + radius * np.sin(a)], speed)
     if name == "figure8":
-        a = np.linspace(0, 2 * np.pi, 4000)
+        a = np.linspace(0, 2 * np.pi * laps, 4000 * laps)
         return _timed(
             np.c_[cx + radius * np.sin(a), cy + 0.6 * radius * np.sin(a) * np.cos(a)], speed
         )
     if name == "line-turn":
+        if laps != 1:
+            raise InputError(None, f"line-turn is not a closed pattern: laps must be 1, got {laps}")
         leg = radius
         first = _timed(np.c_[np.linspace(cx - leg, cx, 500), np.full(500, cy - leg / 2)], speed)
         turn_s = (np.pi / 2) / 1.5

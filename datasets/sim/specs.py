@@ -33,6 +33,7 @@ class TrajectorySpec:
         speed: pattern speed, m/s.
         center: pattern centre (x, y), world frame, metres; None: the centre of the world.
         duration: seconds kept from the start (None: all of it).
+        laps: times a closed pattern (circle, figure8) is driven without stopping.
         mount: the camera on the robot, for patterns and planning logs.
     """
 
@@ -41,6 +42,7 @@ class TrajectorySpec:
     speed: float = 0.3
     center: tuple[float, float] | None = None
     duration: float | None = None
+    laps: int = 1
     mount: Mount = field(default_factory=Mount)
 
     def __post_init__(self) -> None:
@@ -50,6 +52,8 @@ class TrajectorySpec:
                 raise InputError(
                     None, f"trajectory {name} must be a finite number > 0, got {value}"
                 )
+        if not (isinstance(self.laps, int) and self.laps >= 1):
+            raise InputError(None, f"trajectory laps must be a whole number >= 1, got {self.laps}")
 
 
 DEMO_WORLD = "demo"
@@ -62,7 +66,8 @@ def _pattern_trajectory(world: World, spec: TrajectorySpec) -> Trajectory:
     x0, y0, x1, y1 = world.bounds()
     center = spec.center if spec.center is not None else ((x0 + x1) / 2, (y0 + y1) / 2)
     radius = spec.radius or 0.3 * min(x1 - x0, y1 - y0)
-    return pattern(spec.source, center, radius, spec.speed).camera_trajectory(spec.mount)
+    path = pattern(spec.source, center, radius, spec.speed, spec.laps)
+    return path.camera_trajectory(spec.mount)
 
 
 def trajectory_from_spec(spec: TrajectorySpec, world: World) -> Trajectory:

@@ -12,7 +12,6 @@ follow from it deterministically, so the YAML description is small and round-tri
 from __future__ import annotations
 
 import functools
-
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path

@@ -13,6 +13,7 @@ from vsplam.tools.options import (
     FRACTION,
     FRAME_RATE,
     NON_NEGATIVE_INT,
+    POSITIVE_INT,
     READOUT,
     between,
     floats,
@@ -115,6 +116,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="keep only the first DURATION seconds",
     )
     p.add_argument(
+        "--laps",
+        type=POSITIVE_INT,
+        default=1,
+        help="times a closed pattern (circle, figure8) is driven without stopping",
+    )
+    p.add_argument(
         "--mount-height", type=between(0, 1e3, "m", lo_open=True), default=Mount().height
     )
     p.add_argument(
@@ -184,6 +191,7 @@ def _specs(args: argparse.Namespace):
         speed=args.speed,
         center=args.center,
         duration=duration,
+        laps=args.laps,
         mount=Mount(height=args.mount_height, pitch=args.mount_pitch),
     )
     return world, trajectory, output
