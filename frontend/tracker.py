@@ -857,29 +857,34 @@ class Frontend:
 
     # --------------------------------------------------------------- keyframes
     def _need_keyframe(self, ids: np.ndarray | None = None) -> bool:
-        """The paper's rules, and a turn away from the last keyframe's view
-        (``keyframes.min_view_overlap``); the scene depth is that of the points measured in
-        this frame (``ids``), not of the whole map."""
+        """The paper's rules (at least ``min_frames_between`` frames since the last keyframe
+        and a distance to the nearest one), and two that compare the view with what the
+        keyframes near the camera see: one where the view has turned away from them
+        (``keyframes.min_view_overlap``), one after ``max_frames_between`` frames unless
+        the place is mapped (``keyframes.revisit_overlap``). The scene depth is that of
+        the points measured in this frame (``ids``), not of the whole map."""
         k = self.config.keyframes
         if self.frames_since_kf < k.min_frames_between:
             return False
         kfs = self.map.segment_keyframes(self.segment)
-        C = invert_transform(self.T_cw)[:3, 3]
-        dist = min(np.linalg.norm(kf.center - C) for kf in kfs)
-        stats = self.map.depth_stats(invert_transform(self.T_cw), self.segment, ids)
+        T_wc = invert_transform(self.T_cw)
+        dist = np.array([np.linalg.norm(kf.center - T_wc[:3, 3]) for kf in kfs])
+        stats = self.map.depth_stats(T_wc, self.segment, ids)
         if stats is None:
             return False
-        if (
-            dist / stats.median > k.min_distance_over_depth
-            or self.frames_since_kf >= k.max_frames_between
-        ):
+        if dist.min() / stats.median > k.min_distance_over_depth:
             return True
+        if self.frames_since_kf >= k.max_frames_between:
+            near = np.argsort(dist, kind="stable")[: k.near_keyframes]
+            seen = max(
+                view_overlap(self.camera, T_wc, kfs[i].T_world_cam, stats.median) for i in near
+            )
+            return seen < k.revisit_overlap
         last = (
             self.map.keyframes.get(self.last_keyframe) if self.last_keyframe is not None else None
         )
         return last is not None and (
-            view_overlap(self.camera, invert_transform(self.T_cw), last.T_world_cam, stats.median)
-            < k.min_view_overlap
+            view_overlap(self.camera, T_wc, last.T_world_cam, stats.median) < k.min_view_overlap
         )
 
     def _add_keyframe(self, t_ns, gray, levels, tracked: _Tracked) -> int:

@@ -235,6 +235,7 @@ BASES = {
     "sheet": Base("", ("sim.mcap",), (("-o", "out.png"), ("--count", "2"))),
     "bench io": Base("", (), (("--frames", "2"), ("--repeats", "1"))),
     "bench run": Base("", (), (("--log", "sim.mcap"),)),
+    "bench long": Base("", (), (("--frames", "20"), ("--short", "10"))),
     "bench sfm": Base("", (), (("--log", "sim.mcap"), ("--step", "1"))),
     "experiment": Base("", ("table1",), (("--worlds", "1"), ("-o", "exp"), ("-j", "1"))),
     "demo": Base("", (), (("-o", "demo-out"),)),

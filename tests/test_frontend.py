@@ -594,6 +594,40 @@ def test_a_turn_away_from_the_last_keyframe_adds_a_keyframe() -> None:
         assert fe._need_keyframe() is expected, deg
 
 
+def test_a_mapped_place_gets_no_keyframe_however_long_the_camera_stays() -> None:
+    """After ``max_frames_between`` frames a keyframe is added only where no keyframe near
+    the camera sees ``revisit_overlap`` of its view: a camera that stays, or drives through
+    a place again, does not grow the map; one that has turned part way away does."""
+    from vsplam.frontend.mapping import view_overlap
+    from vsplam.frontend.tracker import Frontend
+
+    cfg = FrontendConfig()
+    k = cfg.keyframes
+    fe = Frontend(DEFAULT_CAMERA, cfg, NoBackend())
+    m = fe.map
+    far = m.add_keyframe(0, _turned(90.0, 3.0), [], np.zeros((30, 40), np.float32), 0)
+    here = m.add_keyframe(1, np.eye(4), [], np.zeros((30, 40), np.float32), 0)
+    rng = np.random.default_rng(1)
+    xyz = np.c_[rng.uniform(-3, 3, (200, 2)), rng.uniform(1.5, 2.5, 200)]
+    m.add_points(xyz, here, np.zeros(200, int), np.zeros((200, 2)), 0)
+    fe.last_keyframe, fe.T_cw = here, np.eye(4)
+    for frames in (k.min_frames_between, k.max_frames_between, 10 * k.max_frames_between):
+        fe.frames_since_kf = frames
+        assert fe._need_keyframe() is False, frames  # it stays where the map has a keyframe
+    # a second lap: the last keyframe added is elsewhere, a keyframe of the first lap is here
+    fe.last_keyframe, fe.frames_since_kf = far, k.max_frames_between
+    assert fe._need_keyframe() is False
+    fe.last_keyframe = here
+    turned = _turned(17.0)
+    seen = view_overlap(DEFAULT_CAMERA, turned, np.eye(4), 2.0)
+    assert k.min_view_overlap < seen < k.revisit_overlap  # neither turned away nor mapped
+    fe.T_cw = invert_transform(turned)
+    fe.frames_since_kf = k.max_frames_between - 1
+    assert fe._need_keyframe() is False
+    fe.frames_since_kf = k.max_frames_between
+    assert fe._need_keyframe() is True
+
+
 def test_new_points_lie_on_the_rendered_surfaces() -> None:
     """New points between two rendered keyframes of a fast turn (6 frames apart) have the
     depth the renderer drew at their source pixels. Along the epipolar segment the true

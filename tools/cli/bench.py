@@ -24,6 +24,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--repeats", type=REPEATS, default=5)
     q = benches.add_parser("run", help="end-to-end frames/s of vsplam run, ms per stage")
     q.add_argument("--log", type=Path, help=LOG_HELP)
+    q = benches.add_parser(
+        "long", help="vsplam run on a long simulated drive: frames/s and memory against a short one"
+    )
+    q.add_argument(
+        "--frames", type=bounded_int(2, 100_000), default=6000, help="frames of the long log"
+    )
+    q.add_argument(
+        "--short", type=bounded_int(1, 99_999), default=600, help="frames of the short run"
+    )
     q = benches.add_parser("ba", help="GTSAM backend against pycolmap/Ceres on the same problems")
     q.add_argument("--repeats", type=REPEATS, default=3, help="timed runs, at most 3")
     q = benches.add_parser("plan", help="flatness planner vs RRT over random start/goal pairs")
@@ -66,6 +75,15 @@ def _run(args: argparse.Namespace) -> str:
     return bench_run.format_result(bench_run.run(args.log))
 
 
+def _long(args: argparse.Namespace) -> str:
+    from vsplam.datasets.errors import InputError
+    from vsplam.tools import bench_long
+
+    if args.short >= args.frames:
+        raise InputError(None, f"--short ({args.short}) must be less than --frames ({args.frames})")
+    return bench_long.format_result(bench_long.run(frames=args.frames, short=args.short))
+
+
 def _ba(args: argparse.Namespace) -> str:
     from vsplam.tools import bench_ba
 
@@ -96,6 +114,7 @@ BENCHES = {
     "io": _io,
     "sim": _sim,
     "run": _run,
+    "long": _long,
     "ba": _ba,
     "plan": _plan,
     "sfm": _sfm,
