@@ -1,11 +1,21 @@
 """The GTSAM backend behind the frontend's keyframe interface: a local bundle adjustment on
-every new keyframe and a global one periodically and at the end of a run."""
+every new keyframe and a global one periodically and at the end of a run.
+
+The keyframe BAs run in the calling process (:meth:`GtsamBackend.on_keyframe`) or in a
+worker process beside it (:meth:`GtsamBackend.submit`, the frontend's
+``mapping.ba_lag_frames``): the BA is a pure function of the snapshot, so where it runs
+does not change its result, and the frontend applies it at a frame fixed by the keyframe's.
+"""
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import enum
 import logging
+import multiprocessing
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -35,8 +45,41 @@ class BAKind(enum.StrEnum):
     GLOBAL = "global"  # every keyframe but the first
 
 
+@dataclass(frozen=True)
+class _Job:
+    """One keyframe BA: the keyframes it frees and holds, and how it runs."""
+
+    kind: BAKind
+    free: tuple[int, ...]
+    fixed: tuple[int, ...]
+    iterations: int
+    scale_pair: tuple[int, int] | None
+
+
+class PendingUpdate:
+    """A keyframe BA under way (:meth:`GtsamBackend.submit`): :meth:`result` waits for it
+    and returns its update (None: nothing to apply)."""
+
+    def __init__(self, result: Callable[[], MapUpdate | None]):
+        self._result = result
+        self._done = False
+        self._value: MapUpdate | None = None
+
+    def result(self) -> MapUpdate | None:
+        if not self._done:
+            self._value = self._result()
+            self._done = True
+        return self._value
+
+
+def _warm() -> None:
+    """The worker's first job: its imports (GTSAM) before the first BA is due."""
+    import vsplam.backend.ba  # noqa: F401
+
+
 class GtsamBackend:
-    """Local and global bundle adjustment. ``results`` keeps every BAResult of the run."""
+    """Local and global bundle adjustment. ``results`` keeps every BAResult of the run (in
+    the order of the keyframes, wherever the BAs ran)."""
 
     def __init__(self, config: BAConfig | None = None):
         self.config = config or BAConfig()
@@ -45,6 +88,7 @@ class GtsamBackend:
         self.intrinsics = self.config.refine_intrinsics.resolved(approximate=False)
         self._calibrating = self.intrinsics != Intrinsics.NONE
         self._given: CameraModel | None = None  # the calibration the run started with
+        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
 
     def set_calibration_approximate(self, approximate: bool) -> None:
         """Whether the run's calibration is approximate (nominal intrinsics): with
@@ -54,18 +98,56 @@ class GtsamBackend:
         self._calibrating = self._keyframes == 0 and self.intrinsics != Intrinsics.NONE
 
     def on_keyframe(self, snapshot: MapSnapshot, keyframe_id: int) -> MapUpdate | None:
+        """The keyframe's BA, here and now."""
+        return self.submit(snapshot, keyframe_id, worker=False).result()
+
+    def submit(self, snapshot: MapSnapshot, keyframe_id: int, worker: bool = True) -> PendingUpdate:
+        """The keyframe's BA, in the worker process (``worker``) or at once. The BAs that
+        refine the calibration online run at once: the tracker goes on with their estimate.
+        Submissions are taken in order, and their results are to be taken in the same order
+        (:attr:`results` keeps them in it)."""
         self._keyframes += 1
         c = self.config
         if self._given is None:
             self._given = snapshot.camera
         if self._calibrating and self._keyframes > c.online_intrinsics_keyframes:
             self._calibrating = False
+        if worker:
+            self._start_worker()
         if self._calibrating:
-            return self._calibrate(snapshot)
-        if c.global_every and self._keyframes % c.global_every == 0:
-            res = self._global(snapshot)
-            return None if res is None else res[0]
-        return self._local(snapshot, keyframe_id)
+            update = self._calibrate(snapshot)
+            return PendingUpdate(lambda: update)
+        job = self._job(snapshot, keyframe_id)
+        if job is None:
+            return PendingUpdate(lambda: None)
+        if not worker:
+            res = self._bundle_adjust(snapshot, job)
+            return PendingUpdate(lambda: self._finish(snapshot, job, res))
+        part = snapshot.restricted(np.array(job.free + job.fixed, np.int64))
+        future = self._pool.submit(
+            bundle_adjust,
+            part,
+            np.array(job.free, np.int64),
+            np.array(job.fixed, np.int64),
+            self.config,
+            job.iterations,
+            job.scale_pair,
+        )
+        return PendingUpdate(lambda: self._finish(snapshot, job, future.result()))
+
+    def close(self) -> None:
+        """Stop the worker process (if one was started)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def _start_worker(self) -> None:
+        if self._pool is None:
+            # spawn: a forked copy of a process that runs OpenCV's and GTSAM's threads may
+            # inherit a held lock
+            ctx = multiprocessing.get_context("spawn")
+            self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx)
+            self._pool.submit(_warm)
 
     def on_finish(self, snapshot: MapSnapshot) -> FinalUpdate:
         """The final global BA, with the configured intrinsics and covariances."""
@@ -108,14 +190,26 @@ class GtsamBackend:
         log.debug("online calibration: fx %.2f fy %.2f (step %.4f)", cam.fx, cam.fy, step)
         return dataclasses.replace(update, camera=cam)
 
-    def _local(self, snap: MapSnapshot, kid: int) -> MapUpdate | None:
+    def _job(self, snap: MapSnapshot, kid: int) -> _Job | None:
+        """The BA of keyframe ``kid``: a global one every ``global_every`` keyframes, else a
+        local one (None: nothing to adjust)."""
         c = self.config
+        order = sorted(snap.keyframes.ids.tolist())
+        if c.global_every and self._keyframes % c.global_every == 0:
+            if len(order) < 2:
+                return None
+            return _Job(
+                BAKind.GLOBAL,
+                tuple(order[1:]),
+                tuple(order[:1]),
+                c.global_iterations,
+                (order[0], order[1]),
+            )
         free = [kid, *covisible(snap, kid)[: c.local_window - 1]]
         obs = snap.observations
         pts = np.unique(obs.point_ids[np.isin(obs.keyframe_ids, free)])
         seeing = np.unique(obs.keyframe_ids[np.isin(obs.point_ids, pts)]).tolist()
         fixed = [k for k in seeing if k not in free]
-        order = sorted(snap.keyframes.ids.tolist())
         scale_pair = None
         if not fixed:  # a young map: hold the oldest keyframe and the scale
             oldest = order[0]
@@ -126,7 +220,23 @@ class GtsamBackend:
             scale_pair = (oldest, min(free))
         elif len(fixed) == 1:
             scale_pair = (fixed[0], min(free, key=lambda k: abs(k - fixed[0])))
-        return self._run(BAKind.LOCAL, snap, free, fixed, c.local_iterations, scale_pair)[0]
+        return _Job(BAKind.LOCAL, tuple(free), tuple(fixed), c.local_iterations, scale_pair)
+
+    def _bundle_adjust(self, snap: MapSnapshot, job: _Job) -> BAResult:
+        return bundle_adjust(
+            snap,
+            np.array(job.free),
+            np.array(job.fixed),
+            self.config,
+            job.iterations,
+            job.scale_pair,
+        )
+
+    def _finish(self, snap: MapSnapshot, job: _Job, res: BAResult) -> MapUpdate | None:
+        self._record(job.kind, res, len(job.free))
+        if res.status == BAStatus.FAILED:
+            return None
+        return self._update(snap, res)
 
     def _global(
         self,
@@ -170,20 +280,23 @@ class GtsamBackend:
             intrinsics,
             covariance,
         )
+        self._record(kind, res, len(free))
+        if res.status == BAStatus.FAILED:
+            return None, res
+        return self._update(snap, res), res
+
+    def _record(self, kind: BAKind, res: BAResult, free: int) -> None:
         self.results.append((kind, res))
         log.debug(
             "%s BA: %d kf, %d obs, rms %.2f -> %.2f px, noise %.2f px, %.0f ms",
             kind,
-            len(free),
+            free,
             res.observations,
             res.initial_rms_px,
             res.final_rms_px,
             res.sigma_px,
             res.seconds * 1e3,
         )
-        if res.status == BAStatus.FAILED:
-            return None, res
-        return self._update(snap, res), res
 
     def _update(self, snap: MapSnapshot, res: BAResult) -> MapUpdate:
         obs = snap.observations

@@ -199,6 +199,12 @@ class MappingConfig:
     same spot): no new point can be matched, and the map does not grow where the camera
     turns. Without such a keyframe, the one that sees most of the view from that baseline.
     """
+    ba_lag_frames: int = 0
+    """0: each keyframe's bundle adjustment runs in the tracking loop. N > 0: it runs in the
+    backend's worker process while the next N frames are tracked, and its update is applied
+    at the start of the N-th (waiting for it if it is late; at once before a merge), so the
+    run does not depend on the BA's speed. Fewer than ``keyframes.min_frames_between``: no
+    keyframe comes before its predecessor's update."""
 
 
 @dataclass(frozen=True)
@@ -231,6 +237,14 @@ class FrontendConfig:
     reloc: RelocConfig = field(default_factory=RelocConfig)
     seed: int = 0
     """Seeds every RANSAC."""
+
+    def __post_init__(self) -> None:
+        lag, between = self.mapping.ba_lag_frames, self.keyframes.min_frames_between
+        if not 0 <= lag < max(between, 1):
+            raise ConfigError(
+                f"frontend.mapping.ba_lag_frames must be in [0, keyframes.min_frames_between "
+                f"= {between}), got {lag}"
+            )
 
     def with_rolling_shutter(self, readout: float) -> FrontendConfig:
         """This config with the camera's rolling-shutter readout (``tracking.rolling_shutter``)."""

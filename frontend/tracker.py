@@ -7,11 +7,13 @@ points, relocalise when lost, and start a new map segment when relocalisation ke
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import enum
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -29,7 +31,7 @@ from vsplam.frontend.geometry import (
     triangulate,
 )
 from vsplam.frontend.initializer import Initializer
-from vsplam.frontend.interface import FinalUpdate, KeyframeSink, NoBackend
+from vsplam.frontend.interface import FinalUpdate, KeyframeSink, MapUpdate, NoBackend
 from vsplam.frontend.mapping import new_points, partner_keyframe, view_overlap
 from vsplam.frontend.mapstate import KeyframeData, MapState
 from vsplam.frontend.patches import PATCH, best_matches, refine_subpixel, sample, zero_mean
@@ -168,11 +170,19 @@ class Frontend:
         # trajectory after BA, see refined_trajectory).
         self.anchors: list[_Anchor] = []
         self.merges: list[Merge] = []  # the segments joined to older ones
+        # BAs under way in the backend's worker (mapping.ba_lag_frames): (the frame their
+        # update is applied at, its keyframe, the update to come), oldest first
+        self._pending: collections.deque[tuple[int, int, Any]] = collections.deque()
 
     # ------------------------------------------------------------------ frames
     def process(self, t_ns: int, gray: np.ndarray) -> FrameResult:
         self.index += 1
         stages: dict[str, float] = {}
+        if self._pending:
+            # BA updates are applied at the frame they are due, and all of them before a merge
+            t0 = time.perf_counter()
+            self._apply_due(None if self._merge_due() else self.index)
+            stages["ba_update"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         if gray.shape != (self.camera.height, self.camera.width):
             raise ValueError(
@@ -358,7 +368,11 @@ class Frontend:
         """End of the run: let the backend do its final (global) refinement and apply it.
         A refined calibration becomes the map's (its snapshots carry it); the tracker's
         stays the one it last tracked with."""
+        self._apply_due()
         final = self.backend.on_finish(self.map.snapshot(0)) or FinalUpdate()
+        close = getattr(self.backend, "close", None)
+        if close is not None:
+            close()
         if final.map is not None:
             self.map.apply(final.map)
         if final.camera is not None:
@@ -465,6 +479,7 @@ class Frontend:
         return T_cur, X, uv_ref, uv_cur, twist
 
     def _new_segment(self) -> None:
+        self._apply_due()
         self.segment = 1 + max([self.segment, *(k.segment for k in self.map.keyframes.values())])
         self.state = TrackingState.INITIALIZING
         self.initializer.ref_image = None
@@ -943,14 +958,39 @@ class Frontend:
             m.add_observations(ids, other.id, new.uv_other, new.level)
 
     def _run_backend(self, kid: int) -> None:
-        update = self.backend.on_keyframe(self.map.snapshot(0, self.segment), kid)
-        if update is not None:
-            self.map.apply(update)
-            if update.camera is not None:
-                self.use_camera(update.camera)
-            if kid in self.map.keyframes and self.T_cw is not None and len(update.keyframe_ids):
-                # Keep the current pose consistent with the refined keyframe it was taken at.
-                self.T_cw = invert_transform(self.map.keyframes[kid].T_world_cam)
+        """Keyframe ``kid``'s BA: here and now, or with ``mapping.ba_lag_frames`` in the
+        backend's worker while tracking goes on, its update applied at the start of the
+        frame that many frames later (waiting for it if it is late), so that the run does
+        not depend on how long the BA takes."""
+        snapshot = self.map.snapshot(0, self.segment)
+        lag = self.config.mapping.ba_lag_frames
+        submit = getattr(self.backend, "submit", None)
+        if lag > 0 and submit is not None:
+            self._pending.append((self.index + lag, kid, submit(snapshot, kid)))
+        else:
+            self._apply(kid, self.backend.on_keyframe(snapshot, kid), at_keyframe=True)
+
+    def _apply_due(self, frame: int | None = None) -> None:
+        """Apply the pending BA updates due by ``frame`` (None: all of them), in order."""
+        while self._pending and (frame is None or self._pending[0][0] <= frame):
+            _, kid, pending = self._pending.popleft()
+            self._apply(kid, pending.result(), at_keyframe=False)
+
+    def _apply(self, kid: int, update: MapUpdate | None, at_keyframe: bool) -> None:
+        """Apply keyframe ``kid``'s BA update; the current pose keeps its pose relative to
+        the keyframe (``at_keyframe``: the current frame is the keyframe)."""
+        if update is None:
+            return
+        before = self.map.keyframes[kid].T_world_cam.copy() if kid in self.map.keyframes else None
+        self.map.apply(update)
+        if update.camera is not None:
+            self.use_camera(update.camera)
+        if before is not None and self.T_cw is not None and len(update.keyframe_ids):
+            after = self.map.keyframes[kid].T_world_cam
+            if at_keyframe:
+                self.T_cw = invert_transform(after)
+            else:
+                self.T_cw = self.T_cw @ before @ invert_transform(after)
 
     # ------------------------------------------------------------------ output
     def _result(self, t_ns, pose, quality, events, tracked, new_kf, stages) -> FrameResult:

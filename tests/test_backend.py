@@ -408,3 +408,32 @@ def test_noise_is_estimated_from_the_residuals() -> None:
     assert pixel_sigma(BAConfig(pixel_sigma=0.1), err, levels) == 0.1
     assert pixel_sigma(BAConfig(estimate_sigma=False), err, levels) == 1.0
     assert pixel_sigma(BAConfig(), err[:5], levels[:5]) == 1.0  # too few to estimate
+
+
+def test_a_ba_in_the_worker_process_gives_the_update_of_one_run_here() -> None:
+    """submit() runs a keyframe's BA in the worker on the part of the map it adjusts: the
+    update, and the order of the results, are those of on_keyframe, bit for bit."""
+    snap, _, _ = scene(outliers=0.05, seed=5)
+    kids = [9, 8, 9]  # two local BAs and a global one (global_every 3)
+    config = BAConfig(local_window=4, global_every=3, refine_intrinsics="none")
+    here, there = GtsamBackend(config), GtsamBackend(config)
+    try:
+        pending = [there.submit(snap, k) for k in kids]
+        expected = [here.on_keyframe(snap, k) for k in kids]
+        for p, e in zip(pending, expected, strict=True):
+            got = p.result()
+            assert got is not None and e is not None
+            for f in ("keyframe_ids", "T_world_cam", "point_ids", "xyz_world", "removed_points"):
+                assert np.array_equal(getattr(got, f), getattr(e, f)), f
+            assert np.array_equal(got.removed_observations, e.removed_observations)
+    finally:
+        there.close()
+    assert (
+        [k for k, _ in there.results]
+        == [k for k, _ in here.results]
+        == [
+            "local",
+            "local",
+            "global",
+        ]
+    )

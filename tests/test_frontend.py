@@ -11,7 +11,7 @@ import pytest
 
 from conftest import shared, textured_image
 from vsplam.datasets.camera import CameraModel
-from vsplam.datasets.errors import CalibrationError, InputError
+from vsplam.datasets.errors import CalibrationError, ConfigError, InputError
 from vsplam.datasets.log import messages, topics
 from vsplam.datasets.log.access import read_map_snapshot, read_trajectory
 from vsplam.datasets.log.reader import LogReader
@@ -673,3 +673,29 @@ def test_new_points_lie_on_the_rendered_surfaces() -> None:
     assert (checked > 0.1).mean() < 0.02, np.sort(checked)[-5:]
     assert np.median(checked) < 0.03
     assert (unchecked > 0.1).sum() > (checked > 0.1).sum()
+
+
+def test_ba_beside_tracking_is_deterministic_and_as_accurate(demo_run) -> None:
+    """mapping.ba_lag_frames: each keyframe's BA runs in the backend's worker process and
+    its update lands 3 frames later: reruns are byte-identical, and the trajectory is about
+    as good as with the BA in the loop."""
+    import dataclasses
+
+    base = FrontendConfig()
+    lagged = dataclasses.replace(base, mapping=dataclasses.replace(base.mapping, ba_lag_frames=3))
+    runs = {}
+    for name, config in (("sync", base), ("a", lagged), ("b", lagged)):
+        out = demo_run["tmp"] / f"lag-{name}.mcap"
+        report = run_log(demo_run["src"], out, config=config, max_frames=150)
+        assert report.segments == 1 and report.tracked > 100
+        runs[name] = out
+    assert runs["a"].read_bytes() == runs["b"].read_bytes()
+    with LogReader(demo_run["src"]) as r:
+        gt = read_trajectory(r, topics.GT_POSE)
+    err = {}
+    for name in ("sync", "a"):
+        with LogReader(runs[name]) as r:
+            err[name] = ate(read_trajectory(r, topics.SLAM_POSE), gt, "sim3").rmse
+    assert err["a"] <= 1.5 * err["sync"] + 1e-3, err
+    with pytest.raises(ConfigError, match="ba_lag_frames"):
+        dataclasses.replace(base, mapping=dataclasses.replace(base.mapping, ba_lag_frames=5))
