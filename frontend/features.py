@@ -8,6 +8,7 @@ use (that convention put coarse-level measurements 0.5, 1.5 and 3.5 level-0 pixe
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import cv2
@@ -44,11 +45,11 @@ class Level:
         if self.tree is None or len(centers) == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         lists = self.tree.query_ball_point(centers, radii)
-        counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+        counts = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
         if counts.sum() == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         q = np.repeat(np.arange(len(centers)), counts)
-        c = np.fromiter((j for x in lists for j in x), dtype=np.int64, count=int(counts.sum()))
+        c = np.fromiter(itertools.chain.from_iterable(lists), np.int64, count=int(counts.sum()))
         return q, c
 
 

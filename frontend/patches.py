@@ -29,12 +29,16 @@ def sample(image: np.ndarray, centers: np.ndarray, A: np.ndarray | None = None) 
     """
     if len(centers) == 0:
         return np.zeros((0, PATCH * PATCH), np.float32)
-    d = OFFSETS[None, :, :] if A is None else np.einsum("nij,kj->nki", A, OFFSETS)
-    pts = (centers[:, None, :] + d).astype(np.float32)  # (N, 64, 2)
-    mx = np.ascontiguousarray(pts[:, :, 0].reshape(-1, PATCH))
-    my = np.ascontiguousarray(pts[:, :, 1].reshape(-1, PATCH))
+    ox, oy = OFFSETS[:, 0], OFFSETS[:, 1]
+    if A is None:
+        dx, dy = ox, oy
+    else:
+        dx = A[:, 0, 0, None] * ox + A[:, 0, 1, None] * oy  # (N, 64)
+        dy = A[:, 1, 0, None] * ox + A[:, 1, 1, None] * oy
+    mx = (centers[:, 0, None] + dx).astype(np.float32)  # (N, 64), one row per patch
+    my = (centers[:, 1, None] + dy).astype(np.float32)
     out = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(len(centers), PATCH * PATCH).astype(np.float32)
+    return out.astype(np.float32, copy=False)
 
 
 def zero_mean(p: np.ndarray) -> np.ndarray:
@@ -127,8 +131,10 @@ def refine_subpixel(
         I = sample(image, pos).astype(np.float64)
         e = I - Tflat
         e -= e.mean(axis=1, keepdims=True)
-        b = np.stack([(gx * e).sum(1), (gy * e).sum(1)], -1)
-        step = np.einsum("nij,nj->ni", Hinv, b)
+        bx, by = (gx * e).sum(1), (gy * e).sum(1)
+        step = np.empty_like(pos)
+        step[:, 0] = Hinv[:, 0, 0] * bx + Hinv[:, 0, 1] * by
+        step[:, 1] = Hinv[:, 1, 0] * bx + Hinv[:, 1, 1] * by
         pos = pos - step
         if np.all(np.abs(step) < CONVERGED_STEP_PX):
             break
