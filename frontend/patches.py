@@ -92,6 +92,21 @@ def best_matches(
     return pos, score
 
 
+def _gradient(T: np.ndarray, axis: int) -> np.ndarray:
+    """``np.gradient(T, axis=axis)`` of patches (N, 8, 8) along axis 1 or 2, computed the
+    same way (central differences inside, one-sided at the edges) without its overhead."""
+    g = np.empty_like(T)
+    if axis == 2:
+        g[:, :, 1:-1] = (T[:, :, 2:] - T[:, :, :-2]) / 2.0
+        g[:, :, 0] = T[:, :, 1] - T[:, :, 0]
+        g[:, :, -1] = T[:, :, -1] - T[:, :, -2]
+    else:
+        g[:, 1:-1] = (T[:, 2:] - T[:, :-2]) / 2.0
+        g[:, 0] = T[:, 1] - T[:, 0]
+        g[:, -1] = T[:, -1] - T[:, -2]
+    return g
+
+
 def refine_subpixel(
     image: np.ndarray,
     positions: np.ndarray,
@@ -110,8 +125,8 @@ def refine_subpixel(
     if n == 0:
         return positions, np.zeros(0, bool)
     T = templates.reshape(n, PATCH, PATCH).astype(np.float64)
-    gx = np.gradient(T, axis=2).reshape(n, -1)
-    gy = np.gradient(T, axis=1).reshape(n, -1)
+    gx = _gradient(T, axis=2).reshape(n, -1)
+    gy = _gradient(T, axis=1).reshape(n, -1)
     H = np.stack(
         [
             np.stack([(gx * gx).sum(1), (gx * gy).sum(1)], -1),

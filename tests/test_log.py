@@ -20,7 +20,7 @@ from vsplam.datasets.log import messages, schemas, topics
 from vsplam.datasets.log.access import iter_images, read_camera, read_map_snapshot, read_trajectory
 from vsplam.datasets.log.chunks import parse_chunk
 from vsplam.datasets.log.reader import LogReader
-from vsplam.datasets.log.writer import LogWriter
+from vsplam.datasets.log.writer import LogWriter, WriterConfig
 from vsplam.datasets.mapdata import Keyframes, MapPoints, MapSnapshot, Observations
 
 
@@ -440,3 +440,32 @@ def test_not_an_mcap_file(tmp_path: Path) -> None:
         LogReader(path)
     with pytest.raises(LogError, match="not found"):
         LogReader(tmp_path / "missing.mcap")
+
+
+def _rss_file_kb() -> int | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("RssFile:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+@pytest.mark.skipif(_rss_file_kb() is None, reason="needs Linux's /proc/self/status RssFile")
+def test_a_log_read_front_to_back_does_not_stay_resident(tmp_path: Path) -> None:
+    """Chunks that have been read leave the process's resident pages (they stay in the page
+    cache): reading a long log does not make the process as big as the log. Messages held
+    past their chunk still read the same."""
+    path = tmp_path / "big.mcap"
+    rng = np.random.default_rng(0)
+    payloads = [rng.integers(0, 256, 100_000, np.uint8).tobytes() for _ in range(300)]
+    with LogWriter(path, config=WriterConfig(image_chunk_bytes=1_000_000)) as w:
+        for i, p in enumerate(payloads):  # 30 MB of incompressible "images"
+            w.write(topics.IMAGE, messages.compressed_image_msg(i, p, "jpeg"), i)
+    before = _rss_file_kb()
+    with LogReader(path) as r:
+        held = [bytes(f.data) if i % 50 else f.data for i, f in enumerate(iter_images(r))]
+        grown_mb = (_rss_file_kb() - before) / 1024
+        assert [bytes(h) for h in held] == payloads
+    assert grown_mb < 10, f"{grown_mb:.0f} MB of a 30 MB log stayed resident"

@@ -131,6 +131,9 @@ def _with_bytes(decoder: Callable[[bytes], Any]) -> Callable[[memoryview], Any]:
     return lambda data: decoder(bytes(data))
 
 
+_DONTNEED = getattr(mmap, "MADV_DONTNEED", None)
+
+
 def _log_time(rec: RawMessage) -> int:
     return rec.log_time
 
@@ -297,6 +300,7 @@ class LogReader:
                 selected.sort(key=_log_time)  # stable: ties keep file order
                 for rec in selected:
                     yield self._to_log_message(rec, decode)
+                self._release(chunk)
             return
         heap: list[tuple[int, int, int, RawMessage]] = []
         i = 0
@@ -364,6 +368,19 @@ class LogReader:
         self.close()
 
     # ----------------------------------------------------------------- reading
+    def _release(self, chunk: _ChunkInfo) -> None:
+        """Drop a chunk that has been read from the process's resident pages (Linux): read
+        front to back, a mapped log would otherwise stay resident as it is read, and a run
+        over a long log would look as big as the log. The pages stay in the page cache;
+        messages still held are read back from it."""
+        if _DONTNEED is None:
+            return
+        start = chunk.offset - chunk.offset % mmap.PAGESIZE
+        end = chunk.offset + chunk.length
+        end -= end % mmap.PAGESIZE
+        if end > start:
+            self._map.madvise(_DONTNEED, start, end - start)
+
     def _read_at(self, offset: int, length: int) -> memoryview:
         return self._view[offset : offset + length]
 
