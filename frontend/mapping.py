@@ -79,11 +79,12 @@ def partner_keyframe(
     (:func:`view_overlap` at the median scene depth ``depth``) from a baseline of at least
     ``config.partner_min_baseline`` times that depth; without one, the one with that
     baseline that sees most of it; without any, the nearest."""
-    by_distance = sorted(others, key=lambda k: float(np.linalg.norm(k.center - kf.center)))
-    best, best_overlap = by_distance[0], 0.0
-    for other in by_distance:
-        base = float(np.linalg.norm(other.center - kf.center))
-        if base < config.partner_min_baseline * depth:
+    bases = [float(np.linalg.norm(k.center - kf.center)) for k in others]
+    order = sorted(range(len(others)), key=bases.__getitem__)
+    best, best_overlap = others[order[0]], 0.0
+    for i in order:
+        other = others[i]
+        if bases[i] < config.partner_min_baseline * depth:
             continue
         overlap = view_overlap(camera, kf.T_world_cam, other.T_world_cam, depth)
         if overlap >= config.partner_min_overlap:

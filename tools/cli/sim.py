@@ -53,12 +53,20 @@ def _with_field(config, name: str, value):
     return dataclasses.replace(config, **{head: value})
 
 
+TRAJECTORY_DEFAULTS = ("speed",)
+"""Options whose default is TrajectorySpec's field of that name (shown in the help)."""
+
+
 class _SimHelpFormatter(argparse.HelpFormatter):
     """Adds to the help of every option of ``CONFIG_OPTIONS`` its default, read from SimConfig
     when the help is shown (so that the parser does not import the simulator)."""
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help
+        if text and action.dest in TRAJECTORY_DEFAULTS:
+            from vsplam.datasets.sim.specs import TrajectorySpec
+
+            return f"{text} (default: {getattr(TrajectorySpec, action.dest)})"
         name = CONFIG_OPTIONS.get(action.dest)
         if text and name is not None:
             from vsplam.datasets.sim.simulate import SimConfig
@@ -99,9 +107,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=FRAME_RATE,
         help="frame rate; duration x fps is at most the VSPLAM_MAX_SIM_FRAMES limit",
     )
-    p.add_argument(
-        "--speed", type=between(0, 100, "m/s", lo_open=True), default=0.3, help="pattern speed, m/s"
-    )
+    p.add_argument("--speed", type=between(0, 100, "m/s", lo_open=True), help="pattern speed, m/s")
     p.add_argument(
         "--center", type=floats("x,y"), help="pattern centre x,y (default: centre of the world)"
     )
@@ -188,7 +194,7 @@ def _specs(args: argparse.Namespace):
     trajectory = TrajectorySpec(
         source,
         radius=radius,
-        speed=args.speed,
+        speed=TrajectorySpec.speed if args.speed is None else args.speed,
         center=args.center,
         duration=duration,
         laps=args.laps,
