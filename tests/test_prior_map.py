@@ -118,12 +118,16 @@ def test_merge_segment_moves_a_segment_by_its_sim3() -> None:
 
 
 @pytest.mark.slow
-def test_a_new_segment_is_joined_to_the_old_one_where_it_sees_its_place(tmp_path: Path) -> None:
+@pytest.mark.parametrize("lag", [0, 3])
+def test_a_new_segment_is_joined_to_the_old_one_where_it_sees_its_place(
+    tmp_path: Path, lag: int
+) -> None:
     """A camera sliding sideways along the room and back, covered for 0.5 s on the way back
     (and a tracker that starts a new map after 5 lost frames): the new map initialises
     after the cover, relocalises in the old one where the views meet again and is joined
     to it. Measured: lost at frame 150, new map 155, initialised 180, joined at 195; every
-    refined pose in map0, ATE 0.05 cm."""
+    refined pose in map0, ATE 0.05 cm. The same with the BAs beside tracking
+    (``mapping.ba_lag_frames``: their updates land before the new map and the merge)."""
     import cv2
 
     from vsplam.datasets.log import messages
@@ -153,7 +157,9 @@ def test_a_new_segment_is_joined_to_the_old_one_where_it_sees_its_place(tmp_path
                 )
             else:
                 w.write_raw(m.topic, bytes(m.data), m.log_time_ns)
-    cfg = FrontendConfig.from_dict({"reloc": {"max_reloc_frames": 5}})
+    cfg = FrontendConfig.from_dict(
+        {"reloc": {"max_reloc_frames": 5}, "mapping": {"ba_lag_frames": lag}}
+    )
     out = tmp_path / "run.mcap"
     report = run_log(covered, out, config=cfg)
     assert report.segments == 2 and report.merges == 1
