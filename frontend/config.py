@@ -129,21 +129,27 @@ class KeyframeConfig:
     """A keyframe is added when its distance to the nearest keyframe, over the median depth
     of the points it measures, exceeds this."""
     max_frames_between: int = 60
-    """After this many frames a keyframe is added anyway (if tracking is good), unless a
-    keyframe near the camera sees at least ``revisit_overlap`` of its view."""
+    """After this many frames a keyframe is added anyway (if tracking is good), unless an
+    earlier pass mapped the place: a keyframe near the camera, with at least
+    ``revisit_min_age`` keyframes added after it, sees ``revisit_overlap`` of its view."""
     revisit_overlap: float = 0.75
     """The view overlap at which a place counts as mapped for ``max_frames_between``: a
     camera that drives through a place again (a second lap) adds no keyframes there, and
     the map stops growing where it has been. Below the overlap of two keyframes the
     distance rule spaces (about 0.83 on the simulator's circle)."""
+    revisit_min_age: int = 10
+    """Keyframes added after a keyframe before it counts for ``revisit_overlap``: the
+    keyframes of the stretch being driven do not make it a revisit. A robot creeping
+    through a sparsely mapped place (26 points found) needs the keyframes that
+    ``max_frames_between`` adds there, though the last keyframe sees the whole view."""
     min_view_overlap: float = 0.6
-    """A keyframe is also added when no keyframe near the camera sees this fraction of the
+    """A keyframe is also added when the last keyframe sees less than this fraction of the
     current view (:func:`vsplam.frontend.mapping.view_overlap` at the median depth of the
     points measured): a camera that turns more than it moves (a robot's three-point turn)
     would otherwise look at unmapped scene, with no keyframe to map it, until it is lost."""
     near_keyframes: int = 5
-    """The keyframes nearest the camera whose view overlap the two rules above take (the
-    largest of them)."""
+    """The keyframes nearest the camera that ``revisit_overlap`` looks at (the largest
+    overlap of those old enough counts)."""
 
 
 @dataclass(frozen=True)

@@ -874,9 +874,10 @@ class Frontend:
     def _need_keyframe(self, ids: np.ndarray | None = None) -> bool:
         """The paper's rules (at least ``min_frames_between`` frames since the last keyframe
         and a distance to the nearest one), and two that compare the view with what the
-        keyframes near the camera see: one where the view has turned away from them
+        keyframes see: one where the view has turned away from the last keyframe's
         (``keyframes.min_view_overlap``), one after ``max_frames_between`` frames unless
-        the place is mapped (``keyframes.revisit_overlap``). The scene depth is that of
+        an earlier pass mapped the place (``keyframes.revisit_overlap``,
+        ``revisit_min_age``). The scene depth is that of
         the points measured in this frame (``ids``), not of the whole map."""
         k = self.config.keyframes
         if self.frames_since_kf < k.min_frames_between:
@@ -890,9 +891,16 @@ class Frontend:
         if dist.min() / stats.median > k.min_distance_over_depth:
             return True
         if self.frames_since_kf >= k.max_frames_between:
+            # a revisit: an earlier pass's keyframe near the camera sees the view
+            newest = max(kf.id for kf in kfs)
             near = np.argsort(dist, kind="stable")[: k.near_keyframes]
             seen = max(
-                view_overlap(self.camera, T_wc, kfs[i].T_world_cam, stats.median) for i in near
+                (
+                    view_overlap(self.camera, T_wc, kfs[i].T_world_cam, stats.median)
+                    for i in near
+                    if newest - kfs[i].id >= k.revisit_min_age
+                ),
+                default=0.0,
             )
             return seen < k.revisit_overlap
         last = (

@@ -595,9 +595,11 @@ def test_a_turn_away_from_the_last_keyframe_adds_a_keyframe() -> None:
 
 
 def test_a_mapped_place_gets_no_keyframe_however_long_the_camera_stays() -> None:
-    """After ``max_frames_between`` frames a keyframe is added only where no keyframe near
-    the camera sees ``revisit_overlap`` of its view: a camera that stays, or drives through
-    a place again, does not grow the map; one that has turned part way away does."""
+    """After ``max_frames_between`` frames a keyframe is added only where no keyframe of an
+    earlier pass (``revisit_min_age`` keyframes old) near the camera sees
+    ``revisit_overlap`` of its view: a camera that drives through a place again does not
+    grow the map there however long it stays; on the stretch being driven, or turned part
+    way away from the earlier pass's view, it does."""
     from vsplam.frontend.mapping import view_overlap
     from vsplam.frontend.tracker import Frontend
 
@@ -605,18 +607,25 @@ def test_a_mapped_place_gets_no_keyframe_however_long_the_camera_stays() -> None
     k = cfg.keyframes
     fe = Frontend(DEFAULT_CAMERA, cfg, NoBackend())
     m = fe.map
-    far = m.add_keyframe(0, _turned(90.0, 3.0), [], np.zeros((30, 40), np.float32), 0)
-    here = m.add_keyframe(1, np.eye(4), [], np.zeros((30, 40), np.float32), 0)
+    sbi = np.zeros((30, 40), np.float32)
+    m.add_keyframe(0, _turned(90.0, 3.0), [], sbi, 0)
+    here = m.add_keyframe(1, np.eye(4), [], sbi, 0)
     rng = np.random.default_rng(1)
     xyz = np.c_[rng.uniform(-3, 3, (200, 2)), rng.uniform(1.5, 2.5, 200)]
     m.add_points(xyz, here, np.zeros(200, int), np.zeros((200, 2)), 0)
     fe.last_keyframe, fe.T_cw = here, np.eye(4)
-    for frames in (k.min_frames_between, k.max_frames_between, 10 * k.max_frames_between):
+    # the stretch being driven: its young keyframe does not make the place a revisit
+    fe.frames_since_kf = k.min_frames_between
+    assert fe._need_keyframe() is False  # no distance, no turn
+    fe.frames_since_kf = k.max_frames_between
+    assert fe._need_keyframe() is True
+    # a second lap: the keyframes added since are elsewhere, the first lap's is here
+    for i in range(k.revisit_min_age):
+        last = m.add_keyframe(2 + i, _turned(90.0, 3.0 + 0.1 * i), [], sbi, 0)
+    fe.last_keyframe = last
+    for frames in (k.max_frames_between, 10 * k.max_frames_between):
         fe.frames_since_kf = frames
         assert fe._need_keyframe() is False, frames  # it stays where the map has a keyframe
-    # a second lap: the last keyframe added is elsewhere, a keyframe of the first lap is here
-    fe.last_keyframe, fe.frames_since_kf = far, k.max_frames_between
-    assert fe._need_keyframe() is False
     fe.last_keyframe = here
     turned = _turned(17.0)
     seen = view_overlap(DEFAULT_CAMERA, turned, np.eye(4), 2.0)
