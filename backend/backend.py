@@ -121,8 +121,8 @@ class GtsamBackend:
         if job is None:
             return PendingUpdate(lambda: None)
         if not worker:
-            res = self._bundle_adjust(snapshot, job)
-            return PendingUpdate(lambda: self._finish(snapshot, job, res))
+            update, _ = self._run(snapshot, job)
+            return PendingUpdate(lambda: update)
         part = snapshot.restricted(np.array(job.free + job.fixed, np.int64))
         future = self._pool.submit(
             bundle_adjust,
@@ -194,17 +194,9 @@ class GtsamBackend:
         """The BA of keyframe ``kid``: a global one every ``global_every`` keyframes, else a
         local one (None: nothing to adjust)."""
         c = self.config
-        order = sorted(snap.keyframes.ids.tolist())
         if c.global_every and self._keyframes % c.global_every == 0:
-            if len(order) < 2:
-                return None
-            return _Job(
-                BAKind.GLOBAL,
-                tuple(order[1:]),
-                tuple(order[:1]),
-                c.global_iterations,
-                (order[0], order[1]),
-            )
+            return self._global_job(snap)
+        order = sorted(snap.keyframes.ids.tolist())
         free = [kid, *covisible(snap, kid)[: c.local_window - 1]]
         obs = snap.observations
         pts = np.unique(obs.point_ids[np.isin(obs.keyframe_ids, free)])
@@ -222,18 +214,34 @@ class GtsamBackend:
             scale_pair = (fixed[0], min(free, key=lambda k: abs(k - fixed[0])))
         return _Job(BAKind.LOCAL, tuple(free), tuple(fixed), c.local_iterations, scale_pair)
 
-    def _bundle_adjust(self, snap: MapSnapshot, job: _Job) -> BAResult:
-        return bundle_adjust(
-            snap,
-            np.array(job.free),
-            np.array(job.fixed),
-            self.config,
-            job.iterations,
-            job.scale_pair,
+    def _global_job(self, snap: MapSnapshot) -> _Job | None:
+        """A global BA: every keyframe free but the oldest, the scale held by the two oldest
+        (None: fewer than two keyframes)."""
+        order = sorted(snap.keyframes.ids.tolist())
+        if len(order) < 2:
+            return None
+        c = self.config
+        return _Job(
+            BAKind.GLOBAL,
+            tuple(order[1:]),
+            tuple(order[:1]),
+            c.global_iterations,
+            (order[0], order[1]),
         )
 
     def _finish(self, snap: MapSnapshot, job: _Job, res: BAResult) -> MapUpdate | None:
-        self._record(job.kind, res, len(job.free))
+        """Record a BA's result; the map's update from it (None if it failed)."""
+        self.results.append((job.kind, res))
+        log.debug(
+            "%s BA: %d kf, %d obs, rms %.2f -> %.2f px, noise %.2f px, %.0f ms",
+            job.kind,
+            len(job.free),
+            res.observations,
+            res.initial_rms_px,
+            res.final_rms_px,
+            res.sigma_px,
+            res.seconds * 1e3,
+        )
         if res.status == BAStatus.FAILED:
             return None
         return self._update(snap, res)
@@ -244,59 +252,28 @@ class GtsamBackend:
         intrinsics: Intrinsics = Intrinsics.NONE,
         covariance: bool = False,
     ) -> tuple[MapUpdate | None, BAResult] | None:
-        order = sorted(snap.keyframes.ids.tolist())
-        if len(order) < 2:
-            return None
-        return self._run(
-            BAKind.GLOBAL,
-            snap,
-            order[1:],
-            order[:1],
-            self.config.global_iterations,
-            (order[0], order[1]),
-            intrinsics,
-            covariance,
-        )
+        job = self._global_job(snap)
+        return None if job is None else self._run(snap, job, intrinsics, covariance)
 
     def _run(
         self,
-        kind: BAKind,
         snap: MapSnapshot,
-        free: list[int],
-        fixed: list[int],
-        iterations: int,
-        scale_pair: tuple[int, int] | None,
+        job: _Job,
         intrinsics: Intrinsics = Intrinsics.NONE,
         covariance: bool = False,
     ) -> tuple[MapUpdate | None, BAResult]:
-        """The BA and the map's update from it (None if it failed)."""
+        """The BA here and now, and the map's update from it (None if it failed)."""
         res = bundle_adjust(
             snap,
-            np.array(free),
-            np.array(fixed),
+            np.array(job.free),
+            np.array(job.fixed),
             self.config,
-            iterations,
-            scale_pair,
+            job.iterations,
+            job.scale_pair,
             intrinsics,
             covariance,
         )
-        self._record(kind, res, len(free))
-        if res.status == BAStatus.FAILED:
-            return None, res
-        return self._update(snap, res), res
-
-    def _record(self, kind: BAKind, res: BAResult, free: int) -> None:
-        self.results.append((kind, res))
-        log.debug(
-            "%s BA: %d kf, %d obs, rms %.2f -> %.2f px, noise %.2f px, %.0f ms",
-            kind,
-            free,
-            res.observations,
-            res.initial_rms_px,
-            res.final_rms_px,
-            res.sigma_px,
-            res.seconds * 1e3,
-        )
+        return self._finish(snap, job, res), res
 
     def _update(self, snap: MapSnapshot, res: BAResult) -> MapUpdate:
         obs = snap.observations

@@ -56,6 +56,13 @@ class FinalUpdate:
     covariances: dict[int, np.ndarray] | None = None
 
 
+class PendingUpdate(Protocol):
+    """A keyframe's update on its way (a backend's ``submit``, for BAs beside tracking)."""
+
+    def result(self) -> MapUpdate | None:
+        """Wait for the update and return it (None: nothing to apply)."""
+
+
 class KeyframeSink(Protocol):
     """What a backend implements to refine the frontend's map."""
 

@@ -13,7 +13,6 @@ import enum
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -31,7 +30,13 @@ from vsplam.frontend.geometry import (
     triangulate,
 )
 from vsplam.frontend.initializer import Initializer
-from vsplam.frontend.interface import FinalUpdate, KeyframeSink, MapUpdate, NoBackend
+from vsplam.frontend.interface import (
+    FinalUpdate,
+    KeyframeSink,
+    MapUpdate,
+    NoBackend,
+    PendingUpdate,
+)
 from vsplam.frontend.mapping import new_points, partner_keyframe, view_overlap
 from vsplam.frontend.mapstate import KeyframeData, MapState
 from vsplam.frontend.patches import PATCH, best_matches, refine_subpixel, sample, zero_mean
@@ -172,7 +177,7 @@ class Frontend:
         self.merges: list[Merge] = []  # the segments joined to older ones
         # BAs under way in the backend's worker (mapping.ba_lag_frames): (the frame their
         # update is applied at, its keyframe, the update to come), oldest first
-        self._pending: collections.deque[tuple[int, int, Any]] = collections.deque()
+        self._pending: collections.deque[tuple[int, int, PendingUpdate]] = collections.deque()
 
     # ------------------------------------------------------------------ frames
     def process(self, t_ns: int, gray: np.ndarray) -> FrameResult:
