@@ -1,5 +1,6 @@
 """The GTSAM backend behind the frontend's keyframe interface: a local bundle adjustment on
-every new keyframe and a global one periodically and at the end of a run.
+every new keyframe, a global one periodically and at the end of a run, and loop closure (a
+Sim(3) pose graph, :mod:`vsplam.backend.posegraph`, then a global BA).
 
 The keyframe BAs run in the calling process (:meth:`GtsamBackend.on_keyframe`) or in a
 worker process beside it (:meth:`GtsamBackend.submit`, the frontend's
@@ -21,9 +22,11 @@ import numpy as np
 
 from vsplam.backend.ba import BAResult, BAStatus, bundle_adjust
 from vsplam.backend.config import BAConfig, Intrinsics
+from vsplam.backend.posegraph import optimize_loop
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.mapdata import MapSnapshot
-from vsplam.frontend.interface import FinalUpdate, MapUpdate
+from vsplam.datasets.poses import Sim3
+from vsplam.frontend.interface import FinalUpdate, LoopCorrection, MapUpdate
 
 log = logging.getLogger(__name__)
 
@@ -148,6 +151,38 @@ class GtsamBackend:
             ctx = multiprocessing.get_context("spawn")
             self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx)
             self._pool.submit(_warm)
+
+    def close_loop(
+        self, snapshot: MapSnapshot, old: int, new: int, S: Sim3, min_shared: int
+    ) -> LoopCorrection:
+        """Correct ``snapshot`` (one segment) for a loop: keyframe ``new`` belongs at ``S``
+        applied to its pose (X_old = S(X_new) near it), in the frame of keyframe ``old``'s
+        part of the map. The Sim(3) pose graph over the keyframes (edges: pairs sharing
+        ``min_shared`` points); the points move with their source keyframes."""
+        res = optimize_loop(snapshot, old, new, S, min_shared)
+        log.info(
+            "loop %d -> %d: pose graph of %d keyframes, %d edges, error %.3g -> %.3g",
+            new,
+            old,
+            len(res.keyframe_ids),
+            res.edges,
+            res.initial_error,
+            res.final_error,
+        )
+        update = MapUpdate(
+            keyframe_ids=res.keyframe_ids,
+            T_world_cam=res.T_world_cam,
+            point_ids=res.point_ids,
+            xyz_world=res.xyz_world,
+        )
+        scales = dict(zip(res.keyframe_ids.tolist(), res.scales.tolist(), strict=True))
+        return LoopCorrection(update, scales)
+
+    def refine(self, snapshot: MapSnapshot) -> MapUpdate | None:
+        """A global BA of ``snapshot``, here and now (None: fewer than two keyframes, or it
+        failed)."""
+        res = self._global(snapshot)
+        return None if res is None else res[0]
 
     def on_finish(self, snapshot: MapSnapshot) -> FinalUpdate:
         """The final global BA, with the configured intrinsics and covariances."""

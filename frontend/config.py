@@ -234,6 +234,33 @@ class RelocConfig:
 
 
 @dataclass(frozen=True)
+class LoopConfig:
+    """Loop closure (docs/slam.md, "Loop closure"): at each new keyframe, the older keyframe of the
+    segment whose small blurry image is nearest is a candidate; the keyframe's image is
+    tracked against that part of the map and the matches verified by RANSAC (pycolmap);
+    a loop found corrects the segment by a Sim(3) pose graph (GTSAM) and a global BA."""
+
+    enabled: bool = True
+    """Look for loops (needs a backend that closes them: not with ``--no-ba``)."""
+    min_age: int = 10
+    """A candidate is at least this many keyframes older than the new keyframe."""
+    linked_points: int = 30
+    """A keyframe that already measures this many points of keyframes ``min_age`` or more
+    older is linked to the older map by tracking itself: no loop is searched. Nor is one
+    with fewer points of younger keyframes: they give the loop's scale."""
+    candidates: int = 2
+    """The candidates tried, nearest small blurry image first."""
+    min_found: int = 60
+    """Fewest points of the candidate's part of the map found in the keyframe's image ..."""
+    min_inlier_fraction: float = 0.6
+    """... of which at least this fraction are inliers of a RANSAC pose (pycolmap)."""
+    ransac_max_error_px: float = 4.0
+    """The RANSAC's inlier threshold, level-0 pixels."""
+    graph_min_shared: int = 20
+    """Common points that make two keyframes an edge of the pose graph."""
+
+
+@dataclass(frozen=True)
 class FrontendConfig:
     features: FeatureConfig = field(default_factory=FeatureConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
@@ -241,6 +268,7 @@ class FrontendConfig:
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     mapping: MappingConfig = field(default_factory=MappingConfig)
     reloc: RelocConfig = field(default_factory=RelocConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
     seed: int = 0
     """Seeds every RANSAC."""
 

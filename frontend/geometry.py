@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 
 from vsplam.datasets.camera import CameraModel
+from vsplam.datasets.poses import Sim3, invert_transform
 
 
 def project_points(
@@ -92,3 +93,20 @@ def small_blurry_image(gray: np.ndarray, size: tuple[int, int], sigma: float) ->
     small = cv2.resize(gray, size, interpolation=cv2.INTER_AREA).astype(np.float32)
     small = cv2.GaussianBlur(small, (0, 0), sigma)
     return small - small.mean()
+
+
+def view_similarity(
+    T_a_cw: np.ndarray, X_a: np.ndarray, T_b_cw: np.ndarray, X_b: np.ndarray
+) -> Sim3 | None:
+    """The similarity that takes map b into map a (X_a = S(X_b)) from one camera seen in
+    both: its pose T_a_cw in map a, where it sees points X_a (N, 3), and T_b_cw in map b,
+    where it sees X_b (M, 3). The scale is the ratio of the median depths of the two point
+    sets in that camera. None if either median depth is not positive."""
+    z_a = np.median(X_a @ T_a_cw[2, :3] + T_a_cw[2, 3])
+    z_b = np.median(X_b @ T_b_cw[2, :3] + T_b_cw[2, 3])
+    if not (z_a > 0 and z_b > 0):
+        return None
+    s = float(z_a / z_b)
+    T_a, T_b = invert_transform(T_a_cw), invert_transform(T_b_cw)
+    R = T_a[:3, :3] @ T_b[:3, :3].T
+    return Sim3(s, R, T_a[:3, 3] - s * R @ T_b[:3, 3])

@@ -56,6 +56,20 @@ class FinalUpdate:
     covariances: dict[int, np.ndarray] | None = None
 
 
+@dataclass(frozen=True)
+class LoopCorrection:
+    """A loop closure's correction of one map segment (a backend's ``close_loop``).
+
+    Attributes:
+        map: the keyframes' poses and the points' positions after the Sim(3) pose graph.
+        scales: keyframe id -> how much the map around that keyframe was scaled (the frames
+            tracked against it scale their offsets from it alike).
+    """
+
+    map: MapUpdate
+    scales: dict[int, float]
+
+
 class PendingUpdate(Protocol):
     """A keyframe's update on its way (a backend's ``submit``, for BAs beside tracking)."""
 

@@ -22,7 +22,8 @@ def _matrix(rigid: pycolmap.Rigid3d) -> np.ndarray:
 
 class PoseSolver:
     """Robust pose refinement (Cauchy loss of scale ``loss_scale_px``, at most ``iterations``
-    iterations). The refinement has no randomness: ``seed`` is ignored."""
+    iterations), and RANSAC pose estimation seeded with ``seed`` (the refinement has no
+    randomness)."""
 
     def __init__(
         self,
@@ -32,6 +33,7 @@ class PoseSolver:
         seed: int | None = None,
     ):
         self.camera = colmap_camera(camera)
+        self.seed = 0 if seed is None else seed
         self.refine_options = pycolmap.AbsolutePoseRefinementOptions()
         self.refine_options.loss_function_scale = loss_scale_px
         self.refine_options.max_num_iterations = iterations
@@ -44,3 +46,24 @@ class PoseSolver:
             _rigid(T_cw), uv + 0.5, X, np.ones(len(uv), bool), self.camera, self.refine_options
         )
         return None if res is None else _matrix(res["cam_from_world"])
+
+    def estimate(
+        self, uv: np.ndarray, X: np.ndarray, max_error_px: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """T_cw (4, 4) and its inlier mask (N,) by LO-RANSAC and refinement (pycolmap) from
+        level-0 pixels (N, 2) of world points (N, 3); seeded, so reruns agree. None: no pose."""
+        if len(uv) < 4:
+            return None
+        options = pycolmap.AbsolutePoseEstimationOptions()
+        options.ransac.max_error = max_error_px
+        options.ransac.random_seed = self.seed
+        res = pycolmap.estimate_and_refine_absolute_pose(
+            np.ascontiguousarray(uv + 0.5, float),
+            np.ascontiguousarray(X, float),
+            self.camera,
+            options,
+            self.refine_options,
+        )
+        if res is None:
+            return None
+        return _matrix(res["cam_from_world"]), np.asarray(res["inlier_mask"], bool)

@@ -28,6 +28,7 @@ from vsplam.frontend.geometry import (
     project_points,
     small_blurry_image,
     triangulate,
+    view_similarity,
 )
 from vsplam.frontend.initializer import Initializer
 from vsplam.frontend.interface import (
@@ -71,6 +72,7 @@ class TrackingEvent(enum.StrEnum):
     RELOCALIZED = "relocalized"
     NEW_MAP = "new_map"
     MERGED = "merged"  # the segment was joined to an older one (Frontend.merges)
+    LOOP_CLOSED = "loop_closed"  # the keyframe closed a loop (Frontend.loops)
 
 
 @dataclass(frozen=True)
@@ -126,6 +128,34 @@ class Merge:
 
 
 @dataclass(frozen=True)
+class Loop:
+    """A loop closed at frame ``frame``: keyframe ``keyframe`` saw the place of the older
+    keyframe ``candidate`` (``found`` of that part of the map's points, RANSAC inliers);
+    ``S`` took the map near the keyframe to where the older map has it (X_old = S(X)),
+    before the pose graph spread the correction over the segment."""
+
+    frame: int
+    segment: int
+    keyframe: int
+    candidate: int
+    found: int
+    S: Sim3
+
+
+@dataclass(frozen=True)
+class _LoopMatch:
+    """A verified loop candidate: keyframe ``candidate``'s part of the map, its points
+    ``point_ids`` found at level-0 positions ``uv`` (global shutter) at pyramid ``level``
+    in the new keyframe's image, and the similarity ``S`` (X_old = S(X_new))."""
+
+    candidate: int
+    S: Sim3
+    point_ids: np.ndarray
+    uv: np.ndarray
+    level: np.ndarray
+
+
+@dataclass(frozen=True)
 class _Anchor:
     """A tracked frame for the trajectory after BA: its pose relative to the keyframe it
     was tracked against, and the map points (ids, level-0 pixels) it was tracked with."""
@@ -159,7 +189,7 @@ class Frontend:
         self.map = MapState(camera)
         self.initializer = Initializer(camera, self.config.init, self.config.seed)
         t = self.config.tracking
-        self.pose = PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations)
+        self.pose = PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations, self.config.seed)
         self.segment = 0
         self.state = TrackingState.INITIALIZING
         self.index = -1
@@ -175,6 +205,7 @@ class Frontend:
         # trajectory after BA, see refined_trajectory).
         self.anchors: list[_Anchor] = []
         self.merges: list[Merge] = []  # the segments joined to older ones
+        self.loops: list[Loop] = []  # the loops closed
         # BAs under way in the backend's worker (mapping.ba_lag_frames): (the frame their
         # update is applied at, its keyframe, the update to come), oldest first
         self._pending: collections.deque[tuple[int, int, PendingUpdate]] = collections.deque()
@@ -258,6 +289,9 @@ class Frontend:
                 t2 = time.perf_counter()
                 new_kf = self._add_keyframe(t_ns, gray, levels, tracked)
                 events.append(TrackingEvent.KEYFRAME)
+                if self.loops and self.loops[-1].frame == self.index:
+                    events.append(TrackingEvent.LOOP_CLOSED)
+                    tracked = dataclasses.replace(tracked, T_cw=self.T_cw)
                 stages["mapping"] = (time.perf_counter() - t2) * 1e3
         if (
             not (lost or recovering)
@@ -366,7 +400,7 @@ class Frontend:
         t = self.config.tracking
         self.camera = camera
         self.map.camera = camera
-        self.pose = PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations)
+        self.pose = PoseSolver(camera, t.pose_loss_scale_px, t.pose_iterations, self.config.seed)
         self.initializer.set_camera(camera)
 
     def finish(self) -> FinalUpdate:
@@ -494,9 +528,13 @@ class Frontend:
         log.warning("tracking could not be recovered: starting map segment %d", self.segment)
 
     # ---------------------------------------------------------------- tracking
-    def _visible(self, T_cw: np.ndarray, segment: int | None = None):
+    def _visible(
+        self, T_cw: np.ndarray, segment: int | None = None, only: np.ndarray | None = None
+    ):
         m = self.map
         ids = m.live_ids(self.segment if segment is None else segment)
+        if only is not None:  # a mask over point ids: the points that may be tracked
+            ids = ids[only[ids]]
         if len(ids) == 0:
             return None
         X = m.xyz[ids]
@@ -599,13 +637,15 @@ class Frontend:
         twist: np.ndarray | None = None,
         segment: int | None = None,
         count: bool = True,
+        only: np.ndarray | None = None,
     ) -> _Tracked | None:
-        """Track the map (``segment``, default the current one) from the predicted pose
-        T_pred; ``twist``: the camera's motion per frame (for the rolling shutter; none when
-        relocalising); ``count``: count the points' attempts and finds (for culling)."""
+        """Track the map (``segment``, default the current one; ``only``: a mask over point
+        ids, the points that may be tracked) from the predicted pose T_pred; ``twist``: the
+        camera's motion per frame (for the rolling shutter; none when relocalising);
+        ``count``: count the points' attempts and finds (for culling)."""
         t = self.config.tracking
         twist = np.zeros(6) if twist is None else twist
-        vis = self._visible(T_pred, segment)
+        vis = self._visible(T_pred, segment, only)
         if vis is None:
             return None
         ids, X, uv, J, Ls, L = vis
@@ -822,14 +862,10 @@ class Frontend:
         ):
             return None
         m = self.map
-        z_old = m.xyz[old.ids] @ old.T_cw[2, :3] + old.T_cw[2, 3]
-        z_new = m.xyz[tracked.ids] @ tracked.T_cw[2, :3] + tracked.T_cw[2, 3]
-        if np.median(z_new) <= 0 or np.median(z_old) <= 0:
+        S = view_similarity(old.T_cw, m.xyz[old.ids], tracked.T_cw, m.xyz[tracked.ids])
+        if S is None:
             return None
-        s = float(np.median(z_old) / np.median(z_new))
-        T_old, T_cur = invert_transform(old.T_cw), invert_transform(tracked.T_cw)
-        R = T_old[:3, :3] @ T_cur[:3, :3].T
-        S = Sim3(s, R, T_old[:3, 3] - s * R @ T_cur[:3, 3])
+        s, T_cur = S.s, invert_transform(tracked.T_cw)
         joined, gone = best.segment, self.segment
         m.merge_segment(gone, joined, S)
         for i, a in enumerate(self.anchors):
@@ -851,6 +887,102 @@ class Frontend:
         )
         self.T_cw = invert_transform(S.apply_to_poses(T_cur[None])[0])
         return self.T_cw
+
+    # ------------------------------------------------------------ loop closure
+    def _find_loop(self, kid: int, levels, tracked: _Tracked) -> _LoopMatch | None:
+        """Whether new keyframe ``kid`` closes a loop (docs/slam.md, "Loop closure"). Not if it
+        already measures ``loop.linked_points`` points of keyframes ``loop.min_age`` or
+        more older (tracking linked it to the older map). Else the candidates are the
+        segment's keyframes that old which observe none of the points it measures, nearest
+        small blurry image first; the keyframe's image is tracked against the points of
+        keyframes that old, from the candidate's pose, and the matches are verified by a
+        RANSAC pose (pycolmap). The first candidate that passes makes the loop."""
+        cfg = self.config.loop
+        if not cfg.enabled or getattr(self.backend, "close_loop", None) is None:
+            return None
+        m = self.map
+        horizon = kid - cfg.min_age
+        old_src = m.src_kf[tracked.ids] <= horizon
+        if old_src.sum() >= cfg.linked_points or (~old_src).sum() < cfg.linked_points:
+            return None
+        obs = m.observations()
+        linked = set(np.unique(obs.keyframe_ids[np.isin(obs.point_ids, tracked.ids)]).tolist())
+        kf = m.keyframes[kid]
+        candidates = [
+            k for k in m.segment_keyframes(self.segment) if k.id <= horizon and k.id not in linked
+        ]
+        if not candidates:
+            return None
+        scores = np.array([float(((k.sbi - kf.sbi) ** 2).sum()) for k in candidates])
+        only = np.zeros(m.n, bool)
+        only[: m.n] = m.src_kf[: m.n] <= horizon
+        reloc = self.config.reloc
+        for i in np.argsort(scores, kind="stable")[: cfg.candidates].tolist():
+            cand = candidates[i]
+            old = self._track(
+                levels,
+                invert_transform(cand.T_world_cam),
+                coarse=True,
+                coarse_radius=reloc.search_radius_factor * self.config.tracking.coarse_radius,
+                count=False,
+                only=only,
+            )
+            if (
+                old is None
+                or self._quality(old) != TrackingQuality.GOOD
+                or len(old.ids) < cfg.min_found
+            ):
+                continue
+            est = self.pose.estimate(old.uv, m.xyz[old.ids], cfg.ransac_max_error_px)
+            if est is None or est[1].mean() < cfg.min_inlier_fraction:
+                continue
+            T_old, inl = est
+            new_ids = tracked.ids[~old_src]
+            S = view_similarity(T_old, m.xyz[old.ids[inl]], tracked.T_cw, m.xyz[new_ids])
+            if S is None:
+                continue
+            return _LoopMatch(cand.id, S, old.ids[inl], old.uv[inl], old.level[inl])
+        return None
+
+    def _close_loop(self, kid: int, loop: _LoopMatch) -> None:
+        """Close the loop at the newest keyframe: the backend's Sim(3) pose graph moves the
+        segment's keyframes and points, the frames tracked so far follow their keyframes
+        (their offsets scaled with them), the keyframe measures the older map's points it
+        found, and a global BA refines the whole."""
+        m = self.map
+        cfg = self.config.loop
+        center = m.keyframes[kid].center
+        shift = float(np.linalg.norm(loop.S.apply(center[None])[0] - center))
+        corr = self.backend.close_loop(
+            m.snapshot(0, self.segment), loop.candidate, kid, loop.S, cfg.graph_min_shared
+        )
+        m.apply(corr.map)
+        for i, a in enumerate(self.anchors):
+            s = corr.scales.get(a.keyframe)
+            if s is not None and a.segment == self.segment:
+                T = a.T_kf_cam.copy()
+                T[:3, 3] *= s
+                self.anchors[i] = dataclasses.replace(a, T_kf_cam=T)
+        s_new = corr.scales[kid]
+        self.velocity = np.concatenate([self.velocity[:3], s_new * self.velocity[3:]])
+        m.add_observations(loop.point_ids, kid, loop.uv, loop.level)
+        self.T_cw = invert_transform(m.keyframes[kid].T_world_cam)
+        refine = getattr(self.backend, "refine", None)
+        if refine is not None:
+            self._apply(kid, refine(m.snapshot(0, self.segment)), at_keyframe=True)
+        self.loops.append(
+            Loop(self.index, self.segment, kid, loop.candidate, len(loop.point_ids), loop.S)
+        )
+        log.info(
+            "frame %d: keyframe %d closed a loop with keyframe %d (%d points; it moves "
+            "%.3f m, its map scaled by %.3f)",
+            self.index,
+            kid,
+            loop.candidate,
+            len(loop.point_ids),
+            shift,
+            loop.S.s,
+        )
 
     # ------------------------------------------------------------ relocalisation
     def _relocalize(self, gray, levels, events) -> _Tracked | None:
@@ -928,8 +1060,12 @@ class Frontend:
         )
         self.map.add_observations(tracked.ids, kid, tracked.uv, tracked.level)
         self._map_new_points(kid, tracked.uv_image, tracked.ids)
-        self._run_backend(kid)
         self.frames_since_kf = 0
+        loop = self._find_loop(kid, levels, tracked)
+        if loop is None:
+            self._run_backend(kid)
+        else:
+            self._close_loop(kid, loop)
         self.last_keyframe = kid
         return kid
 

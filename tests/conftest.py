@@ -11,6 +11,7 @@ import pytest
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.log import messages, schemas, topics
+from vsplam.datasets.log.reader import LogReader
 from vsplam.datasets.log.writer import LogWriter, WriterConfig
 
 REPO = Path(__file__).resolve().parents[1]
@@ -67,3 +68,18 @@ def write_demo_log(
 def demo_log(tmp_path: Path) -> tuple[Path, dict]:
     path = tmp_path / "demo.mcap"
     return path, write_demo_log(path)
+
+
+def with_calibration(src: Path, dst: Path, camera: CameraModel) -> None:
+    """A copy of log ``src`` whose calibration is ``camera``, marked approximate."""
+    with LogReader(src) as r:
+        meta = {k: v for k, v in r.metadata.items() if k != topics.METADATA_VSPLAM}
+        meta[topics.METADATA_CALIBRATION] = {"approximate": "true", "note": "a test"}
+        with LogWriter(dst, metadata=meta) as w:
+            for topic in r.topics():
+                w.register_channel(topic, *r.channel_schema(topic))
+            for m in r.messages():
+                if m.topic == topics.CALIBRATION:
+                    w.write(m.topic, messages.calibration_msg(camera, m.log_time_ns), m.log_time_ns)
+                else:
+                    w.write_raw(m.topic, bytes(m.data), m.log_time_ns)

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import shared, textured_image
+from conftest import shared, textured_image, with_calibration
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import CalibrationError, ConfigError, InputError
 from vsplam.datasets.log import messages, topics
@@ -153,21 +153,6 @@ def test_final_map_carries_the_refined_calibration(demo_run) -> None:
     )
 
 
-def _with_calibration(src: Path, dst: Path, camera: CameraModel) -> None:
-    """A copy of log ``src`` whose calibration is ``camera``, marked approximate."""
-    with LogReader(src) as r:
-        meta = {k: v for k, v in r.metadata.items() if k != topics.METADATA_VSPLAM}
-        meta[topics.METADATA_CALIBRATION] = {"approximate": "true", "note": "a test"}
-        with LogWriter(dst, metadata=meta) as w:
-            for topic in r.topics():
-                w.register_channel(topic, *r.channel_schema(topic))
-            for m in r.messages():
-                if m.topic == topics.CALIBRATION:
-                    w.write(m.topic, messages.calibration_msg(camera, m.log_time_ns), m.log_time_ns)
-                else:
-                    w.write_raw(m.topic, bytes(m.data), m.log_time_ns)
-
-
 @pytest.mark.slow
 def test_a_focal_length_10_percent_off_is_estimated_online(demo_run) -> None:
     """A log whose calibration is marked approximate, and 10% off: by default the backend
@@ -180,7 +165,7 @@ def test_a_focal_length_10_percent_off_is_estimated_online(demo_run) -> None:
     src = demo_run["src"]
     off = demo_run["tmp"] / "off.mcap"
     cam = DEFAULT_CAMERA
-    _with_calibration(src, off, replace(cam, fx=1.1 * cam.fx, fy=1.1 * cam.fy))
+    with_calibration(src, off, replace(cam, fx=1.1 * cam.fx, fy=1.1 * cam.fy))
     out = demo_run["tmp"] / "off_run.mcap"
     report = run_log(off, out)
     assert report.segments == 1

@@ -58,6 +58,8 @@ BAD_OPTIONS = [
     (["sim", "--demo", "--rolling-shutter", "2"], "--rolling-shutter"),
     (["sim", "--demo", "--rolling-shutter", "nan"], "--rolling-shutter"),
     (["sim", "--demo", "--vignetting", "1.5"], "--vignetting"),
+    (["sim", "--demo", "--focal-error", "0.9"], "--focal-error"),
+    (["sim", "--demo", "--focal-error", "nan"], "--focal-error"),
     (["sim", "--demo", "--noise", "-1"], "--noise"),
     (["sim", "--demo", "--exposure", "inf"], "--exposure"),
     (["sim", "--demo", "--mount-height", "nan"], "--mount-height"),

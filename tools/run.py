@@ -61,6 +61,7 @@ class RunReport:
     refined_camera: CameraModel | None = None  # the backend's calibration, if it refined it
     dense: DenseMap | None = None  # the dense planar map (``run_log(dense=True)``)
     merges: int = 0  # segments joined to an older one (Frontend.merges)
+    loops: int = 0  # loops closed (Frontend.loops)
     prior_map: Path | None = None  # the saved map the run started in (``run_log(prior_map=)``)
     prior_segment: int = 0  # the prior map's segment it relocalised in
     localised_at: int | None = None  # first frame with a pose in that segment (None: never)
@@ -74,6 +75,7 @@ class RunReport:
             f"{self.output}: {self.frames} frames, {self.tracked} tracked, {self.keyframes} keyframes, "
             f"{self.points} map points, {self.segments} segment(s)"
             + (f" ({self.merges} joined to an older one)" if self.merges else "")
+            + (f", {self.loops} loop(s) closed" if self.loops else "")
             + f", {self.fps:.1f} frames/s"
         )
         if self.dense is not None:
@@ -351,6 +353,7 @@ class RunSession:
         report.points = int(frontend.map.alive[: frontend.map.n].sum())
         report.segments = 1 + max([frontend.segment, *(mg.segment for mg in frontend.merges)])
         report.merges = len(frontend.merges)
+        report.loops = len(frontend.loops)
 
 
 def run_log(

@@ -42,6 +42,9 @@ class SimConfig:
         seed: seeds the sensor noise and exposure changes.
         clearance: metres the camera keeps from walls, obstacles, floor and ceiling.
         render: rendering and sensor settings.
+        focal_error: the log's calibration has (1 + focal_error) times the rendering
+            camera's focal length, unmarked: a calibration error the log does not know of
+            (0: the exact calibration).
     """
 
     fps: float = 30.0
@@ -51,6 +54,7 @@ class SimConfig:
     seed: int = 0
     clearance: float = 0.05
     render: RenderConfig = field(default_factory=RenderConfig)
+    focal_error: float = 0.0
 
     def __post_init__(self) -> None:
         if self.image_format not in IMAGE_FORMATS:
@@ -68,6 +72,8 @@ class SimConfig:
             raise InputError(
                 None, f"rolling-shutter bands must be at least 1, got {r.rolling_shutter_bands}"
             )
+        if not (math.isfinite(self.focal_error) and abs(self.focal_error) <= 0.5):
+            raise InputError(None, f"focal error must be in [-0.5, 0.5], got {self.focal_error}")
         object.__setattr__(self, "fps", float(self.fps))
 
 
@@ -240,7 +246,9 @@ class SimCamera:
 
     def write_header(self, writer: LogWriter, t0: int) -> None:
         """Calibration and the world (scene and description), at time ``t0``."""
-        writer.write(topics.CALIBRATION, messages.calibration_msg(self.camera, t0), t0)
+        f = 1.0 + self.config.focal_error
+        logged = dataclasses.replace(self.camera, fx=f * self.camera.fx, fy=f * self.camera.fy)
+        writer.write(topics.CALIBRATION, messages.calibration_msg(logged, t0), t0)
         writer.write(topics.SIM_WORLD, scene_update(self.world, t0), t0)
         writer.write(
             topics.SIM_WORLD_DESCRIPTION,

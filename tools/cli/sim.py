@@ -33,6 +33,7 @@ CONFIG_OPTIONS = {
     "gain_sigma": "render.gain_sigma",
     "exposure": "render.exposure_s",
     "rolling_shutter": "render.rolling_shutter",
+    "focal_error": "focal_error",
 }
 """Option dest -> the field of the config's ``sim:`` section (SimConfig) it overrides. These
 options default to None (not given: the section's value, or the SimConfig default)."""
@@ -164,6 +165,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=READOUT,
         metavar="FRACTION",
         help="rolling-shutter readout, fraction of the frame interval (0: global shutter)",
+    )
+    p.add_argument(
+        "--focal-error",
+        type=between(-0.5, 0.5),
+        metavar="FRACTION",
+        help="the log's calibration has (1 + FRACTION) times the true focal length, unmarked",
     )
     p.add_argument("--seed", type=NON_NEGATIVE_INT, help="sensor noise seed")
     p.add_argument("--save-world", type=Path, help="also write the world description YAML here")
