@@ -256,6 +256,15 @@ class LoopConfig:
     """... of which at least this fraction are inliers of a RANSAC pose (pycolmap)."""
     ransac_max_error_px: float = 4.0
     """The RANSAC's inlier threshold, level-0 pixels."""
+    max_rotation_deg: float = 20.0
+    """A loop whose correction turns the keyframe by more than this ..."""
+    max_shift_fraction: float = 0.25
+    """... or moves it by more than this fraction of the path the keyframes travelled since
+    the candidate ..."""
+    max_scale_change: float = 3.0
+    """... or scales its map by more than this factor (either way) is taken for a place that
+    only looks the same (a repeated texture, a symmetric room) and rejected: drift is
+    gradual, and no drift turns a map half round."""
     graph_min_shared: int = 20
     """Common points that make two keyframes an edge of the pose graph."""
 

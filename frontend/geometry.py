@@ -95,6 +95,29 @@ def small_blurry_image(gray: np.ndarray, size: tuple[int, int], sigma: float) ->
     return small - small.mean()
 
 
+def plausible_loop(
+    S: Sim3,
+    center: np.ndarray,
+    path_m: float,
+    max_rotation_deg: float,
+    max_shift_fraction: float,
+    max_scale_change: float,
+) -> str | None:
+    """Why a loop correction ``S`` of a keyframe at ``center`` (3,), after ``path_m`` metres
+    of travel since the older keyframe, is not drift (None: it may be): a turn of more than
+    ``max_rotation_deg``, a shift of more than ``max_shift_fraction`` of the path, or a
+    scale change by more than ``max_scale_change`` either way."""
+    angle = np.degrees(np.arccos(np.clip((np.trace(S.R) - 1.0) / 2.0, -1.0, 1.0)))
+    shift = float(np.linalg.norm(S.apply(center[None])[0] - center))
+    if angle > max_rotation_deg:
+        return f"it turns the keyframe by {angle:.1f} deg"
+    if shift > max_shift_fraction * path_m:
+        return f"it moves the keyframe {shift:.2f} m after {path_m:.2f} m of travel"
+    if max(S.s, 1.0 / S.s) > max_scale_change:
+        return f"it scales the map by {S.s:.3f}"
+    return None
+
+
 def view_similarity(
     T_a_cw: np.ndarray, X_a: np.ndarray, T_b_cw: np.ndarray, X_b: np.ndarray
 ) -> Sim3 | None:

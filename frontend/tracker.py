@@ -25,6 +25,7 @@ from vsplam.frontend.config import FrontendConfig
 from vsplam.frontend.features import build_pyramid, detect_levels, to_level, to_level0
 from vsplam.frontend.geometry import (
     patch_warps,
+    plausible_loop,
     project_points,
     small_blurry_image,
     triangulate,
@@ -896,7 +897,9 @@ class Frontend:
         segment's keyframes that old which observe none of the points it measures, nearest
         small blurry image first; the keyframe's image is tracked against the points of
         keyframes that old, from the candidate's pose, and the matches are verified by a
-        RANSAC pose (pycolmap). The first candidate that passes makes the loop."""
+        RANSAC pose (pycolmap); a correction that drift cannot explain (a half turn, a jump,
+        :func:`plausible_loop`) is a place that only looks the same. The first candidate
+        that passes makes the loop."""
         cfg = self.config.loop
         if not cfg.enabled or getattr(self.backend, "close_loop", None) is None:
             return None
@@ -940,6 +943,27 @@ class Frontend:
             new_ids = tracked.ids[~old_src]
             S = view_similarity(T_old, m.xyz[old.ids[inl]], tracked.T_cw, m.xyz[new_ids])
             if S is None:
+                continue
+            centers = np.array(
+                [k.center for k in m.segment_keyframes(self.segment) if k.id >= cand.id]
+            )
+            path = float(np.linalg.norm(np.diff(centers, axis=0), axis=1).sum())
+            why = plausible_loop(
+                S,
+                kf.center,
+                path,
+                cfg.max_rotation_deg,
+                cfg.max_shift_fraction,
+                cfg.max_scale_change,
+            )
+            if why is not None:
+                log.info(
+                    "frame %d: keyframe %d matches keyframe %d, but not as drift: %s",
+                    self.index,
+                    kid,
+                    cand.id,
+                    why,
+                )
                 continue
             return _LoopMatch(cand.id, S, old.ids[inl], old.uv[inl], old.level[inl])
         return None

@@ -21,9 +21,10 @@ from vsplam.datasets.metrics import ate
 from vsplam.datasets.poses import Sim3, make_transform
 from vsplam.datasets.sim.robot import Mount, pattern
 from vsplam.datasets.sim.simulate import SimConfig, simulate
-from vsplam.datasets.sim.world import demo_world
+from vsplam.datasets.sim.world import Surface, World, demo_world
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.frontend.config import FrontendConfig, LoopConfig
+from vsplam.frontend.geometry import plausible_loop
 from vsplam.tools.run import run_log
 
 
@@ -167,3 +168,55 @@ def test_a_drive_around_the_room_closes_its_loop(tmp_path) -> None:
     assert on.segments == 1 and on.tracked > 0.95 * on.frames
     assert ate_on < 0.6 * ate_off, (ate_on, ate_off)
     assert on.keyframes < off_.keyframes  # the second lap is tracked in the first lap's map
+
+
+def test_a_correction_drift_cannot_explain_is_not_a_loop() -> None:
+    c = np.array([1.0, 2.0, 0.5])
+    drift = Sim3(1.2, _rot_z(np.radians(5)), np.array([0.1, -0.2, 0.0]))
+    half_turn = Sim3(1.0, _rot_z(np.pi), 2 * c * np.array([1, 1, 0]))
+    bounds = (20.0, 0.25, 3.0)
+    assert plausible_loop(drift, c, 10.0, *bounds) is None
+    assert "turns" in plausible_loop(half_turn, c, 10.0, *bounds)
+    assert "moves" in plausible_loop(drift, c, 1.0, *bounds)  # 0.4 m after 1 m of travel
+    assert "scales" in plausible_loop(Sim3(0.2, np.eye(3), (1 - 0.2) * c), c, 10.0, *bounds)
+
+
+@pytest.mark.slow
+def test_a_symmetric_room_does_not_close_a_false_loop(tmp_path) -> None:
+    """An empty 8 x 6 m room whose two end walls carry the same poster, each the other
+    turned half round about the room's centre: half way round a circle about the centre,
+    the camera sees the second poster as it saw the first at the start. That place passes
+    the place recognition and the RANSAC (the trap is real: with the plausibility bounds
+    off, two loops close, the map breaks and map 0's ATE is 142 cm); with them, the
+    half-turn corrections are rejected and the run stays accurate (measured: no loop, one
+    segment, ATE 0.53 cm)."""
+    poster = dict(texture_seed=77)
+    world = World(
+        ((0.0, 0.0, 8.0, 6.0),),
+        2.8,
+        True,
+        seed=3,
+        kind="room",
+        extra_surfaces=(
+            Surface("poster_a", (0.01, 0.5, 0.0), (0.0, 5.0, 0.0), (0.0, 0.0, 2.8), **poster),
+            Surface("poster_b", (7.99, 5.5, 0.0), (0.0, -5.0, 0.0), (0.0, 0.0, 2.8), **poster),
+        ),
+    )
+    traj = pattern("circle", (4.0, 3.0), 1.8, 0.3).camera_trajectory(Mount())
+    keep = traj.t_ns <= 30 * 10**9
+    src = tmp_path / "sym.mcap"
+    simulate(world, Trajectory(traj.t_ns[keep], traj.T_world_cam[keep]), src, config=SimConfig())
+    with LogReader(src) as r:
+        gt = read_trajectory(r, topics.GT_POSE)
+    off = LoopConfig(max_rotation_deg=180.0, max_shift_fraction=1e9, max_scale_change=1e9)
+    found = {}
+    for name, loop in (("bounded", LoopConfig()), ("unbounded", off)):
+        out = tmp_path / f"{name}.mcap"
+        report = run_log(src, out, config=FrontendConfig(loop=loop))
+        with LogReader(out) as r:
+            est = read_trajectory(r, topics.SLAM_POSE_REFINED)
+        found[name] = (report, ate(est, gt, "sim3").rmse)
+    (bounded, ate_bounded), (unbounded, _) = found["bounded"], found["unbounded"]
+    assert unbounded.loops > 0  # the trap: without the bounds a false loop is taken
+    assert bounded.loops == 0 and bounded.segments == 1
+    assert ate_bounded < 0.01, ate_bounded
