@@ -896,7 +896,7 @@ class Frontend:
         more older (tracking linked it to the older map). Else the candidates are the
         segment's keyframes that old which observe none of the points it measures, nearest
         small blurry image first; the keyframe's image is tracked against the points of
-        keyframes that old, from the candidate's pose, and the matches are verified by a
+        keyframes that old (those it does not measure yet), from the candidate's pose, and the matches are verified by a
         RANSAC pose (pycolmap); a correction that drift cannot explain (a half turn, a jump,
         :func:`plausible_loop`) is a place that only looks the same. The first candidate
         that passes makes the loop."""
@@ -917,8 +917,8 @@ class Frontend:
         if not candidates:
             return None
         scores = np.array([float(((k.sbi - kf.sbi) ** 2).sum()) for k in candidates])
-        only = np.zeros(m.n, bool)
-        only[: m.n] = m.src_kf[: m.n] <= horizon
+        only = m.src_kf[: m.n] <= horizon  # the older map's points ...
+        only[tracked.ids] = False  # ... that the keyframe does not measure yet
         reloc = self.config.reloc
         for i in np.argsort(scores, kind="stable")[: cfg.candidates].tolist():
             cand = candidates[i]
