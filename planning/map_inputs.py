@@ -739,7 +739,7 @@ def _visible_floor(
         return cells.copy()
     rows, cols = np.nonzero(cells)
     centres = np.c_[lo[0] + (cols + 0.5) * res, lo[1] + (rows + 0.5) * res]
-    visible, _ = _sighted(centres, lo, res, top, views, low_height, in_image)
+    visible, _ = _sighted(centres, lo, res, top, views, low_height, in_image, need_low=False)
     out = np.zeros(cells.shape, bool)
     out[rows[visible], cols[visible]] = True
     return out
@@ -785,10 +785,13 @@ def _sighted(
     views: FloorViews,
     low_height: float,
     in_image: bool = True,
+    need_low: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Floor points (N, 2) at z = 0 that some view has a clear sight line to and (with
     ``in_image``) in its image (N,) bool, and (H, W) bool the cells those clear sight lines
-    cross below ``low_height`` (see the module's docstring)."""
+    cross below ``low_height`` (see the module's docstring). Without ``need_low`` (the
+    second result is not used) a point already found visible is not tested from the
+    remaining views: the first result is the same, and a large map costs far less."""
     cam = views.camera
     X = np.c_[cells_xy, np.zeros(len(cells_xy))]
     out = np.zeros(len(X), bool)
@@ -799,10 +802,21 @@ def _sighted(
         for idx in np.array_split(
             np.flatnonzero(in_view), max(1, int(in_view.sum()) // _SIGHT_CHUNK)
         ):
-            if len(idx):
-                clear = _clear_sight(C, X[idx], lo, res, top, low_height, low)
-                out[idx] |= clear
+            if not len(idx):
+                continue
+            # the chunk's sampling along its sight lines, whichever of them are tested
+            steps = _sight_steps(C, X[idx], res)
+            todo = idx if need_low else idx[~out[idx]]
+            if len(todo):
+                out[todo] |= _clear_sight(C, X[todo], lo, res, top, low_height, low, steps)
     return out, low
+
+
+def _sight_steps(C: np.ndarray, X: np.ndarray, res: float) -> int:
+    """Samples along the sight lines from C (3,) to X (M, 3): every ``_SIGHT_STEP_CELLS``
+    cells of the longest."""
+    run_xy = np.hypot(X[:, 0] - C[0], X[:, 1] - C[1])
+    return max(int(np.ceil(run_xy.max() / (_SIGHT_STEP_CELLS * res))), 1)
 
 
 def _in_image(X: np.ndarray, T_ground_cam: np.ndarray, cam: CameraModel) -> np.ndarray:
@@ -824,14 +838,16 @@ def _clear_sight(
     top: np.ndarray,
     low_height: float,
     low: np.ndarray,
+    steps: int | None = None,
 ) -> np.ndarray:
-    """(M,) bool: the sight lines from C (3,) to the floor points X (M, 3) pass above every
-    occupied cell (``top``) up to one cell short of the point. Marks in ``low`` (H, W) the
-    cells the clear ones cross below ``low_height``."""
+    """(M,) bool: the sight lines from C (3,) to the floor points X (M, 3), sampled at
+    ``steps`` points (default :func:`_sight_steps`), pass above every occupied cell
+    (``top``) up to one cell short of the point. Marks in ``low`` (H, W) the cells the
+    clear ones cross below ``low_height``."""
     h, w = top.shape
     D = X - C
     run_xy = np.hypot(D[:, 0], D[:, 1])
-    n = max(int(np.ceil(run_xy.max() / (_SIGHT_STEP_CELLS * res))), 1)
+    n = _sight_steps(C, X, res) if steps is None else steps
     t = (np.arange(n) + 0.5) / n  # (n,) fractions of the way
     stop = np.clip(1.0 - res / np.maximum(run_xy, 1e-9), 0.0, 1.0)  # (M,)
     S = C + t[None, :, None] * D[:, None, :]  # (M, n, 3)

@@ -403,3 +403,32 @@ def test_a_point_seen_twice_counts_when_its_rays_open_the_parallax() -> None:
     assert well_observed(snap, 3, 5.0).tolist() == [True, False, True, False]
     assert well_observed(snap, 3, 1.5).tolist() == [True, True, True, False]
     assert well_observed(snap, 2, None).tolist() == [True, True, True, False]
+
+
+def test_the_visibility_test_skips_what_a_view_showed_and_answers_the_same() -> None:
+    """Sight lines over a random occupancy: skipping the cells an earlier view showed (the
+    ``unhidden`` and ``visible`` rules need nothing else) gives the same cells as testing
+    every cell from every view."""
+    from vsplam.datasets.poses import make_transform
+    from vsplam.planning.map_inputs import FloorViews, _sighted
+
+    rng = np.random.default_rng(3)
+    h, w, res = 60, 80, 0.1
+    lo = np.array([0.0, 0.0])
+    top = np.full((h, w), -np.inf)
+    blocks = rng.random((h, w)) < 0.03
+    top[blocks] = rng.uniform(0.2, 1.5, blocks.sum())
+    look = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]).T
+    poses = []
+    for yaw in rng.uniform(-np.pi, np.pi, 8):
+        c, s = np.cos(yaw), np.sin(yaw)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        poses.append(make_transform(Rz @ look, np.r_[rng.uniform(1, 7), rng.uniform(1, 5), 0.6]))
+    views = FloorViews(np.stack(poses), CameraModel(640, 480, 500.0, 500.0, 320.0, 240.0))
+    rows, cols = np.nonzero(np.isinf(top))
+    cells = np.c_[(cols + 0.5) * res, (rows + 0.5) * res]
+    for in_image in (False, True):
+        every, _ = _sighted(cells, lo, res, top, views, 0.15, in_image, need_low=True)
+        skipping, _ = _sighted(cells, lo, res, top, views, 0.15, in_image, need_low=False)
+        assert 0.2 * len(cells) < every.sum() < len(cells)
+        np.testing.assert_array_equal(every, skipping)
