@@ -169,6 +169,20 @@ class _Anchor:
     uv: np.ndarray
 
 
+def _by_sbi(keyframes: list[KeyframeData], sbi: np.ndarray) -> np.ndarray:
+    """Indices of ``keyframes``, nearest small blurry image to ``sbi`` first (SSD; ties in
+    list order)."""
+    return np.argsort([float(((k.sbi - sbi) ** 2).sum()) for k in keyframes], kind="stable")
+
+
+def _scaled(a: _Anchor, s: float, segment: int | None = None) -> _Anchor:
+    """Anchor ``a`` with its offset from its keyframe scaled by ``s`` (its keyframe's part of
+    the map was), in ``segment`` if given."""
+    T = a.T_kf_cam.copy()
+    T[:3, 3] *= s
+    return dataclasses.replace(a, T_kf_cam=T, segment=a.segment if segment is None else segment)
+
+
 class Frontend:
     """Monocular PTAM-style tracking and mapping for one camera.
 
@@ -288,9 +302,9 @@ class Frontend:
                 and self._need_keyframe(tracked.ids)
             ):
                 t2 = time.perf_counter()
-                new_kf = self._add_keyframe(t_ns, gray, levels, tracked)
+                new_kf, closed = self._add_keyframe(t_ns, gray, levels, tracked)
                 events.append(TrackingEvent.KEYFRAME)
-                if self.loops and self.loops[-1].frame == self.index:
+                if closed:
                     events.append(TrackingEvent.LOOP_CLOSED)
                     tracked = dataclasses.replace(tracked, T_cw=self.T_cw)
                 stages["mapping"] = (time.perf_counter() - t2) * 1e3
@@ -847,7 +861,7 @@ class Frontend:
         cfg = self.config.reloc
         older = [k for k in self.map.keyframes.values() if k.segment != self.segment]
         sbi = small_blurry_image(gray, cfg.sbi_size, cfg.sbi_blur_sigma)
-        best = older[int(np.argmin([float(((k.sbi - sbi) ** 2).sum()) for k in older]))]
+        best = older[int(_by_sbi(older, sbi)[0])]
         old = self._track(
             levels,
             invert_transform(best.T_world_cam),
@@ -869,12 +883,8 @@ class Frontend:
         s, T_cur = S.s, invert_transform(tracked.T_cw)
         joined, gone = best.segment, self.segment
         m.merge_segment(gone, joined, S)
-        for i, a in enumerate(self.anchors):
-            if a.segment == gone:
-                T = a.T_kf_cam.copy()
-                T[:3, 3] *= s
-                self.anchors[i] = dataclasses.replace(a, segment=joined, T_kf_cam=T)
-        self.velocity = np.concatenate([self.velocity[:3], s * self.velocity[3:]])
+        self.anchors = [_scaled(a, s, joined) if a.segment == gone else a for a in self.anchors]
+        self._scale_velocity(s)
         self.segment = joined
         self.merges.append(Merge(self.index, gone, joined, S))
         log.info(
@@ -889,17 +899,21 @@ class Frontend:
         self.T_cw = invert_transform(S.apply_to_poses(T_cur[None])[0])
         return self.T_cw
 
+    def _scale_velocity(self, s: float) -> None:
+        """The motion model in a map scaled by ``s`` around the camera."""
+        self.velocity = np.concatenate([self.velocity[:3], s * self.velocity[3:]])
+
     # ------------------------------------------------------------ loop closure
     def _find_loop(self, kid: int, levels, tracked: _Tracked) -> _LoopMatch | None:
-        """Whether new keyframe ``kid`` closes a loop (docs/slam.md, "Loop closure"). Not if it
-        already measures ``loop.linked_points`` points of keyframes ``loop.min_age`` or
+        """Whether new keyframe ``kid`` closes a loop (docs/slam.md, "Loop closure"). Not if
+        it already measures ``loop.linked_points`` points of keyframes ``loop.min_age`` or
         more older (tracking linked it to the older map). Else the candidates are the
         segment's keyframes that old which observe none of the points it measures, nearest
         small blurry image first; the keyframe's image is tracked against the points of
-        keyframes that old (those it does not measure yet), from the candidate's pose, and the matches are verified by a
-        RANSAC pose (pycolmap); a correction that drift cannot explain (a half turn, a jump,
-        :func:`plausible_loop`) is a place that only looks the same. The first candidate
-        that passes makes the loop."""
+        keyframes that old (those it does not measure yet), from the candidate's pose, and
+        the matches are verified by a RANSAC pose (pycolmap); a correction that drift
+        cannot explain (a half turn, a jump, :func:`plausible_loop`) is a place that only
+        looks the same. The first candidate that passes makes the loop."""
         cfg = self.config.loop
         if not cfg.enabled or getattr(self.backend, "close_loop", None) is None:
             return None
@@ -916,11 +930,10 @@ class Frontend:
         ]
         if not candidates:
             return None
-        scores = np.array([float(((k.sbi - kf.sbi) ** 2).sum()) for k in candidates])
         only = m.src_kf[: m.n] <= horizon  # the older map's points ...
         only[tracked.ids] = False  # ... that the keyframe does not measure yet
         reloc = self.config.reloc
-        for i in np.argsort(scores, kind="stable")[: cfg.candidates].tolist():
+        for i in _by_sbi(candidates, kf.sbi)[: cfg.candidates].tolist():
             cand = candidates[i]
             old = self._track(
                 levels,
@@ -981,14 +994,13 @@ class Frontend:
             m.snapshot(0, self.segment), loop.candidate, kid, loop.S, cfg.graph_min_shared
         )
         m.apply(corr.map)
-        for i, a in enumerate(self.anchors):
-            s = corr.scales.get(a.keyframe)
-            if s is not None and a.segment == self.segment:
-                T = a.T_kf_cam.copy()
-                T[:3, 3] *= s
-                self.anchors[i] = dataclasses.replace(a, T_kf_cam=T)
-        s_new = corr.scales[kid]
-        self.velocity = np.concatenate([self.velocity[:3], s_new * self.velocity[3:]])
+        self.anchors = [
+            _scaled(a, corr.scales[a.keyframe])
+            if a.segment == self.segment and a.keyframe in corr.scales
+            else a
+            for a in self.anchors
+        ]
+        self._scale_velocity(corr.scales[kid])
         m.add_observations(loop.point_ids, kid, loop.uv, loop.level)
         self.T_cw = invert_transform(m.keyframes[kid].T_world_cam)
         refine = getattr(self.backend, "refine", None)
@@ -1015,8 +1027,7 @@ class Frontend:
         if not kfs:
             return None
         sbi = small_blurry_image(gray, cfg.sbi_size, cfg.sbi_blur_sigma)
-        scores = [float(((k.sbi - sbi) ** 2).sum()) for k in kfs]
-        best = kfs[int(np.argmin(scores))]
+        best = kfs[int(_by_sbi(kfs, sbi)[0])]
         candidates = [invert_transform(best.T_world_cam)]
         if self.T_cw is not None:
             candidates.insert(0, self.T_cw)
@@ -1071,7 +1082,8 @@ class Frontend:
             view_overlap(self.camera, T_wc, last.T_world_cam, stats.median) < k.min_view_overlap
         )
 
-    def _add_keyframe(self, t_ns, gray, levels, tracked: _Tracked) -> int:
+    def _add_keyframe(self, t_ns, gray, levels, tracked: _Tracked) -> tuple[int, bool]:
+        """Add the frame as a keyframe: its id, and whether it closed a loop."""
         sbi_cfg = self.config.reloc
         T_wc = invert_transform(tracked.T_cw)
         kid = self.map.add_keyframe(
@@ -1091,7 +1103,7 @@ class Frontend:
         else:
             self._close_loop(kid, loop)
         self.last_keyframe = kid
-        return kid
+        return kid, loop is not None
 
     def _map_new_points(
         self, kid: int, existing_uv: np.ndarray, measured: np.ndarray | None = None
