@@ -17,6 +17,7 @@ class FreeSpaceRule(enum.StrEnum):
 
     HULL = "hull"
     UNHIDDEN = "unhidden"
+    FACED = "faced"
     VISIBLE = "visible"
     SEEN = "seen"
     AUTO = "auto"  # SEEN with a dense planar map, HULL without (resolved by map_inputs)
@@ -24,7 +25,12 @@ class FreeSpaceRule(enum.StrEnum):
     @property
     def unknown_blocks(self) -> bool:
         """Whether the robot keeps away from the grid's unknown cells (all rules but ``hull``)."""
-        return self in (FreeSpaceRule.UNHIDDEN, FreeSpaceRule.VISIBLE, FreeSpaceRule.SEEN)
+        return self in (
+            FreeSpaceRule.UNHIDDEN,
+            FreeSpaceRule.FACED,
+            FreeSpaceRule.VISIBLE,
+            FreeSpaceRule.SEEN,
+        )
 
 
 class Planner(enum.StrEnum):

@@ -22,10 +22,12 @@ occupied when at least ``GridConfig.min_points`` map points with a height in
 ``[min_height, max_height]`` fall in it. Clearance is the Euclidean distance transform of the
 occupied cells (cv2.distanceTransform), less half a cell; the inflated obstacles are the cells
 with clearance below the robot radius. Cells the robot itself drove over (within the robot
-radius of a keyframe camera) are never occupied. The grid spans the points' extent less
-``trim_percent`` at each end, and always all keyframe cameras, plus ``margin``. The grid's
-*extent* is the convex hull of the map's floor-projected points and camera positions. Its *known* region, outside which a position
-is "off the map", depends on ``GridConfig.free_space``:
+radius of a keyframe camera) are never occupied. Points farther than ``max_range`` from
+every keyframe camera are left out. The grid spans the points' extent less ``trim_percent`` at
+each end, and always all keyframe cameras, plus ``margin``. The grid's *extent* is the convex
+hull of the map's floor-projected points and camera positions. Its *known* region, outside
+which a position is "off the map", depends on ``GridConfig.free_space`` (a keyframe shows
+floor free only within ``max_range``):
 
 - ``hull``: the whole extent. A cell no map point falls in is free, whether or not anything
   showed it free: the inside of a box seen from one side, or the far side of a wall with gaps,
@@ -34,6 +36,10 @@ is "off the map", depends on ``GridConfig.free_space``:
   line to (the ``visible`` test without the image bounds): the extent less what obstacles
   hide from every camera (the inside of a box and its shadow behind a face, beyond a wall).
   Unknown cells are obstacles for the clearance.
+- ``faced``: the ``unhidden`` cells that such a keyframe also faced: the cell lies between
+  the left and right edges of its image (at any height: the floor just in front of the
+  camera, below the image, counts). Floor beside the robot's path that no camera turned
+  toward (a pillar the robot drove past) is unknown.
 - ``visible``: the cells of the extent that a keyframe has in its image with a clear sight
   line to their floor (from the camera centre down to the cell's centre, above every occupied
   cell on the way, as for ``seen``), the cells the robot drove over and the occupied cells:
@@ -436,6 +442,11 @@ class GridConfig:
         floor_band: with ``free_space`` ``seen``, a map point within this height of the
             floor shows its cell free.
         floor_close_cells: radius (cells) of the morphological closing of the seen floor.
+        max_range: map points farther than this (metres, along the floor) from every
+            keyframe camera are left out of the grid, and a keyframe shows floor free only
+            within this distance: a monocular camera maps nothing reliable that far, and a
+            drifting map's stray points would make the grid and its sight lines huge. None:
+            no bound.
     """
 
     resolution: float = 0.1
@@ -451,6 +462,7 @@ class GridConfig:
     free_space: FreeSpaceRule = FreeSpaceRule.AUTO
     floor_band: float = 0.05
     floor_close_cells: int = 1
+    max_range: float | None = 15.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "free_space", FreeSpaceRule(self.free_space))
@@ -458,6 +470,8 @@ class GridConfig:
             raise ValueError(
                 f"floor_band must be in [0, min_height = {self.min_height:g}), got {self.floor_band}"
             )
+        if self.max_range is not None and not self.max_range > 0:
+            raise ValueError(f"max_range must be > 0 or None, got {self.max_range}")
         if self.floor_close_cells < 0:
             raise ValueError(f"floor_close_cells must be >= 0, got {self.floor_close_cells}")
         if self.min_parallax_deg is not None and not 0 < self.min_parallax_deg < 180:
@@ -632,6 +646,13 @@ def occupancy_grid(
     if len(P) == 0:
         raise InputError(path, "the map has no map points: nothing to plan on")
     cams = np.asarray(camera_xy, float).reshape(-1, 2)
+    if config.max_range is not None and len(cams):
+        near = _near_cameras(P[:, :2], cams, config.max_range)
+        if not near.any():
+            raise InputError(
+                path, f"no map point lies within max_range = {config.max_range:g} m of a keyframe"
+            )
+        P = P[near]
     xy = np.concatenate([P[:, :2], cams])
     lo = np.percentile(xy, config.trim_percent, axis=0)
     hi = np.percentile(xy, 100 - config.trim_percent, axis=0)
@@ -682,6 +703,8 @@ def occupancy_grid(
                 views,
                 config.min_height,
                 in_image=rule == FreeSpaceRule.VISIBLE,
+                faced=rule == FreeSpaceRule.FACED,
+                max_range=config.max_range,
             )
         known = floor | swept.astype(bool) | occupied
         known &= extent
@@ -715,6 +738,14 @@ def occupancy_grid(
     )
 
 
+def _near_cameras(xy: np.ndarray, cams: np.ndarray, max_range: float) -> np.ndarray:
+    """(N,) bool: the floor positions xy (N, 2) within ``max_range`` of some camera (K, 2)."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(cams).query(xy, k=1, distance_upper_bound=max_range)
+    return np.isfinite(d)
+
+
 def _clearance(barrier: np.ndarray, res: float) -> np.ndarray:
     """(H, W) float32 metres from each cell centre to the nearest barrier cell's edge."""
     if not barrier.any():
@@ -731,15 +762,29 @@ def _visible_floor(
     views: FloorViews | None,
     low_height: float,
     in_image: bool = True,
+    faced: bool = False,
+    max_range: float | None = None,
 ) -> np.ndarray:
     """(H, W) bool: of the cells ``cells`` (H, W), those whose floor (at the cell centre) a
-    view has a clear sight line to (``top``: (H, W) the occupied cells' highest point, -inf
-    elsewhere), and with ``in_image`` has in its image; without views, all of them."""
+    view within ``max_range`` has a clear sight line to (``top``: (H, W) the occupied cells'
+    highest point, -inf elsewhere), and with ``in_image`` has in its image, with ``faced``
+    in its horizontal field of view; without views, all of them."""
     if views is None:
         return cells.copy()
     rows, cols = np.nonzero(cells)
     centres = np.c_[lo[0] + (cols + 0.5) * res, lo[1] + (rows + 0.5) * res]
-    visible, _ = _sighted(centres, lo, res, top, views, low_height, in_image, need_low=False)
+    visible, _ = _sighted(
+        centres,
+        lo,
+        res,
+        top,
+        views,
+        low_height,
+        in_image,
+        need_low=False,
+        faced=faced,
+        max_range=max_range,
+    )
     out = np.zeros(cells.shape, bool)
     out[rows[visible], cols[visible]] = True
     return out
@@ -767,7 +812,9 @@ def _seen_floor(
     if views is not None:
         rows, cols = np.nonzero(seen)
         centres = np.c_[lo[0] + (cols + 0.5) * res, lo[1] + (rows + 0.5) * res]
-        visible, low = _sighted(centres, lo, res, top, views, config.min_height)
+        visible, low = _sighted(
+            centres, lo, res, top, views, config.min_height, max_range=config.max_range
+        )
         seen[rows[~visible], cols[~visible]] = 0
         seen[low & np.isinf(top)] = 1
     k = int(config.floor_close_cells)
@@ -786,19 +833,27 @@ def _sighted(
     low_height: float,
     in_image: bool = True,
     need_low: bool = True,
+    faced: bool = False,
+    max_range: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Floor points (N, 2) at z = 0 that some view has a clear sight line to and (with
-    ``in_image``) in its image (N,) bool, and (H, W) bool the cells those clear sight lines
-    cross below ``low_height`` (see the module's docstring). Without ``need_low`` (the
-    second result is not used) a point already found visible is not tested from the
-    remaining views: the first result is the same, and a large map costs far less."""
+    """Floor points (N, 2) at z = 0 that some view within ``max_range`` (metres along the
+    floor; None: any) has a clear sight line to and (with ``in_image``) in its image, (with
+    ``faced``) in its horizontal field of view, (N,) bool, and (H, W) bool the cells those
+    clear sight lines cross below ``low_height`` (see the module's docstring). Without
+    ``need_low`` (the second result is not used) a point already found visible is not tested
+    from the remaining views: the first result is the same, and a large map costs far less."""
     cam = views.camera
     X = np.c_[cells_xy, np.zeros(len(cells_xy))]
     out = np.zeros(len(X), bool)
     low = np.zeros(top.shape, bool)
     for T in np.asarray(views.T_ground_cam, float).reshape(-1, 4, 4):
         C = T[:3, 3]
-        in_view = _in_image(X, T, cam) if in_image else np.ones(len(X), bool)
+        if in_image or faced:
+            in_view = _in_image(X, T, cam, horizontal_only=not in_image)
+        else:
+            in_view = np.ones(len(X), bool)
+        if max_range is not None:
+            in_view &= np.hypot(X[:, 0] - C[0], X[:, 1] - C[1]) <= max_range
         for idx in np.array_split(
             np.flatnonzero(in_view), max(1, int(in_view.sum()) // _SIGHT_CHUNK)
         ):
@@ -819,15 +874,20 @@ def _sight_steps(C: np.ndarray, X: np.ndarray, res: float) -> int:
     return max(int(np.ceil(run_xy.max() / (_SIGHT_STEP_CELLS * res))), 1)
 
 
-def _in_image(X: np.ndarray, T_ground_cam: np.ndarray, cam: CameraModel) -> np.ndarray:
-    """(N,) bool: the points X (N, 3) are in front of the camera and inside its image."""
+def _in_image(
+    X: np.ndarray, T_ground_cam: np.ndarray, cam: CameraModel, horizontal_only: bool = False
+) -> np.ndarray:
+    """(N,) bool: the points X (N, 3) are in front of the camera and inside its image (with
+    ``horizontal_only``, between its left and right edges, at any height)."""
     Xc = (X - T_ground_cam[:3, 3]) @ T_ground_cam[:3, :3]  # camera frame
     z = Xc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = cam.fx * Xc[:, 0] / z + cam.cx
         v = cam.fy * Xc[:, 1] / z + cam.cy
-    ok = (z > 0) & (u >= -0.5) & (u <= cam.width - 0.5) & (v >= -0.5)
-    return ok & (v <= cam.height - 0.5)
+    ok = (z > 0) & (u >= -0.5) & (u <= cam.width - 0.5)
+    if horizontal_only:
+        return ok
+    return ok & (v >= -0.5) & (v <= cam.height - 0.5)
 
 
 def _clear_sight(

@@ -118,6 +118,38 @@ def test_visible_and_unhidden_floor_need_no_floor_points():
     assert u.free_space == FreeSpaceRule.UNHIDDEN
     assert _free(u, 2.0, 3.9) and _free(u, 0.5, 0.3) and _free(u, 5.0, 0.7)
     assert not _free(u, 3.25, 2.0) and not _known(u, 5.0, 2.0)
+    # faced: unhidden and between the image's left and right edges, at any height
+    f = grid(FreeSpaceRule.FACED)
+    assert f.free_space == FreeSpaceRule.FACED
+    assert _free(f, 1.0, 2.0) and not _known(g, 1.0, 2.0)  # just ahead, below the image
+    assert _free(f, 5.0, 0.7) and _free(f, 2.5, 2.9)  # ahead, inside the horizontal view
+    assert not _known(f, 2.0, 3.9) and not _known(f, 0.5, 0.3)  # beside the camera
+    assert not _free(f, 3.25, 2.0) and not _known(f, 5.0, 2.0)  # what the box hides
+
+
+def test_max_range_bounds_the_grid_and_what_a_view_shows():
+    """Stray points of a drifting map far from every keyframe do not stretch the grid, and a
+    keyframe shows floor free only within ``max_range``."""
+    stray = np.array([[40.0 + 0.01 * i, -30.0, 0.5] for i in range(400)])  # 4% of the points
+    T = camera_pose_ground(*CAM_XY, 0.0, 0.6, 0.3)[None]
+
+    def grid(max_range: float | None):
+        return occupancy_grid(
+            np.concatenate([_points(), stray]),
+            np.array([CAM_XY]),
+            RADIUS,
+            GridConfig(free_space=FreeSpaceRule.UNHIDDEN, min_observations=1, max_range=max_range),
+            views=FloorViews(T, CAMERA),
+        )
+
+    wide, bounded, near = grid(None), grid(15.0), grid(3.0)
+    assert wide.bounds()[2] > 40.0 and bounded.bounds()[2] < 7.0  # x0, y0, x1, y1
+    assert bounded.shape == _grid(FreeSpaceRule.UNHIDDEN).shape
+    assert (bounded.known == _grid(FreeSpaceRule.UNHIDDEN).known).all()
+    assert _free(near, 2.0, 2.0) and _free(bounded, 5.0, 0.7)
+    assert not _known(near, 5.0, 0.7)  # 4.7 m from the camera
+    with pytest.raises(ValueError, match="max_range"):
+        GridConfig(max_range=0.0)
 
 
 def test_clear_sight_lines_show_the_floor_they_pass_low_over():

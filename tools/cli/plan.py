@@ -47,7 +47,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         choices=[str(f) for f in FreeSpaceRule],
         help="which cells of a run's map are free: hull = every cell of the map's extent "
         "without map points; unhidden = the extent less what obstacles hide from every "
-        "keyframe; visible = the cells whose floor a keyframe had in view with a clear sight "
+        "keyframe; faced = those a keyframe also faced (between its image's left and right "
+        "edges); visible = the cells whose floor a keyframe had in view with a clear sight "
         "line; seen = only where a keyframe saw floor points (or the robot drove); with all but "
         "hull the rest is unknown and avoided; auto (default) = seen with --dense, hull without",
     )
