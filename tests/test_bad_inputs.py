@@ -85,6 +85,7 @@ PATH_LIKE = {  # string arguments that name a file (suffix of the bad file)
     ("sim", "trajectory"): ".txt",
     ("plan", "config"): ".yaml",
     ("experiment", "config"): ".yaml",
+    ("bench run", "config"): ".yaml",
 }
 COMMA = {  # comma-separated numbers given as plain strings: how many
     ("convert", "intrinsics"): 4,
@@ -147,6 +148,7 @@ CONTENT = {  # (command, dest) -> extra content variants of that file argument
     ("run", "log"): ("nan-calibration",),
     ("gtcheck", "log"): ("nan-calibration", "nan-pose"),
     ("bench run", "log"): ("nan-calibration",),
+    ("bench run", "config"): tuple(CONFIG_VARIANTS),
     ("bench sfm", "log"): ("nan-calibration",),
     ("eval", "log"): ("nan-pose",),
     ("eval", "gt"): ("nan-pose",),
@@ -174,6 +176,10 @@ EXPECT = {  # (command, dest, variant) -> (expectation, why); "*" matches anythi
     ("splam", "config", "empty"): (
         "runs",
         "an empty config is the defaults (load_config): the robot starts to drive",
+    ),
+    ("bench run", "config", "empty"): (
+        "runs",
+        "an empty config is the defaults (load_config): the benchmark starts its work",
     ),
     ("experiment", "config", "empty"): (
         "runs",
@@ -234,7 +240,7 @@ BASES = {
     "config": Base("", ("config.yaml",)),
     "sheet": Base("", ("sim.mcap",), (("-o", "out.png"), ("--count", "2"))),
     "bench io": Base("", (), (("--frames", "2"), ("--repeats", "1"))),
-    "bench run": Base("", (), (("--log", "sim.mcap"),)),
+    "bench run": Base("", (), (("--log", "sim.mcap"), ("--config", "config.yaml"))),
     "bench long": Base("", (), (("--frames", "20"), ("--short", "10"))),
     "bench sfm": Base("", (), (("--log", "sim.mcap"), ("--step", "1"))),
     "experiment": Base("", ("table1",), (("--worlds", "1"), ("-o", "exp"), ("-j", "1"))),

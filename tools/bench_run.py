@@ -19,6 +19,7 @@ import numpy as np
 
 from vsplam.datasets.log.access import iter_images
 from vsplam.datasets.log.reader import LogReader
+from vsplam.tools.config import VsplamConfig
 from vsplam.tools.machine import python_loop_seconds
 from vsplam.tools.run import RunReport, run_log
 from vsplam.tools.vo_peer import VoResult, opencv_odometry
@@ -60,9 +61,12 @@ def default_log(tmp: Path) -> Path:
     return out
 
 
-def run(log: Path | None = None) -> RunBenchResult:
+def run(log: Path | None = None, config: VsplamConfig | None = None) -> RunBenchResult:
+    """The benchmark on ``log`` (default :func:`default_log`) with the ``frontend`` and
+    ``backend`` sections of ``config`` (default: the defaults)."""
     from vsplam.backend.backend import GtsamBackend
 
+    config = config or VsplamConfig()
     with tempfile.TemporaryDirectory(prefix="vsplam-bench-run-") as tmp:
         tmp = Path(tmp)
         src = log or default_log(tmp)
@@ -73,8 +77,8 @@ def run(log: Path | None = None) -> RunBenchResult:
                 f.decode()
                 n += 1
         decode_fps = n / (time.perf_counter() - t0)
-        backend = GtsamBackend()
-        report = run_log(src, tmp / "out.mcap", backend=backend)
+        backend = GtsamBackend(config.backend)
+        report = run_log(src, tmp / "out.mcap", config=config.frontend, backend=backend)
         ba = [res.seconds * 1e3 for _, res in backend.results]
         odometry = opencv_odometry(src)
     return RunBenchResult(

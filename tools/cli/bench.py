@@ -24,6 +24,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--repeats", type=REPEATS, default=5)
     q = benches.add_parser("run", help="end-to-end frames/s of vsplam run, ms per stage")
     q.add_argument("--log", type=Path, help=LOG_HELP)
+    q.add_argument(
+        "--config",
+        type=Path,
+        help="YAML whose 'frontend:' and 'backend:' sections vsplam run uses (as `vsplam run "
+        "--config`)",
+    )
     q = benches.add_parser(
         "long", help="vsplam run on a long simulated drive: frames/s and memory against a short one"
     )
@@ -71,8 +77,9 @@ def _sim(args: argparse.Namespace) -> str:
 
 def _run(args: argparse.Namespace) -> str:
     from vsplam.tools import bench_run
+    from vsplam.tools.config import load_config
 
-    return bench_run.format_result(bench_run.run(args.log))
+    return bench_run.format_result(bench_run.run(args.log, load_config(args.config)))
 
 
 def _long(args: argparse.Namespace) -> str:
