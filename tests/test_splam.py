@@ -75,6 +75,11 @@ def test_steps_toward_a_goal_behind_leave_room_to_turn() -> None:
         assert math.hypot(sx - pose[0], sy - pose[1]) >= SUBGOAL_MIN_M
         assert abs(math.remainder(sth - math.atan2(goal[1] - sy, goal[0] - sx), 2 * math.pi)) < 1e-9
     assert steps[0][0] > 1.5  # not the wedge's tip behind the robot
+    # the steps already reached are not chosen again: no shuttling between two cells
+    again = _subgoals(SimpleNamespace(grid=grid), pose, goal, 4, phi, room, np.array(steps)[:2, :2])  # type: ignore[arg-type]
+    assert len(again) == 4 and again[0][:2] == steps[2][:2]
+    for a, b in itertools.product(again, steps[:2]):
+        assert math.hypot(a[0] - b[0], a[1] - b[1]) >= SUBGOAL_MIN_M
 
 
 def test_a_lost_robot_turns_back_to_its_last_keyframe_then_sweeps_around_it() -> None:

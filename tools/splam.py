@@ -114,7 +114,7 @@ class SplamConfig:
     limit_tolerance: float = 0.1  # a plan stands while its speed is this close to the limits
     explore_m: float = 0.5  # straight ahead, the last step tried toward a goal beyond the map
     turn_room: float = 0.75  # turning radii a step needs around it to turn round (3-point)
-    free_space: FreeSpaceRule = FreeSpaceRule.UNHIDDEN  # the robot's map: what it counts free
+    free_space: FreeSpaceRule = FreeSpaceRule.FACED  # the robot's map: what it counts free
     seed: int = 0  # the simulator's sensor noise
     noise_sigma: float = 2.0  # grey levels, as the experiment renders
 
@@ -474,20 +474,30 @@ tried at one plan are at least this far apart."""
 
 
 def _subgoals(
-    mi: MapInputs, pose: Pose, goal: Pose, n: int, phi: float, turn_room: float
+    mi: MapInputs,
+    pose: Pose,
+    goal: Pose,
+    n: int,
+    phi: float,
+    turn_room: float,
+    visited: np.ndarray | None = None,
 ) -> list[Pose]:
     """The next steps toward a goal beyond the map, best first, at most ``n``: free cells of
     the map (with the robot radius and 0.1 m to spare) nearest the goal, at least
-    :data:`SUBGOAL_MIN_M` from the robot and from each other, each facing the goal (so the
-    camera looks where the map must grow). Cells with room to turn round first: at least the
-    robot radius plus ``turn_room`` turning radii 1/``phi`` (rad/m) from every obstacle and
-    from the map's edge (near a robot that faces away from the goal, the cells nearest the
-    goal on a small map leave no room for the turn; farther ones do). Empty when no free cell
-    is far enough from the robot (the map does not reach further)."""
+    :data:`SUBGOAL_MIN_M` from the robot, from each other and from the steps already reached
+    (``visited``: (V, 2) ground-frame xy; from there the map did not show the way), each
+    facing the goal (so the camera looks where the map must grow). Cells with room to turn
+    round first: at least the robot radius plus ``turn_room`` turning radii 1/``phi``
+    (rad/m) from every obstacle and from the map's edge (near a robot that faces away from
+    the goal, the cells nearest the goal on a small map leave no room for the turn; farther
+    ones do). Empty when no free cell is far enough from the robot (the map does not reach
+    further)."""
     g = mi.grid
     xy = g.cell_centres().reshape(-1, 2)
     free = g.inside_free_space(xy, g.robot_radius + 0.1)
     free &= np.hypot(xy[:, 0] - pose[0], xy[:, 1] - pose[1]) >= SUBGOAL_MIN_M
+    for v in np.asarray(visited if visited is not None else [], float).reshape(-1, 2):
+        free &= np.hypot(xy[:, 0] - v[0], xy[:, 1] - v[1]) >= SUBGOAL_MIN_M
     open_ = (~(g.barrier | ~g.known)).astype(np.uint8)
     room = cv2.distanceTransform(open_, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * g.resolution
     roomy = room.reshape(-1) >= g.robot_radius + turn_room / phi
@@ -577,6 +587,7 @@ class _Loop:
         self.sweep_since: float | None = None  # lost, back at kf_heading: the sweep began
         self.planner, self.rrt, self.path = planner, rrt, path or PathConfig()
         self.subgoal = False  # the plan leads to a step toward a goal beyond the map
+        self.visited = np.zeros((0, 3))  # map-frame positions of the steps reached
         # the map blocks the rest of the plan and no new path was found: the reference stops
         # at this profile time, short of the block; replans are retried from there
         self.block_tau: float | None = None
@@ -626,6 +637,9 @@ class _Loop:
         """Plan from the pose estimate ``T_map_cam`` (this frame's) on the current map (``mi``
         when it is already made); False (and the old plan kept) when the map cannot be planned
         on or no path is found. ``trigger``: why, for the log."""
+        if trigger == Trigger.AT_STEP and self.mi is not None:  # remember the step reached
+            end = np.array([[self.profile[1, -1], self.profile[2, -1], 0.0]])
+            self.visited = np.r_[self.visited, self.mi.ground.sim3.inverse().apply(end)]
         if mi is None:
             try:
                 mi = self._map_inputs(session, radius, mount)
@@ -647,6 +661,7 @@ class _Loop:
                     self.c.subgoal_tries,
                     _phi_toward(mi, pose, goal_g, limits),
                     self.c.turn_room,
+                    mi.ground.sim3.apply(self.visited)[:, :2],
                 )
                 if unseen and goal_g is not None
                 else []

@@ -292,7 +292,13 @@ def _index(res: ExperimentResult, table: str, figs: list[str]) -> str:
     lines += [
         "Logs (MCAP, open in Foxglove) per world: `world_NNN/plan_{C,U}.mcap`, "
         "`sim_{C,U}.mcap` (rendered camera + ground truth), `run_{C,U}.mcap` (vsplam output); "
-        "evaluation reports in `world_NNN/eval_{C,U}/`.",
+        "evaluation reports in `world_NNN/eval_{C,U}/`"
+        + (
+            "; the SLAM loop's drives in `world_NNN/splam_{C,U}/` (`loop.mcap`, `run.mcap`, "
+            "`sim.mcap`, `result.json`, `eval/`)."
+            if c.loop == "slam"
+            else "."
+        ),
         "",
     ]
     return "\n".join(lines)

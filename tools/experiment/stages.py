@@ -398,7 +398,7 @@ def run_splam(
         }
     t_from = round(res.warmup_end_s * 1e9) if res.warmup_end_s is not None else None
     ev = evaluate(run_out, sim_log, t_from_ns=t_from if config.planned_only else None)
-    write_report(ev, folder / f"eval_{planner}", overwrite=True)
+    write_report(ev, drive_dir / "eval", overwrite=True)  # eval_C is the open-loop reference's
     main = ev.main
     return {
         **row,
