@@ -212,8 +212,14 @@ def plan(
     *,
     path_config: PathConfig | None = None,
     rrt: RRTConfig | None = None,
+    rrt_runner: Callable[..., np.ndarray | None] | None = None,
 ) -> PlanResult:
     """A path and velocity profile from ``start`` to ``goal`` in ``space``.
+
+    ``rrt_runner``: what computes the RRT's waypoints (default
+    :func:`vsplam.planning.rrt.rrt_waypoints` in this process; a
+    :class:`vsplam.planning.rrt.RrtProcess` makes a sequence of plans independent of what
+    this process planned before).
 
     ``goal=None`` asks for the best viewpoint near the map's structures
     (:func:`vsplam.planning.viewpoints.find_viewpoints`, at least
@@ -258,7 +264,7 @@ def plan(
             )
         goals = goals[:AUTO_GOAL_CANDIDATES]
     if planner is Planner.RRT:
-        return _plan_rrt(space, start, goals[0], limits, rrt, on_map)
+        return _plan_rrt(space, start, goals[0], limits, rrt, on_map, rrt_runner)
     errors: list[str] = []
     for g in goals:
         try:
@@ -494,6 +500,7 @@ def _plan_rrt(
     limits: PlanLimits,
     config: RRTConfig,
     on_map: bool,
+    runner: Callable[..., np.ndarray | None] | None = None,
 ) -> PlanResult:
     from vsplam.planning.rrt import drive, rrt_waypoints
 
@@ -511,7 +518,7 @@ def _plan_rrt(
             None, f"start and goal are the same pose ({x:.2f}, {y:.2f}, {th:.2f}): nothing to plan"
         )
     t0 = time.perf_counter()
-    wp = rrt_waypoints(
+    wp = (runner or rrt_waypoints)(
         free_space,
         start[:2],
         goal[:2],

@@ -7,8 +7,10 @@ The free space is anything with ``bounds()`` and ``inside_free_space(xy, margin)
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import itertools
 import math
+import multiprocessing
 from typing import Protocol
 
 import numpy as np
@@ -18,6 +20,35 @@ from vsplam.planning.limits import RobotLimits
 from vsplam.planning.timescale import Profile
 
 _SEEDED = False  # OMPL allows setting its seed only before the first random number
+
+
+class RrtProcess:
+    """:func:`rrt_waypoints` in a child process of its own (started at the first call): OMPL
+    seeds its generator once per process, so in a process that planned before (another drive
+    of an experiment's worker, an earlier call of a script) the same queries would give other
+    paths. With a child per sequence of queries (one SLAM-loop drive) the paths depend on
+    that sequence and its seed alone. A context manager; :meth:`close` stops the child."""
+
+    def __init__(self) -> None:
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    def __call__(self, *args, **kwargs) -> np.ndarray | None:
+        """:func:`rrt_waypoints` (same arguments), in the child."""
+        if self._pool is None:
+            ctx = multiprocessing.get_context("spawn")  # a fresh OMPL, whatever the parent ran
+            self._pool = cf.ProcessPoolExecutor(1, mp_context=ctx)
+        return self._pool.submit(rrt_waypoints, *args, **kwargs).result()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> RrtProcess:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 class FreeSpace(Protocol):

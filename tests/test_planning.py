@@ -413,6 +413,28 @@ def test_rrt_baseline(tmp_path: Path, capsys) -> None:
     )
 
 
+def test_rrt_in_its_own_process_does_not_depend_on_earlier_plans() -> None:
+    """OMPL seeds its generator once per process: in-process, the same query after other
+    plans gives another path; an RrtProcess per sequence of queries gives the same paths."""
+    pytest.importorskip("ompl", reason="the RRT baseline needs OMPL (pip install -e '.[plan]')")
+    from vsplam.datasets.sim.world import demo_world
+    from vsplam.planning.rrt import RrtProcess, rrt_waypoints
+
+    world = demo_world()
+    query = (world, (1.0, 1.0), (6.5, 5.0), 0.25, 0)
+
+    def twice() -> list[np.ndarray]:
+        with RrtProcess() as rrt:
+            return [rrt(*query, simplify=False), rrt(*query, simplify=False)]
+
+    first = twice()
+    rrt_waypoints(*query, simplify=False)  # this process's generator moves on
+    again = twice()
+    assert not np.array_equal(first[0], first[1])  # the stream goes on within a sequence
+    for a, b in zip(first, again, strict=True):
+        assert np.array_equal(a, b)
+
+
 def _poses(rng: np.random.Generator, n: int) -> list[tuple[tuple, tuple]]:
     out = []
     for k in range(n):

@@ -32,6 +32,7 @@ does not translate.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import json
@@ -76,6 +77,7 @@ from vsplam.planning.plan import (
     speed_limit,
 )
 from vsplam.planning.plan_log import path_message, profile_message
+from vsplam.planning.rrt import RrtProcess
 from vsplam.planning.world_inputs import clearance
 from vsplam.tools.config import VsplamConfig
 
@@ -365,6 +367,7 @@ def splam(
     write_manifest(out, OUTPUTS, "vsplam splam")
     state = _Loop(sc, start, dt, goal_start, Planner(planner), planning.rrt, planning.path)
     with (
+        state.rrt_runner or contextlib.nullcontext(),  # stops the RRT's child at the end
         LogWriter(sim_path, overwrite=True, metadata=cam.metadata({"kind": "splam"})) as sim_w,
         LogWriter(run_path, overwrite=True, metadata=meta_run, inputs=[sim_path]) as run_w,
         LogWriter(loop_path, overwrite=True, metadata=meta_loop) as loop_w,
@@ -586,6 +589,8 @@ class _Loop:
         self.kf_heading = 0.0  # odo_heading at the last keyframe
         self.sweep_since: float | None = None  # lost, back at kf_heading: the sweep began
         self.planner, self.rrt, self.path = planner, rrt, path or PathConfig()
+        # the drive's RRT plans in a child process of their own (deterministic: RrtProcess)
+        self.rrt_runner = RrtProcess() if planner is Planner.RRT else None
         self.subgoal = False  # the plan leads to a step toward a goal beyond the map
         self.visited = np.zeros((0, 3))  # map-frame positions of the steps reached
         # the map blocks the rest of the plan and no new path was found: the reference stops
@@ -650,7 +655,16 @@ class _Loop:
         goal_g = self._goal_in_ground(mount)
         subgoal = False
         try:
-            res = plan(mi, pose, goal_g, limits, self.planner, path_config=self.path, rrt=self.rrt)
+            res = plan(
+                mi,
+                pose,
+                goal_g,
+                limits,
+                self.planner,
+                path_config=self.path,
+                rrt=self.rrt,
+                rrt_runner=self.rrt_runner,
+            )
         except (InputError, PlanningError) as exc:
             unseen = isinstance(exc, InputError) and _unseen_goal(exc.problem)
             steps = (
@@ -681,7 +695,14 @@ class _Loop:
             for sub in steps:  # the goal is beyond the map: a step toward it on the map first
                 try:
                     res = plan(
-                        mi, pose, sub, limits, self.planner, path_config=self.path, rrt=self.rrt
+                        mi,
+                        pose,
+                        sub,
+                        limits,
+                        self.planner,
+                        path_config=self.path,
+                        rrt=self.rrt,
+                        rrt_runner=self.rrt_runner,
                     )
                     subgoal = True
                     break
