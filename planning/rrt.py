@@ -7,10 +7,13 @@ The free space is anything with ``bounds()`` and ``inside_free_space(xy, margin)
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import contextlib
 import itertools
 import math
-import multiprocessing
+import os
+import pickle
+import subprocess
+import sys
 from typing import Protocol
 
 import numpy as np
@@ -23,32 +26,76 @@ _SEEDED = False  # OMPL allows setting its seed only before the first random num
 
 
 class RrtProcess:
-    """:func:`rrt_waypoints` in a child process of its own (started at the first call): OMPL
-    seeds its generator once per process, so in a process that planned before (another drive
-    of an experiment's worker, an earlier call of a script) the same queries would give other
-    paths. With a child per sequence of queries (one SLAM-loop drive) the paths depend on
-    that sequence and its seed alone. A context manager; :meth:`close` stops the child."""
+    """:func:`rrt_waypoints` in a child interpreter of its own (started at the first call):
+    OMPL seeds its generator once per process, so in a process that planned before (another
+    drive of an experiment's worker, an earlier call of a script) the same queries would give
+    other paths. With a child per sequence of queries (one SLAM-loop drive) the paths depend
+    on that sequence and its seed alone. The child is a plain subprocess (queries and answers
+    pickled over its stdin and stdout), so it also starts from a daemon process such as a
+    Dask worker. A context manager; :meth:`close` stops the child."""
 
     def __init__(self) -> None:
-        self._pool: cf.ProcessPoolExecutor | None = None
+        self._proc: subprocess.Popen | None = None
 
     def __call__(self, *args, **kwargs) -> np.ndarray | None:
         """:func:`rrt_waypoints` (same arguments), in the child."""
-        if self._pool is None:
-            ctx = multiprocessing.get_context("spawn")  # a fresh OMPL, whatever the parent ran
-            self._pool = cf.ProcessPoolExecutor(1, mp_context=ctx)
-        return self._pool.submit(rrt_waypoints, *args, **kwargs).result()
+        if self._proc is None:
+            code = "from vsplam.planning.rrt import _serve; _serve()"
+            self._proc = subprocess.Popen(
+                [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+            )
+        assert self._proc.stdin is not None and self._proc.stdout is not None
+        try:
+            pickle.dump((args, kwargs), self._proc.stdin)
+            self._proc.stdin.flush()
+            ok, value = pickle.load(self._proc.stdout)
+        except (EOFError, OSError, pickle.UnpicklingError) as exc:
+            code = self._proc.poll()
+            self.close()
+            raise VsplamError(f"the RRT's child process failed (exit code {code}): {exc}") from None
+        if not ok:
+            raise value
+        return value
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return
+        with contextlib.suppress(OSError):
+            proc.stdin.close()  # type: ignore[union-attr]  # the child's loop ends at EOF
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        with contextlib.suppress(OSError):
+            proc.stdout.close()  # type: ignore[union-attr]
 
     def __enter__(self) -> RrtProcess:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _serve() -> None:
+    """The child of :class:`RrtProcess`: answers pickled queries on stdin until EOF. The answer
+    channel is the original stdout; what OMPL or Python print goes to stderr."""
+    channel = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    queries = sys.stdin.buffer
+    while True:
+        try:
+            args, kwargs = pickle.load(queries)
+        except EOFError:
+            return
+        try:
+            answer = (True, rrt_waypoints(*args, **kwargs))
+        except Exception as exc:
+            answer = (False, exc)
+        pickle.dump(answer, channel)
+        channel.flush()
 
 
 class FreeSpace(Protocol):

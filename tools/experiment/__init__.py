@@ -18,7 +18,9 @@ For every world (a random simulator room, reproducible from ``--seed`` and its i
 
 Every log is kept as MCAP in ``OUT/world_NNN/``: ``plan_C.mcap``, ``plan_U.mcap``,
 ``sim_C.mcap``, ``sim_U.mcap``, ``run_C.mcap``, ``run_U.mcap``, plus ``eval_C/`` and
-``eval_U/`` (metrics.json and plots) and ``result.json``. ``OUT/`` gets ``config.yaml`` (the
+``eval_U/`` (metrics.json and plots) and ``result.json``; with ``--loop slam`` the
+reference C's ``sim_C.mcap``, ``run_C.mcap`` and ``eval_C/``, and each SLAM-loop drive's
+logs and evaluation in ``splam_C/`` and ``splam_U/``. ``OUT/`` gets ``config.yaml`` (the
 whole config), ``table1.md`` (per world and aggregated: mean, standard deviation, paired
 differences C - U with Wilcoxon's signed-rank test), ``results.json``, ``fig_table1.png`` and
 ``index.md``.

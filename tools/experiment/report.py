@@ -290,14 +290,16 @@ def _index(res: ExperimentResult, table: str, figs: list[str]) -> str:
     for f in figs:
         lines += [f"![{f}]({f})", ""]
     lines += [
-        "Logs (MCAP, open in Foxglove) per world: `world_NNN/plan_{C,U}.mcap`, "
-        "`sim_{C,U}.mcap` (rendered camera + ground truth), `run_{C,U}.mcap` (vsplam output); "
-        "evaluation reports in `world_NNN/eval_{C,U}/`"
-        + (
-            "; the SLAM loop's drives in `world_NNN/splam_{C,U}/` (`loop.mcap`, `run.mcap`, "
-            "`sim.mcap`, `result.json`, `eval/`)."
+        (
+            "Logs (MCAP, open in Foxglove) per world: `world_NNN/plan_{C,U}.mcap` (the plans "
+            "on the true world); the open-loop reference C's `sim_C.mcap` (rendered camera + "
+            "ground truth), `run_C.mcap` (vsplam output) and evaluation `eval_C/`; the SLAM "
+            "loop's drives in `world_NNN/splam_{C,U}/` (`loop.mcap`, `run.mcap`, `sim.mcap`, "
+            "`result.json`, `eval/`)."
             if c.loop == "slam"
-            else "."
+            else "Logs (MCAP, open in Foxglove) per world: `world_NNN/plan_{C,U}.mcap`, "
+            "`sim_{C,U}.mcap` (rendered camera + ground truth), `run_{C,U}.mcap` (vsplam "
+            "output); evaluation reports in `world_NNN/eval_{C,U}/`."
         ),
         "",
     ]

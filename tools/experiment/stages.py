@@ -16,7 +16,7 @@ import numpy as np
 
 from vsplam.datasets.config_io import from_dict, to_plain
 from vsplam.datasets.errors import InputError, PlanningError, VsplamError
-from vsplam.datasets.fileio import write_text_atomic
+from vsplam.datasets.fileio import add_to_manifest, write_text_atomic
 from vsplam.planning.config import PlanningConfig
 from vsplam.planning.plan_log import read_plan_info
 from vsplam.tools.experiment.config import ExperimentConfig, whole_config
@@ -387,6 +387,7 @@ def run_splam(
         "keyframes": res.keyframes,
     }
     run_out, sim_log = drive_dir / "run.mcap", drive_dir / "sim.mcap"
+    add_to_manifest(drive_dir, "eval")  # a rerun's splam() clears it with the logs
     if _first_tracked_frame(run_out) is None:
         return {
             **row,
