@@ -655,16 +655,7 @@ class _Loop:
         goal_g = self._goal_in_ground(mount)
         subgoal = False
         try:
-            res = plan(
-                mi,
-                pose,
-                goal_g,
-                limits,
-                self.planner,
-                path_config=self.path,
-                rrt=self.rrt,
-                rrt_runner=self.rrt_runner,
-            )
+            res = self._plan(mi, pose, goal_g, limits)
         except (InputError, PlanningError) as exc:
             unseen = isinstance(exc, InputError) and _unseen_goal(exc.problem)
             steps = (
@@ -694,16 +685,7 @@ class _Loop:
             errors = []
             for sub in steps:  # the goal is beyond the map: a step toward it on the map first
                 try:
-                    res = plan(
-                        mi,
-                        pose,
-                        sub,
-                        limits,
-                        self.planner,
-                        path_config=self.path,
-                        rrt=self.rrt,
-                        rrt_runner=self.rrt_runner,
-                    )
+                    res = self._plan(mi, pose, sub, limits)
                     subgoal = True
                     break
                 except (InputError, PlanningError) as sub_exc:
@@ -728,6 +710,19 @@ class _Loop:
         info["subgoal"] = subgoal
         writer.write(topics.PLAN_PROFILE, profile_message(res, t_ns, info), t_ns)
         return True
+
+    def _plan(self, mi: MapInputs, pose: Pose, goal: Pose | None, limits: PlanLimits) -> PlanResult:
+        """The drive's planner from ``pose`` to ``goal`` on the map ``mi``."""
+        return plan(
+            mi,
+            pose,
+            goal,
+            limits,
+            self.planner,
+            path_config=self.path,
+            rrt=self.rrt,
+            rrt_runner=self.rrt_runner,
+        )
 
     def _keyframe_check(
         self, session: RunSession, limits: PlanLimits, mount: Mount, radius: float
