@@ -28,7 +28,7 @@ differences C - U with Wilcoxon's signed-rank test), ``results.json``, ``fig_tab
 Worlds run in parallel processes (``jobs``); with ``scheduler="tcp://HOST:PORT"`` the same
 tasks go to a Dask cluster (extra ``cluster``), whose workers must see ``OUT`` at the same path.
 OMPL's random generator can be seeded only once per process, so the RRT baseline is planned by
-a library call (:func:`rrt_child`) in a fresh Python process: the same world gives the same U
+a child Python process of its own (:class:`vsplam.planning.rrt.RrtProcess`): the same world gives the same U
 path whatever else the worker process did before.
 
 Modules: :mod:`.config` (the settings and the table's statistics), :mod:`.stages` (one
@@ -61,7 +61,6 @@ from vsplam.tools.experiment.report import (
 from vsplam.tools.experiment.stages import (
     plan_world,
     robot_path_with_warmup,
-    rrt_child,
     run_planner,
     warmup_ns,
     world_dir,
@@ -87,7 +86,6 @@ __all__ = [
     "reference_stats",
     "reproduce_command",
     "robot_path_with_warmup",
-    "rrt_child",
     "run_experiment",
     "run_planner",
     "warmup_ns",

@@ -1,21 +1,18 @@
 """The stages of one world: its start/goal pair and both plans (:func:`plan_world`, with the
-RRT baseline in a fresh process: :func:`rrt_child`), then per planner the warm-up drive, the
+RRT baseline in a fresh process: :class:`vsplam.planning.rrt.RrtProcess`), then per planner the warm-up drive, the
 rendered log, the vsplam run and its evaluation (:func:`run_planner`)."""
 
 from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vsplam.datasets.config_io import from_dict, to_plain
-from vsplam.datasets.errors import InputError, PlanningError, VsplamError
+from vsplam.datasets.errors import InputError, PlanningError
 from vsplam.datasets.fileio import add_to_manifest, write_text_atomic
 from vsplam.planning.config import PlanningConfig
 from vsplam.planning.plan_log import read_plan_info
@@ -91,58 +88,30 @@ def _sample_pair(
     raise InputError(None, "no start/goal pair at the asked distance fits in this world")
 
 
-def _rrt_subprocess(world_yaml: Path, start, goal, output: Path, planning: PlanningConfig) -> dict:
-    """The RRT plan in a fresh process (OMPL seeds its generator once per process, so each plan
-    gets the stream of a new process); writes the plan log and returns its info. The query
-    goes in as JSON, poses rounded to 6 decimals; :class:`PlanningError` when RRT finds no
-    path."""
-    request = {
-        "world": str(world_yaml),
-        "start": [float(f"{v:.6f}") for v in start],
-        "goal": [float(f"{v:.6f}") for v in goal],
-        "planning": to_plain(planning),
-        "output": str(output),
-    }
-    code = "from vsplam.tools.experiment.stages import rrt_child; rrt_child()"
-    proc = subprocess.run(
-        [sys.executable, "-c", code],
-        input=json.dumps(request),
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=600,
-    )
-    try:
-        answer = json.loads(proc.stdout.strip().splitlines()[-1])
-    except (IndexError, ValueError):  # a crash: not a property of the pair, do not resample
-        raise VsplamError(
-            f"the RRT process failed ({proc.returncode}): {proc.stderr.strip()}"
-        ) from None
-    if "no_path" in answer:
-        raise PlanningError(f"RRT: {answer['no_path']}")
-    return read_plan_info(output)
-
-
-def rrt_child() -> None:
-    """The RRT process of :func:`_rrt_subprocess`: a JSON query on stdin, a JSON answer (the
-    plan log written, or why there is no path) as the last line of stdout."""
+def _plan_rrt(world_yaml: Path, start, goal, output: Path, planning: PlanningConfig) -> dict:
+    """The RRT plan in a fresh process (:class:`vsplam.planning.rrt.RrtProcess`: OMPL seeds its
+    generator once per process, so each plan gets the stream of a new process) on the world
+    as its YAML file has it, poses rounded to 6 decimals; writes the plan log and returns its
+    info. :class:`PlanningError` when RRT finds no path."""
     from vsplam.datasets.sim.world import world_from_spec
     from vsplam.planning.plan import PlanLimits, Planner, plan
     from vsplam.planning.plan_log import write_plan
+    from vsplam.planning.rrt import RrtProcess
 
-    q = json.loads(sys.stdin.read())
-    planning = from_dict(PlanningConfig, q["planning"], "planning")
-    try:
-        world = world_from_spec(q["world"])
-        limits = PlanLimits.of(None, planning)  # the RRT ignores the tracker
+    world = world_from_spec(str(world_yaml))
+    limits = PlanLimits.of(None, planning)  # the RRT ignores the tracker
+    with RrtProcess() as rrt:
         result = plan(
-            world, tuple(q["start"]), tuple(q["goal"]), limits, Planner.RRT, rrt=planning.rrt
+            world,
+            tuple(float(f"{v:.6f}") for v in start),  # type: ignore[arg-type]
+            tuple(float(f"{v:.6f}") for v in goal),  # type: ignore[arg-type]
+            limits,
+            Planner.RRT,
+            rrt=planning.rrt,
+            rrt_runner=rrt,
         )
-    except (PlanningError, InputError) as exc:
-        print(json.dumps({"no_path": str(exc)}))
-        return
-    write_plan(Path(q["output"]), result, overwrite=True)
-    print(json.dumps({"written": q["output"]}))
+    write_plan(output, result, overwrite=True)
+    return read_plan_info(output)
 
 
 def plan_world(config: VsplamConfig | ExperimentConfig, index: int, out: Path) -> dict:
@@ -169,7 +138,7 @@ def plan_world(config: VsplamConfig | ExperimentConfig, index: int, out: Path) -
         start, goal = _sample_pair(world, rng, config, margin, radius)
         try:
             plan_c = plan(world, start, goal, limits, Planner.FLAT, path_config=planning.path)
-            info_u = _rrt_subprocess(world_yaml, start, goal, folder / "plan_U.mcap", planning)
+            info_u = _plan_rrt(world_yaml, start, goal, folder / "plan_U.mcap", planning)
         except (InputError, PlanningError) as exc:
             reasons.append(str(exc))
             continue
