@@ -549,6 +549,23 @@ def check_heading_rate(path: PlannedPath, n: int) -> float:
 OK_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
+@dataclass
+class IterationBudget:
+    """IPOPT iterations that several plans share (the tries of one replan, say): each
+    round of chains of :func:`plan_path` gets at most what is left, and every solve spends
+    from it. Mutable on purpose: the plans that share it spend it. Counted in iterations,
+    not seconds, so that a run is the same on any machine."""
+
+    remaining: int
+
+    def spend(self, iterations: int) -> None:
+        self.remaining -= iterations
+
+    @property
+    def spent(self) -> bool:
+        return self.remaining <= 0
+
+
 def plan_path(
     start: tuple[float, float, float],
     goal: tuple[float, float, float],
@@ -557,6 +574,7 @@ def plan_path(
     obstacles: tuple[Obstacle2D, ...] = (),
     free_space: FreeSpace | None = None,
     reverse: bool = PlanningConfig.allow_reverse,
+    shared: IterationBudget | None = None,
 ) -> PlannedPath:
     """A heading-constrained path from start to goal (x, y, theta; world frame, metres and
     radians) with |dtheta/ds| <= phi (rad/m), clear of the obstacle circles and, when
@@ -584,7 +602,9 @@ def plan_path(
     ``max_violation`` is re-solved with that excess as margin (``violation_retries``); one
     that still fails (NLP, goal, (7), obstacles, free space) is halved along the skeleton, up
     to ``max_bisections`` deep; then (the chain abandoned there) the next chain is tried
-    (up to ``max_words``), all within ``max_total_iterations`` IPOPT iterations. The result's ``stats`` say which
+    (up to ``max_words``), all within ``max_total_iterations`` IPOPT iterations (and within
+    what is left of ``shared``, which the solves spend; a round starts only while some is
+    left, the first always). The result's ``stats`` say which
     skeleton was used, how many pieces, bisections and re-solves, and the CPU time.
 
     The path keeps ``clearance_m`` beyond each circle, or half the clearance of the nearer
@@ -619,10 +639,16 @@ def plan_path(
     best = None
     tried = 0
     for candidates in rounds:
+        if best is not None and shared is not None and shared.spent:
+            break
         budget = config.max_total_iterations
+        if shared is not None:
+            budget = min(budget, max(1, shared.remaining))
         for chain, test, fraction in candidates:
             attempt = _solve_along(chain, start, goal, phi, config, obstacles, free_space, budget)
             budget -= attempt["iterations"]
+            if shared is not None:
+                shared.spend(attempt["iterations"])
             tried += 1
             attempt["stats"]["words_tried"] = tried
             attempt["stats"]["skeleton_test"] = test

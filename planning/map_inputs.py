@@ -77,7 +77,13 @@ from vsplam.datasets.planes import DenseMap
 from vsplam.datasets.poses import Sim3
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.planning.config import FreeSpaceRule, PlanningConfig
-from vsplam.planning.flatness import Obstacle2D, PathConfig, PlannedPath, plan_path
+from vsplam.planning.flatness import (
+    IterationBudget,
+    Obstacle2D,
+    PathConfig,
+    PlannedPath,
+    plan_path,
+)
 
 
 # ----------------------------------------------------------------------------- loading
@@ -521,22 +527,31 @@ class OccupancyGrid:
         return b | ~self.known if self.free_space.unknown_blocks else b
 
     def with_robot_at(self, xy: tuple[float, float]) -> OccupancyGrid:
-        """The grid with the robot standing at ``xy`` (ground frame): with
-        ``FreeSpaceRule.SEEN``, when that cell is known, the unknown cells of the robot's disc
-        (``robot_radius``) become known free, as its own footprint is (the blind zone in
-        front of a camera that looks down at the floor), so that the clearance there is at
-        least the robot radius unless an occupied cell is that close. Otherwise the grid
-        itself."""
+        """The grid with the robot standing at ``xy`` (ground frame), its disc of
+        ``robot_radius`` (and half a cell) round the cell there: the occupied cells of the
+        disc are cleared (nothing stands where the robot stands: those are mis-triangulated
+        points, as at a keyframe's ``GridConfig.carve_radius``), and with a rule that keeps
+        the robot off unknown cells, when the robot's cell is known, the unknown cells of the
+        disc become known free, as its own footprint is (the blind zone in front of a camera
+        that looks down at the floor). The clearance there is then at least the robot radius
+        unless an enclosed cell is that close. The grid itself when neither changes anything
+        (a robot off the grid, or an unknown cell: the robot cannot claim space it was never
+        near)."""
         r, c, inside = self.cell_of(np.asarray(xy, float).reshape(1, 2))
-        if not self.free_space.unknown_blocks or not (inside[0] and self.known[r[0], c[0]]):
+        if not inside[0]:
             return self
         # every cell whose centre is within the robot radius and half a cell of the start's
         # cell centre: the clearance there is then above the robot radius
         rows, cols = np.indices(self.shape)
         d = np.hypot(rows - r[0], cols - c[0])
         disc = d <= self.robot_radius / self.resolution + 0.5 + 1e-6
-        known = self.known | (disc & ~self.occupied)
-        grid = dataclasses.replace(self, known=known, extent=self.region | disc)
+        carve = disc & self.occupied
+        claim = self.free_space.unknown_blocks and bool(self.known[r[0], c[0]])
+        if not carve.any() and not claim:
+            return self
+        grid = dataclasses.replace(self, occupied=self.occupied & ~carve)
+        if claim:
+            grid = dataclasses.replace(grid, known=self.known | disc, extent=self.region | disc)
         return dataclasses.replace(grid, clearance=_clearance(grid.barrier, self.resolution))
 
     @property
@@ -1165,6 +1180,13 @@ def _component_circles(
     return out
 
 
+def _first_touch(xy: np.ndarray, o: Obstacle2D, tol: float) -> int:
+    """The first of the path samples ``xy`` (N, 2), in path order, within ``tol`` of their
+    nearest approach to the circle ``o``."""
+    d = np.hypot(xy[:, 0] - o.x, xy[:, 1] - o.y) - o.r
+    return int(np.flatnonzero(d <= d.min() + tol)[0])
+
+
 def plan_path_on_grid(
     start: tuple[float, float, float],
     goal: tuple[float, float, float],
@@ -1172,18 +1194,20 @@ def plan_path_on_grid(
     grid: OccupancyGrid,
     config: PathConfig | None = None,
     max_rounds: int = 6,
-    max_circles: int = 24,
+    max_circles: int = 48,
     max_obstacle_radius: float = 1.0,
     reverse: bool = PlanningConfig.allow_reverse,
+    shared: IterationBudget | None = None,
 ) -> tuple[PlannedPath, tuple[Obstacle2D, ...]]:
     """The flatness planner on an obstacle grid: solve, find where the path comes closer to
     an occupied cell (with ``FreeSpaceRule.SEEN``, a barrier cell: occupied, enclosed or
     unknown) than the robot radius, add circles for those obstacles (a small
     connected obstacle as its enclosing circle, cells of a large one - a wall - one circle
     each, spaced at least a robot radius apart), re-solve; at most ``max_rounds`` solves and
-    ``max_circles`` circles. Returns the last path (its ``success`` is False and its message
-    says why when it still collides) and the circles used. ``reverse``: as for
-    :func:`vsplam.planning.flatness.plan_path`."""
+    ``max_circles`` circles (when the new ones do not all fit, those the path runs into
+    first); no further solve once ``shared`` is spent. Returns the last path
+    (its ``success`` is False and its message says why when it still collides) and the
+    circles used. ``reverse``, ``shared``: as for :func:`vsplam.planning.flatness.plan_path`."""
     config = config or PathConfig()
     # off the map counts as an obstacle: the circles keep the path inside what the map covers
     obstacles = grid.barrier | ~grid.known
@@ -1198,9 +1222,9 @@ def plan_path_on_grid(
     # order, the order of np.argwhere: label k is the cell occ_rc[k - 1].
     occ_rc = np.argwhere(obstacles)
     circles: list[Obstacle2D] = []
-    path = plan_path(start, goal, phi, config, (), reverse=reverse)
+    path = plan_path(start, goal, phi, config, (), reverse=reverse, shared=shared)
     for _ in range(max_rounds - 1):
-        if not path.success:
+        if not path.success or (shared is not None and shared.spent):
             break
         s = path.sample()
         xy = np.c_[s["x"], s["y"]]
@@ -1222,10 +1246,14 @@ def plan_path_on_grid(
             for o in new
             if all(math.hypot(o.x - p.x, o.y - p.y) > 0.5 * grid.resolution for p in circles)
         ]
-        if not new or len(circles) + len(new) > max_circles:
+        room = max_circles - len(circles)
+        if not new or room <= 0:
             break
-        circles += new
-        path = plan_path(start, goal, phi, config, tuple(circles), reverse=reverse)
+        # the obstacles the path runs into first, when not all fit: the next solve goes
+        # round them and meets the others elsewhere, or not at all
+        new.sort(key=lambda o: _first_touch(xy[bad], o, grid.resolution))
+        circles += new[:room]
+        path = plan_path(start, goal, phi, config, tuple(circles), reverse=reverse, shared=shared)
     s = path.sample()
     xy = np.c_[s["x"], s["y"]]
     bad = grid.clearance_at(xy) < grid.robot_radius

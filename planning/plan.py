@@ -30,7 +30,13 @@ import numpy as np
 
 from vsplam.datasets.errors import InputError, PlanningError
 from vsplam.planning.config import PathConfig, Planner, PlanningConfig, RRTConfig
-from vsplam.planning.flatness import Obstacle2D, PlannedPath, plan_path, same_pose
+from vsplam.planning.flatness import (
+    IterationBudget,
+    Obstacle2D,
+    PlannedPath,
+    plan_path,
+    same_pose,
+)
 from vsplam.planning.limits import (
     RobotLimits,
     TrackerBudget,
@@ -213,8 +219,13 @@ def plan(
     path_config: PathConfig | None = None,
     rrt: RRTConfig | None = None,
     rrt_runner: Callable[..., np.ndarray | None] | None = None,
+    iterations: IterationBudget | None = None,
 ) -> PlanResult:
     """A path and velocity profile from ``start`` to ``goal`` in ``space``.
+
+    ``iterations``: IPOPT iterations the flatness planner shares with other plans (it
+    spends them; see :func:`vsplam.planning.flatness.plan_path`): a bound on the time of
+    several tries together.
 
     ``rrt_runner``: what computes the RRT's waypoints (default
     :func:`vsplam.planning.rrt.rrt_waypoints` in this process; a
@@ -269,9 +280,9 @@ def plan(
     for g in goals:
         try:
             if on_map:
-                result = _plan_flat_map(space, start, g, limits, path_config)
+                result = _plan_flat_map(space, start, g, limits, path_config, iterations)
             else:
-                result = _plan_flat_world(space, start, g, limits, path_config)
+                result = _plan_flat_world(space, start, g, limits, path_config, iterations)
             break
         except (InputError, PlanningError) as exc:
             if goal is not None:
@@ -425,7 +436,12 @@ def _flat_result(
 
 # ---------------------------------------------------------------------------- planners
 def _plan_flat_world(
-    world: World, start: Pose, goal: Pose, limits: PlanLimits, config: PathConfig
+    world: World,
+    start: Pose,
+    goal: Pose,
+    limits: PlanLimits,
+    config: PathConfig,
+    shared: IterationBudget | None = None,
 ) -> PlanResult:
     radius = limits.robot_radius
     _check_world_pose(world, "goal", goal, radius)
@@ -441,6 +457,7 @@ def _plan_flat_world(
         obstacle_circles(world, radius),
         free_space=lambda xy: world.inside_free_space(xy, radius),
         reverse=limits.allow_reverse,
+        shared=shared,
     )
     if not path.success:
         raise PlanningError(
@@ -459,14 +476,19 @@ def _plan_flat_world(
 
 
 def _plan_flat_map(
-    mi: MapInputs, start: Pose, goal: Pose, limits: PlanLimits, config: PathConfig
+    mi: MapInputs,
+    start: Pose,
+    goal: Pose,
+    limits: PlanLimits,
+    config: PathConfig,
+    shared: IterationBudget | None = None,
 ) -> PlanResult:
     _check_map_pose(mi, "goal", goal)
     depth_at = map_depth(mi)
     line = line_limits(depth_at, start, goal, limits)
     phi = line.phi
     path, circles = plan_path_on_grid(
-        start, goal, phi, mi.grid, config, reverse=limits.allow_reverse
+        start, goal, phi, mi.grid, config, reverse=limits.allow_reverse, shared=shared
     )
     if not path.success:
         raise PlanningError(

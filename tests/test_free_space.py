@@ -14,6 +14,7 @@ from vsplam.planning.footprint import footprint_errors
 from vsplam.planning.map_inputs import (
     FloorViews,
     GridConfig,
+    _clearance,
     camera_pose_ground,
     occupancy_grid,
 )
@@ -184,6 +185,26 @@ def test_the_robot_footprint_is_free_where_it_stands():
     assert g.with_robot_at((5.0, 2.0)) is g
     hull = _grid(FreeSpaceRule.HULL)
     assert hull.with_robot_at((0.7, 2.0)) is hull
+
+
+@pytest.mark.parametrize("rule", [FreeSpaceRule.HULL, FreeSpaceRule.FACED])
+def test_map_points_where_the_robot_stands_are_no_obstacle(rule):
+    """An occupied cell 0.15 m from the robot (inside its radius) is cleared where the robot
+    stands; one 0.5 m away stays."""
+    import dataclasses
+
+    g = _grid(rule)
+    at = (0.7, 2.0)
+    r, c, _ = g.cell_of(np.array([[at[0] + 0.15, at[1]], [at[0] + 0.5, at[1]]]))
+    occupied = g.occupied.copy()
+    occupied[r, c] = True
+    g = dataclasses.replace(g, occupied=occupied)
+    g = dataclasses.replace(g, clearance=_clearance(g.barrier, g.resolution))
+    assert g.clearance_at(np.array([at]))[0] < RADIUS
+    h = g.with_robot_at(at)
+    assert not h.occupied[r[0], c[0]] and h.occupied[r[1], c[1]]
+    assert h.clearance_at(np.array([at]))[0] >= RADIUS
+    assert g.occupied[r[0], c[0]]  # the grid it was made from is unchanged
 
 
 def test_footprint_figures_over_the_extent():

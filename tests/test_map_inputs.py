@@ -310,6 +310,16 @@ def test_the_flatness_planner_stays_on_a_small_map() -> None:
     assert circles
     s = path.sample()
     assert grid.inside_free_space(np.c_[s["x"], s["y"]]).all()
+    # fewer circles allowed than the wedge's edges the first path crosses: the ones it meets
+    # first are added, and the path round them stays inside
+    few = len(circles) - 2
+    path, circles = plan_path_on_grid(
+        (1.0, 0.0, 0.0), (2.5, 0.0, math.pi), 1.5, grid, max_circles=few
+    )
+    assert path.success, path.message
+    assert len(circles) == few
+    s = path.sample()
+    assert grid.inside_free_space(np.c_[s["x"], s["y"]]).all()
 
 
 def test_rrt_on_the_grid(logs) -> None:

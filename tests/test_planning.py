@@ -15,7 +15,14 @@ from vsplam.datasets.sim.render import Renderer
 from vsplam.datasets.sim.robot import Mount
 from vsplam.datasets.sim.simulate import DEFAULT_CAMERA
 from vsplam.datasets.sim.world import World, demo_world
-from vsplam.planning.flatness import Obstacle2D, PathConfig, _qp_initial_guess, evaluate, plan_path
+from vsplam.planning.flatness import (
+    IterationBudget,
+    Obstacle2D,
+    PathConfig,
+    _qp_initial_guess,
+    evaluate,
+    plan_path,
+)
 from vsplam.planning.limits import (
     RobotLimits,
     TrackerBudget,
@@ -140,6 +147,27 @@ def test_path_stays_in_the_free_space_it_is_given() -> None:
     assert path.success, path.message
     assert path.sample()["y"].min() >= -0.2
     assert path.max_violation <= 0.01
+
+
+def test_plans_spend_a_shared_iteration_budget_and_stop_when_it_is_spent() -> None:
+    """A plan spends the IPOPT iterations it uses from a shared budget; a hopeless query (a
+    forward-only U-turn between three circles) given a small budget stops after one chain,
+    where it would otherwise go on through the other chains."""
+    easy = IterationBudget(10**6)
+    path = plan_path((0.0, 0.0, 0.0), (2.0, 0.5, 0.3), 1.0, shared=easy)
+    assert path.success and 10**6 - easy.remaining == path.iterations > 0
+    walls = (Obstacle2D(1.0, 0.8, 0.3), Obstacle2D(1.0, -0.8, 0.3), Obstacle2D(1.8, 0.0, 0.3))
+    cfg = PathConfig(max_total_iterations=800)
+    spent = {}
+    for n in (10**6, 100):
+        shared = IterationBudget(n)
+        path = plan_path(
+            (0.0, 0.0, 0.0), (1.0, 0.0, math.pi), 1.5, cfg, walls, reverse=False, shared=shared
+        )
+        assert not path.success
+        spent[n] = n - shared.remaining
+    assert spent[100] >= 100  # the chain it started is finished
+    assert spent[100] < 0.6 * spent[10**6]
 
 
 def test_qp_warm_start_satisfies_its_constraints() -> None:

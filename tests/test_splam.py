@@ -82,6 +82,30 @@ def test_steps_toward_a_goal_behind_leave_room_to_turn() -> None:
         assert math.hypot(a[0] - b[0], a[1] - b[1]) >= SUBGOAL_MIN_M
 
 
+def test_a_robot_facing_an_obstacle_backs_up_to_explore() -> None:
+    """With a wall 0.4 m ahead of the robot, straight ahead is no step toward a goal beyond
+    the map, straight back is (a robot that may reverse); a forward-only robot has none, and
+    no step is where the robot already stood at a step."""
+    from types import SimpleNamespace
+
+    from vsplam.planning.map_inputs import GridConfig, occupancy_grid
+    from vsplam.tools.splam import _Loop
+
+    rng = np.random.default_rng(0)
+    wall = np.c_[np.full(400, 1.4), rng.uniform(-1.5, 1.5, 400), rng.uniform(0.2, 1.0, 400)]
+    room = np.c_[rng.uniform(-3.0, 1.4, 400), rng.choice([-1.5, 1.5], 400), np.full(400, 0.5)]
+    cams = np.c_[np.linspace(-2.0, 1.0, 10), np.zeros(10)]
+    grid = occupancy_grid(np.r_[wall, room], cams, 0.25, GridConfig())
+    identity = SimpleNamespace(apply=lambda p: np.asarray(p, float).reshape(-1, 3))
+    mi = SimpleNamespace(grid=grid, ground=SimpleNamespace(sim3=identity))
+    loop = _Loop(SplamConfig(), START, 1 / 30, None, "flat", None)  # type: ignore[arg-type]
+    pose = (1.0, 0.0, 0.0)
+    assert loop._explore_steps(mi, pose, reverse=True) == [(0.5, 0.0, 0.0)]  # type: ignore[arg-type]
+    assert loop._explore_steps(mi, pose, reverse=False) == []  # type: ignore[arg-type]
+    loop.visited = np.array([[0.5, 0.0, 0.0]])
+    assert loop._explore_steps(mi, pose, reverse=True) == []  # type: ignore[arg-type]
+
+
 def test_a_lost_robot_turns_back_to_its_last_keyframe_then_sweeps_around_it() -> None:
     """While lost, on the spot: back to the heading of the last keyframe (where the map is),
     then back and forth ``search_amplitude`` around it, never faster than ``search_rate``."""

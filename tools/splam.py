@@ -64,6 +64,7 @@ from vsplam.datasets.sim.world import World
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.frontend.tracker import TrackingEvent, TrackingQuality
 from vsplam.planning.config import FreeSpaceRule, PathConfig, RRTConfig
+from vsplam.planning.flatness import IterationBudget
 from vsplam.planning.limits import TrackerBudget
 from vsplam.planning.map_inputs import GridConfig, MapInputs, map_inputs, run_map_of
 from vsplam.planning.plan import (
@@ -114,8 +115,16 @@ class SplamConfig:
     k_theta: float = 3.0  # heading (1/m)
     subgoal_tries: int = 4  # steps tried per plan toward a goal beyond the map
     limit_tolerance: float = 0.1  # a plan stands while its speed is this close to the limits
-    explore_m: float = 0.5  # straight ahead, the last step tried toward a goal beyond the map
+    # straight ahead (then back), the last steps tried toward a goal beyond the map
+    explore_m: float = 0.5
     turn_room: float = 0.75  # turning radii a step needs around it to turn round (3-point)
+    # IPOPT iterations one replan's tries share (the goal's plan, then the steps'), and at
+    # most what the plan toward one step may take: where no path fits, a replan costs this
+    # much at most (about 3 ms per iteration on this machine), and a hopeless step leaves
+    # the rest to the next one (a plan to a step takes tens to hundreds; one to the goal
+    # round many of the map's obstacles, a few thousand)
+    replan_iterations: int = 4000
+    step_iterations: int = 600
     free_space: FreeSpaceRule = FreeSpaceRule.FACED  # the robot's map: what it counts free
     seed: int = 0  # the simulator's sensor noise
     noise_sigma: float = 2.0  # grey levels, as the experiment renders
@@ -591,7 +600,8 @@ class _Loop:
         self.planner, self.rrt, self.path = planner, rrt, path or PathConfig()
         # the drive's RRT plans in a child process of their own (deterministic: RrtProcess)
         self.rrt_runner = RrtProcess() if planner is Planner.RRT else None
-        self.subgoal = False  # the plan leads to a step toward a goal beyond the map
+        self.subgoal = False  # the plan leads to a step toward the goal
+        self.goal_beyond = False  # ... toward a goal beyond the map (not one with no path yet)
         self.visited = np.zeros((0, 3))  # map-frame positions of the steps reached
         # the map blocks the rest of the plan and no new path was found: the reference stops
         # at this profile time, short of the block; replans are retried from there
@@ -653,11 +663,15 @@ class _Loop:
         pose = base_pose_in_ground(T_map_cam, mi, mount)
         g_in_s = self._start_to_ground(mount)
         goal_g = self._goal_in_ground(mount)
-        subgoal = False
+        subgoal = beyond = False
+        shared = IterationBudget(self.c.replan_iterations)
         try:
-            res = self._plan(mi, pose, goal_g, limits)
+            res = self._plan(mi, pose, goal_g, limits, shared)
         except (InputError, PlanningError) as exc:
-            unseen = isinstance(exc, InputError) and _unseen_goal(exc.problem)
+            # the goal beyond the map, or on it with no path there yet (from a step nearer
+            # it, on the grown map, one may be found): a step toward it first
+            beyond = isinstance(exc, InputError) and _unseen_goal(exc.problem)
+            unseen = beyond or isinstance(exc, PlanningError)
             steps = (
                 _subgoals(
                     mi,
@@ -671,9 +685,8 @@ class _Loop:
                 if unseen and goal_g is not None
                 else []
             )
-            ahead = compose(pose, (self.c.explore_m, 0.0, 0.0))
-            if unseen and mi.grid.inside_free_space(np.array([ahead[:2]]))[0]:
-                steps.append(ahead)  # no step reachable: a little further, to see more
+            if unseen:
+                steps += self._explore_steps(mi, pose, limits.allow_reverse)
             if not steps:
                 self.plan_failures += 1
                 self.last_error = exc.problem
@@ -682,19 +695,29 @@ class _Loop:
                     # stop rather than drive on
                     self.end(Outcome.NO_PATH, f"on the map, the {exc.problem}")
                 return False
-            errors = []
+            errors, spent = [], False
             for sub in steps:  # the goal is beyond the map: a step toward it on the map first
+                if shared.spent and self.planner is Planner.FLAT:
+                    spent = True
+                    break
                 try:
-                    res = self._plan(mi, pose, sub, limits)
+                    res = self._plan(mi, pose, sub, limits, shared, self.c.step_iterations)
                     subgoal = True
                     break
                 except (InputError, PlanningError) as sub_exc:
                     errors.append(f"({sub[0]:.2f}, {sub[1]:.2f}): {sub_exc.problem}")
-            else:
+            if not subgoal:
                 self.plan_failures += 1
-                self.last_error = f"toward {len(steps)} steps, the first at {errors[0]}"
+                self.last_error = f"toward {len(errors)} of {len(steps)} steps" + (
+                    f", the first at {errors[0]}" if errors else ""
+                )
+                if spent:
+                    self.last_error += (
+                        f"; the replan's {self.c.replan_iterations} IPOPT iterations spent"
+                    )
                 return False
         self.subgoal = subgoal
+        self.goal_beyond = subgoal and beyond
         self.block_tau = self.block_since = None
         if self.goal_start is None:  # an automatic goal is fixed at the first plan
             self.goal_start = compose(g_in_s, res.goal)
@@ -711,18 +734,52 @@ class _Loop:
         writer.write(topics.PLAN_PROFILE, profile_message(res, t_ns, info), t_ns)
         return True
 
-    def _plan(self, mi: MapInputs, pose: Pose, goal: Pose | None, limits: PlanLimits) -> PlanResult:
-        """The drive's planner from ``pose`` to ``goal`` on the map ``mi``."""
-        return plan(
-            mi,
-            pose,
-            goal,
-            limits,
-            self.planner,
-            path_config=self.path,
-            rrt=self.rrt,
-            rrt_runner=self.rrt_runner,
-        )
+    def _explore_steps(self, mi: MapInputs, pose: Pose, reverse: bool) -> list[Pose]:
+        """The last steps tried toward a goal beyond the map when no step nearer it is
+        reachable: ``explore_m`` straight ahead (to see more), then, for a robot that may
+        reverse, as far straight back (from a pose with an obstacle just ahead, no turn
+        toward the steps fits; backed up, one does). Each only where it is free and not
+        where the robot already stood at a step (backed up from a step, straight ahead is
+        that step again)."""
+        visited = mi.ground.sim3.apply(self.visited)[:, :2]
+        steps = []
+        for d in (self.c.explore_m, -self.c.explore_m) if reverse else (self.c.explore_m,):
+            p = compose(pose, (d, 0.0, 0.0))
+            near = np.hypot(visited[:, 0] - p[0], visited[:, 1] - p[1]) < 0.5 * SUBGOAL_MIN_M
+            if mi.grid.inside_free_space(np.array([p[:2]]))[0] and not near.any():
+                steps.append(p)
+        return steps
+
+    def _plan(
+        self,
+        mi: MapInputs,
+        pose: Pose,
+        goal: Pose | None,
+        limits: PlanLimits,
+        shared: IterationBudget | None = None,
+        cap: int | None = None,
+    ) -> PlanResult:
+        """The drive's planner from ``pose`` to ``goal`` on the map ``mi`` (the flatness
+        planner within what is left of ``shared``, which it spends, and within ``cap``)."""
+        own = None
+        if shared is not None:
+            own = IterationBudget(min(cap or shared.remaining, shared.remaining))
+        start = own.remaining if own is not None else 0
+        try:
+            return plan(
+                mi,
+                pose,
+                goal,
+                limits,
+                self.planner,
+                path_config=self.path,
+                rrt=self.rrt,
+                rrt_runner=self.rrt_runner,
+                iterations=own,
+            )
+        finally:
+            if shared is not None and own is not None:
+                shared.spend(start - own.remaining)
 
     def _keyframe_check(
         self, session: RunSession, limits: PlanLimits, mount: Mount, radius: float
@@ -730,15 +787,15 @@ class _Loop:
         """After a keyframe: why the plan must change on the grown map (None: it stands), and
         that map. A plan stands while the rest of its path is free on the new map and its
         speed stays within the limits the new map's depth sets there (to ``limit_tolerance``);
-        a plan toward a step is replaced as soon as the goal itself is on the map. Replanning
-        at every keyframe instead makes a robot on a small map start a new manoeuvre each
-        time and never finish one."""
+        a plan toward a step to a goal beyond the map is replaced as soon as the goal is on
+        it. Replanning at every keyframe instead makes a robot on a small map start a new
+        manoeuvre each time and never finish one."""
         try:
             mi = self._map_inputs(session, radius, mount)
         except InputError:
             return None, None
         g = self._goal_in_ground(mount)
-        if self.subgoal and g is not None:
+        if self.goal_beyond and g is not None:
             if mi.grid.inside_free_space(np.array([g[:2]]))[0]:
                 return Trigger.GOAL_ON_MAP, mi
         rest = self.profile[:, self.profile[0] >= self.tau]
@@ -870,7 +927,9 @@ class _Loop:
             if not self._replan(
                 result.T_world_cam, session, limits, mount, radius, writer, Trigger.AT_STEP
             ):
-                self.end(Outcome.NO_PATH, "the map does not grow toward the goal")
+                self.end(
+                    Outcome.NO_PATH, f"the map does not grow toward the goal ({self.last_error})"
+                )
                 return 0.0, 0.0
             pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
             ref = _reference(self.profile, self.tau)
