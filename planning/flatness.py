@@ -557,9 +557,18 @@ class IterationBudget:
     not seconds, so that a run is the same on any machine."""
 
     remaining: int
+    parent: IterationBudget | None = None  # spent from as well (see :meth:`capped`)
 
     def spend(self, iterations: int) -> None:
         self.remaining -= iterations
+        if self.parent is not None:
+            self.parent.spend(iterations)
+
+    def capped(self, cap: int | None) -> IterationBudget:
+        """A budget of at most ``cap`` (None: no cap) of what is left here; what it spends
+        is spent here too."""
+        left = self.remaining if cap is None else min(cap, self.remaining)
+        return IterationBudget(left, self)
 
     @property
     def spent(self) -> bool:

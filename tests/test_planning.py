@@ -168,6 +168,12 @@ def test_plans_spend_a_shared_iteration_budget_and_stop_when_it_is_spent() -> No
         spent[n] = n - shared.remaining
     assert spent[100] >= 100  # the chain it started is finished
     assert spent[100] < 0.6 * spent[10**6]
+    # a capped share spends from the budget it was cut from
+    outer = IterationBudget(1000)
+    inner = outer.capped(300)
+    inner.spend(120)
+    assert (inner.remaining, outer.remaining) == (180, 880)
+    assert outer.capped(None).remaining == 880 and outer.capped(5000).remaining == 880
 
 
 def test_qp_warm_start_satisfies_its_constraints() -> None:

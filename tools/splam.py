@@ -671,7 +671,7 @@ class _Loop:
             # the goal beyond the map, or on it with no path there yet (from a step nearer
             # it, on the grown map, one may be found): a step toward it first
             beyond = isinstance(exc, InputError) and _unseen_goal(exc.problem)
-            unseen = beyond or isinstance(exc, PlanningError)
+            stepwise = beyond or isinstance(exc, PlanningError)
             steps = (
                 _subgoals(
                     mi,
@@ -682,10 +682,10 @@ class _Loop:
                     self.c.turn_room,
                     mi.ground.sim3.apply(self.visited)[:, :2],
                 )
-                if unseen and goal_g is not None
+                if stepwise and goal_g is not None
                 else []
             )
-            if unseen:
+            if stepwise:
                 steps += self._explore_steps(mi, pose, limits.allow_reverse)
             if not steps:
                 self.plan_failures += 1
@@ -697,7 +697,7 @@ class _Loop:
                 return False
             errors, spent = [], False
             for sub in steps:  # the goal is beyond the map: a step toward it on the map first
-                if shared.spent and self.planner is Planner.FLAT:
+                if shared.spent:  # (the RRT spends none)
                     spent = True
                     break
                 try:
@@ -761,25 +761,17 @@ class _Loop:
     ) -> PlanResult:
         """The drive's planner from ``pose`` to ``goal`` on the map ``mi`` (the flatness
         planner within what is left of ``shared``, which it spends, and within ``cap``)."""
-        own = None
-        if shared is not None:
-            own = IterationBudget(min(cap or shared.remaining, shared.remaining))
-        start = own.remaining if own is not None else 0
-        try:
-            return plan(
-                mi,
-                pose,
-                goal,
-                limits,
-                self.planner,
-                path_config=self.path,
-                rrt=self.rrt,
-                rrt_runner=self.rrt_runner,
-                iterations=own,
-            )
-        finally:
-            if shared is not None and own is not None:
-                shared.spend(start - own.remaining)
+        return plan(
+            mi,
+            pose,
+            goal,
+            limits,
+            self.planner,
+            path_config=self.path,
+            rrt=self.rrt,
+            rrt_runner=self.rrt_runner,
+            iterations=shared.capped(cap) if shared is not None else None,
+        )
 
     def _keyframe_check(
         self, session: RunSession, limits: PlanLimits, mount: Mount, radius: float
