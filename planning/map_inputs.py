@@ -20,7 +20,7 @@ ground-truth camera positions.
 Obstacle grid (:func:`occupancy_grid`): cells of ``GridConfig.resolution`` metres; a cell is
 occupied when at least ``GridConfig.min_points`` map points with a height in
 ``[min_height, max_height]`` fall in it. Clearance is the Euclidean distance transform of the
-occupied cells (cv2.distanceTransform), less half a cell; the inflated obstacles are the cells
+occupied cells (an exact Euclidean distance transform), less half a cell; the inflated obstacles are the cells
 with clearance below the robot radius. Cells the robot itself drove over (within the robot
 radius of a keyframe camera) are never occupied. Points farther than ``max_range`` from
 every keyframe camera are left out. The grid spans the points' extent less ``trim_percent`` at
@@ -69,6 +69,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from vsplam.datasets.camera import CameraModel
 from vsplam.datasets.errors import InputError, LogError
@@ -765,7 +766,9 @@ def _clearance(barrier: np.ndarray, res: float) -> np.ndarray:
     """(H, W) float32 metres from each cell centre to the nearest barrier cell's edge."""
     if not barrier.any():
         return np.full(barrier.shape, np.inf, np.float32)
-    dist = cv2.distanceTransform((~barrier).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    # scipy's exact transform: OpenCV's DIST_MASK_PRECISE gave results that differ in the
+    # last bits from one call to the next on the same input
+    dist = ndimage.distance_transform_edt(~barrier)
     return np.maximum(dist * res - 0.5 * res, 0.0).astype(np.float32)
 
 

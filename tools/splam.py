@@ -43,8 +43,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
+from scipy import ndimage
 
 from vsplam.datasets.errors import InputError, PlanningError
 from vsplam.datasets.fileio import (
@@ -511,7 +511,7 @@ def _subgoals(
     for v in np.asarray(visited if visited is not None else [], float).reshape(-1, 2):
         free &= np.hypot(xy[:, 0] - v[0], xy[:, 1] - v[1]) >= SUBGOAL_MIN_M
     open_ = (~(g.barrier | ~g.known)).astype(np.uint8)
-    room = cv2.distanceTransform(open_, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * g.resolution
+    room = ndimage.distance_transform_edt(open_) * g.resolution  # (exact, deterministic)
     roomy = room.reshape(-1) >= g.robot_radius + turn_room / phi
     d = np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])
     cand = np.flatnonzero(free)
