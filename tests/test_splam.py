@@ -85,7 +85,9 @@ def test_steps_toward_a_goal_behind_leave_room_to_turn() -> None:
 def test_a_robot_facing_an_obstacle_backs_up_to_explore() -> None:
     """With a wall 0.4 m ahead of the robot, straight ahead is no step toward a goal beyond
     the map, straight back is (a robot that may reverse); a forward-only robot has none, and
-    no step is where the robot already stood at a step."""
+    no step is where the robot already stood at a step facing the same way. With the goal off to the left, the
+    robot first backs up along an arc that turns its camera toward the goal: at the rate
+    the step's fraction of phi allows, on the circle that takes it there."""
     from types import SimpleNamespace
 
     from vsplam.planning.map_inputs import GridConfig, occupancy_grid
@@ -98,12 +100,29 @@ def test_a_robot_facing_an_obstacle_backs_up_to_explore() -> None:
     grid = occupancy_grid(np.r_[wall, room], cams, 0.25, GridConfig())
     identity = SimpleNamespace(apply=lambda p: np.asarray(p, float).reshape(-1, 3))
     mi = SimpleNamespace(grid=grid, ground=SimpleNamespace(sim3=identity))
-    loop = _Loop(SplamConfig(), START, 1 / 30, None, "flat", None)  # type: ignore[arg-type]
-    pose = (1.0, 0.0, 0.0)
-    assert loop._explore_steps(mi, pose, reverse=True) == [(0.5, 0.0, 0.0)]  # type: ignore[arg-type]
-    assert loop._explore_steps(mi, pose, reverse=False) == []  # type: ignore[arg-type]
-    loop.visited = np.array([[0.5, 0.0, 0.0]])
-    assert loop._explore_steps(mi, pose, reverse=True) == []  # type: ignore[arg-type]
+    config = SplamConfig()
+    loop = _Loop(config, START, 1 / 30, None, "flat", None)  # type: ignore[arg-type]
+    pose, phi = (1.0, 0.0, 0.0), 1.5
+    half = 0.5 * config.explore_m  # the same steps at half the distance come last
+    back = [(1.0 - config.explore_m, 0.0, 0.0), (1.0 - half, 0.0, 0.0)]
+    assert loop._explore_steps(mi, pose, None, None, reverse=True) == back  # type: ignore[arg-type]
+    assert loop._explore_steps(mi, pose, None, None, reverse=False) == []  # type: ignore[arg-type]
+    left = loop._explore_steps(mi, pose, (1.0, 5.0, 0.0), phi, reverse=True)  # type: ignore[arg-type]
+    assert len(left) == 4 and left[1] == back[0] and left[3] == back[1]
+    x, y, th = left[0]
+    assert th == pytest.approx(config.explore_turn * phi * config.explore_m)  # turned left
+    radius = config.explore_m / th  # backing up, the robot's rear swings to its right
+    assert (x - 1.0) ** 2 + (y + radius) ** 2 == pytest.approx(radius**2)
+    assert x < 1.0 and y < 0.0
+    # a goal just left of straight ahead: the arc turns by the bearing, no more
+    slight = loop._explore_steps(mi, pose, (4.0, 0.1, 0.0), phi, reverse=True)  # type: ignore[arg-type]
+    assert slight[0][2] == pytest.approx(math.atan2(0.1, 3.0))
+    loop.visited = np.array([[0.5, 0.0, 0.0], [x, y, 0.0]])
+    loop.visited_ahead = loop.visited + np.array([[1.0, 0.0, 0.0], [math.cos(th), math.sin(th), 0]])
+    assert loop._explore_steps(mi, pose, (1.0, 5.0, 0.0), phi, reverse=True) == left[2:]  # type: ignore[arg-type]
+    # where the robot stood facing another way is a new step (a turn round, arc by arc)
+    loop.visited_ahead[0] = [0.5, 1.0, 0.0]
+    assert loop._explore_steps(mi, pose, (1.0, 5.0, 0.0), phi, reverse=True) == [back[0], *left[2:]]  # type: ignore[arg-type]
 
 
 def test_a_lost_robot_turns_back_to_its_last_keyframe_then_sweeps_around_it() -> None:

@@ -115,8 +115,11 @@ class SplamConfig:
     k_theta: float = 3.0  # heading (1/m)
     subgoal_tries: int = 4  # steps tried per plan toward a goal beyond the map
     limit_tolerance: float = 0.1  # a plan stands while its speed is this close to the limits
-    # straight ahead (then back), the last steps tried toward a goal beyond the map
+    # ahead (then back), the last steps tried toward a goal beyond the map: along arcs that
+    # turn the camera toward the goal (at this fraction of the heading-rate bound), then
+    # straight
     explore_m: float = 0.5
+    explore_turn: float = 0.75
     turn_room: float = 0.75  # turning radii a step needs around it to turn round (3-point)
     # IPOPT iterations one replan's tries share (the goal's plan, then the steps'), and at
     # most what the plan toward one step may take: where no path fits, a replan costs this
@@ -231,6 +234,15 @@ def compose(a: Pose, b: Pose) -> Pose:
     """Planar pose composition a * b."""
     c, s = math.cos(a[2]), math.sin(a[2])
     return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+
+
+def arc(d: float, dtheta: float) -> Pose:
+    """The pose (in the start's frame) after ``d`` metres (negative: backing up) along a
+    circle that turns the heading by ``dtheta`` radians (0: a straight line)."""
+    if abs(dtheta) < 1e-9:
+        return (d, 0.0, 0.0)
+    rho = d / dtheta  # signed radius
+    return (rho * math.sin(dtheta), rho * (1.0 - math.cos(dtheta)), dtheta)
 
 
 def inverse(a: Pose) -> Pose:
@@ -484,6 +496,14 @@ SUBGOAL_MIN_M = 0.5
 """A step toward a goal beyond the map is at least this far from the robot, and the steps
 tried at one plan are at least this far apart."""
 
+EXPLORE_MIN_TURN_RAD = 0.05
+"""An explore step turns toward the goal by less than this (rad) only when it is the only
+one that direction (the straight one would be the same step)."""
+
+VISITED_TURN_RAD = 0.25
+"""An explore step this near a step the robot reached (half ``SUBGOAL_MIN_M``) is that step
+again when its heading is within this (rad) of the robot's heading there."""
+
 
 def _subgoals(
     mi: MapInputs,
@@ -603,6 +623,7 @@ class _Loop:
         self.subgoal = False  # the plan leads to a step toward the goal
         self.goal_beyond = False  # ... toward a goal beyond the map (not one with no path yet)
         self.visited = np.zeros((0, 3))  # map-frame positions of the steps reached
+        self.visited_ahead = np.zeros((0, 3))  # and points ahead of them (their headings)
         # the map blocks the rest of the plan and no new path was found: the reference stops
         # at this profile time, short of the block; replans are retried from there
         self.block_tau: float | None = None
@@ -653,8 +674,11 @@ class _Loop:
         when it is already made); False (and the old plan kept) when the map cannot be planned
         on or no path is found. ``trigger``: why, for the log."""
         if trigger == Trigger.AT_STEP and self.mi is not None:  # remember the step reached
-            end = np.array([[self.profile[1, -1], self.profile[2, -1], 0.0]])
-            self.visited = np.r_[self.visited, self.mi.ground.sim3.inverse().apply(end)]
+            x, y, th = self.profile[1:4, -1]
+            to_map = self.mi.ground.sim3.inverse()
+            self.visited = np.r_[self.visited, to_map.apply(np.array([[x, y, 0.0]]))]
+            ahead = np.array([[x + math.cos(th), y + math.sin(th), 0.0]])
+            self.visited_ahead = np.r_[self.visited_ahead, to_map.apply(ahead)]
         if mi is None:
             try:
                 mi = self._map_inputs(session, radius, mount)
@@ -672,21 +696,16 @@ class _Loop:
             # it, on the grown map, one may be found): a step toward it first
             beyond = isinstance(exc, InputError) and _unseen_goal(exc.problem)
             stepwise = beyond or isinstance(exc, PlanningError)
-            steps = (
-                _subgoals(
-                    mi,
-                    pose,
-                    goal_g,
-                    self.c.subgoal_tries,
-                    _phi_toward(mi, pose, goal_g, limits),
-                    self.c.turn_room,
-                    mi.ground.sim3.apply(self.visited)[:, :2],
+            steps: list[Pose] = []
+            phi = None
+            if stepwise and goal_g is not None:
+                phi = _phi_toward(mi, pose, goal_g, limits)
+                visited = mi.ground.sim3.apply(self.visited)[:, :2]
+                steps = _subgoals(
+                    mi, pose, goal_g, self.c.subgoal_tries, phi, self.c.turn_room, visited
                 )
-                if stepwise and goal_g is not None
-                else []
-            )
             if stepwise:
-                steps += self._explore_steps(mi, pose, limits.allow_reverse)
+                steps += self._explore_steps(mi, pose, goal_g, phi, limits.allow_reverse)
             if not steps:
                 self.plan_failures += 1
                 self.last_error = exc.problem
@@ -734,20 +753,41 @@ class _Loop:
         writer.write(topics.PLAN_PROFILE, profile_message(res, t_ns, info), t_ns)
         return True
 
-    def _explore_steps(self, mi: MapInputs, pose: Pose, reverse: bool) -> list[Pose]:
+    def _explore_steps(
+        self, mi: MapInputs, pose: Pose, goal: Pose | None, phi: float | None, reverse: bool
+    ) -> list[Pose]:
         """The last steps tried toward a goal beyond the map when no step nearer it is
-        reachable: ``explore_m`` straight ahead (to see more), then, for a robot that may
-        reverse, as far straight back (from a pose with an obstacle just ahead, no turn
-        toward the steps fits; backed up, one does). Each only where it is free and not
-        where the robot already stood at a step (backed up from a step, straight ahead is
-        that step again)."""
+        reachable: ``explore_m`` ahead (to see more), then, for a robot that may reverse, as
+        far back (from a pose with an obstacle just ahead, no turn toward the steps fits;
+        backed up, one does). Each first along an arc that turns the camera toward the goal
+        (by its bearing, at most ``explore_turn`` of the heading-rate bound ``phi``: a robot
+        backing up straight sees what it saw), then straight. Each only where it is free
+        and not where the robot already stood at a step (backed up from a step, straight
+        ahead is that step again; a step where the robot stood facing another way, more
+        than ``VISITED_TURN_RAD`` away, is a new one: a turn round in a small space is a
+        series of such arcs, ahead and back). Then the same at half the distance (a narrow
+        strip of the map ahead)."""
         visited = mi.ground.sim3.apply(self.visited)[:, :2]
-        steps = []
-        for d in (self.c.explore_m, -self.c.explore_m) if reverse else (self.c.explore_m,):
-            p = compose(pose, (d, 0.0, 0.0))
-            near = np.hypot(visited[:, 0] - p[0], visited[:, 1] - p[1]) < 0.5 * SUBGOAL_MIN_M
-            if mi.grid.inside_free_space(np.array([p[:2]]))[0] and not near.any():
-                steps.append(p)
+        ahead = mi.ground.sim3.apply(self.visited_ahead)[:, :2]
+        facing = np.arctan2(ahead[:, 1] - visited[:, 1], ahead[:, 0] - visited[:, 0])
+        bearing = 0.0
+        if goal is not None and phi is not None:
+            bearing = _wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - pose[2])
+        steps: list[Pose] = []
+        m = self.c.explore_m
+        rate = self.c.explore_turn * phi if phi is not None else 0.0
+        for d in (m, -m, 0.5 * m, -0.5 * m) if reverse else (m, 0.5 * m):
+            turn = math.copysign(min(abs(bearing), rate * abs(d)), bearing)
+            for dtheta in (turn, 0.0) if abs(turn) >= EXPLORE_MIN_TURN_RAD else (turn,):
+                p = compose(pose, arc(d, dtheta))
+                near = (
+                    np.hypot(visited[:, 0] - p[0], visited[:, 1] - p[1]) < 0.5 * SUBGOAL_MIN_M
+                ) & (
+                    np.abs(np.remainder(facing - p[2] + np.pi, 2 * np.pi) - np.pi)
+                    < VISITED_TURN_RAD
+                )
+                if mi.grid.inside_free_space(np.array([p[:2]]))[0] and not near.any():
+                    steps.append(p)
         return steps
 
     def _plan(
