@@ -87,7 +87,8 @@ def test_a_robot_facing_an_obstacle_backs_up_to_explore() -> None:
     the map, straight back is (a robot that may reverse); a forward-only robot has none, and
     no step is where the robot already stood at a step facing the same way. With the goal off to the left, the
     robot first backs up along an arc that turns its camera toward the goal: at the rate
-    the step's fraction of phi allows, on the circle that takes it there."""
+    the step's fraction of phi allows, on the circle that takes it there; then straight,
+    then along the arc turning it the other way."""
     from types import SimpleNamespace
 
     from vsplam.planning.map_inputs import GridConfig, occupancy_grid
@@ -108,8 +109,9 @@ def test_a_robot_facing_an_obstacle_backs_up_to_explore() -> None:
     assert loop._explore_steps(mi, pose, None, None, reverse=True) == back  # type: ignore[arg-type]
     assert loop._explore_steps(mi, pose, None, None, reverse=False) == []  # type: ignore[arg-type]
     left = loop._explore_steps(mi, pose, (1.0, 5.0, 0.0), phi, reverse=True)  # type: ignore[arg-type]
-    assert len(left) == 4 and left[1] == back[0] and left[3] == back[1]
+    assert len(left) == 6 and left[1] == back[0] and left[4] == back[1]
     x, y, th = left[0]
+    assert left[2] == pytest.approx((x, -y, -th))  # then the arc turning it most the other way
     assert th == pytest.approx(config.explore_turn * phi * config.explore_m)  # turned left
     radius = config.explore_m / th  # backing up, the robot's rear swings to its right
     assert (x - 1.0) ** 2 + (y + radius) ** 2 == pytest.approx(radius**2)
@@ -250,4 +252,6 @@ def test_bad_starts_and_goals_are_user_errors(tmp_path: Path) -> None:
         splam(world, START, (3.3, 2.6, 0.0), tmp_path / "x")  # inside the box
     with pytest.raises(InputError, match=r"splam\.warmup_m"):
         SplamConfig(warmup_m=0.0)
+    with pytest.raises(InputError, match=r"splam\.step_iterations"):
+        SplamConfig(step_iterations=4000, replan_iterations=4000)
     assert not (tmp_path / "x").exists()

@@ -125,7 +125,8 @@ class SplamConfig:
     # most what the plan toward one step may take: where no path fits, a replan costs this
     # much at most (about 3 ms per iteration on this machine), and a hopeless step leaves
     # the rest to the next one (a plan to a step takes tens to hundreds; one to the goal
-    # round many of the map's obstacles, a few thousand)
+    # round many of the map's obstacles, a few thousand). The goal's plan leaves one step's
+    # share: a goal with no path yet still gets a step toward it.
     replan_iterations: int = 4000
     step_iterations: int = 600
     free_space: FreeSpaceRule = FreeSpaceRule.FACED  # the robot's map: what it counts free
@@ -155,6 +156,8 @@ class SplamConfig:
                 raise InputError(None, f"splam.{f.name} must be a finite number > 0, got {v!r}")
         if self.max_warmup_m < self.warmup_m:
             raise InputError(None, "splam.max_warmup_m must be at least warmup_m")
+        if self.step_iterations >= self.replan_iterations:
+            raise InputError(None, "splam.step_iterations must be less than replan_iterations")
 
 
 class Outcome(enum.StrEnum):
@@ -497,8 +500,7 @@ SUBGOAL_MIN_M = 0.5
 tried at one plan are at least this far apart."""
 
 EXPLORE_MIN_TURN_RAD = 0.05
-"""An explore step turns toward the goal by less than this (rad) only when it is the only
-one that direction (the straight one would be the same step)."""
+"""Explore steps in one direction whose turns differ by less than this (rad) are one step."""
 
 VISITED_TURN_RAD = 0.25
 """An explore step this near a step the robot reached (half ``SUBGOAL_MIN_M``) is that step
@@ -690,7 +692,9 @@ class _Loop:
         subgoal = beyond = False
         shared = IterationBudget(self.c.replan_iterations)
         try:
-            res = self._plan(mi, pose, goal_g, limits, shared)
+            # the goal's plan leaves the steps one plan's share at least
+            goal_cap = self.c.replan_iterations - self.c.step_iterations
+            res = self._plan(mi, pose, goal_g, limits, shared, goal_cap)
         except (InputError, PlanningError) as exc:
             # the goal beyond the map, or on it with no path there yet (from a step nearer
             # it, on the grown map, one may be found): a step toward it first
@@ -761,7 +765,9 @@ class _Loop:
         far back (from a pose with an obstacle just ahead, no turn toward the steps fits;
         backed up, one does). Each first along an arc that turns the camera toward the goal
         (by its bearing, at most ``explore_turn`` of the heading-rate bound ``phi``: a robot
-        backing up straight sees what it saw), then straight. Each only where it is free
+        backing up straight sees what it saw), then straight, then along the arcs that turn
+        it most either way, the goal's side first (to see what lies beside a narrow strip of
+        map). Each only where it is free
         and not where the robot already stood at a step (backed up from a step, straight
         ahead is that step again; a step where the robot stood facing another way, more
         than ``VISITED_TURN_RAD`` away, is a new one: a turn round in a small space is a
@@ -777,8 +783,13 @@ class _Loop:
         m = self.c.explore_m
         rate = self.c.explore_turn * phi if phi is not None else 0.0
         for d in (m, -m, 0.5 * m, -0.5 * m) if reverse else (m, 0.5 * m):
-            turn = math.copysign(min(abs(bearing), rate * abs(d)), bearing)
-            for dtheta in (turn, 0.0) if abs(turn) >= EXPLORE_MIN_TURN_RAD else (turn,):
+            most = rate * abs(d)
+            side = 1.0 if bearing >= 0 else -1.0
+            turns: list[float] = []
+            for t in (side * min(abs(bearing), most), 0.0, side * most, -side * most):
+                if all(abs(t - u) >= EXPLORE_MIN_TURN_RAD for u in turns):
+                    turns.append(t)
+            for dtheta in turns:
                 p = compose(pose, arc(d, dtheta))
                 near = (
                     np.hypot(visited[:, 0] - p[0], visited[:, 1] - p[1]) < 0.5 * SUBGOAL_MIN_M
