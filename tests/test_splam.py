@@ -127,6 +127,39 @@ def test_a_robot_facing_an_obstacle_backs_up_to_explore() -> None:
     assert loop._explore_steps(mi, pose, (1.0, 5.0, 0.0), phi, reverse=True) == [back[0], *left[2:]]  # type: ignore[arg-type]
 
 
+def test_steps_that_spent_the_shared_budget_leave_the_explore_steps_their_own() -> None:
+    """A replan tries its steps in order, each spending its own budget up to its cap: once
+    the steps toward the goal have spent the shared budget, the rest of them are skipped,
+    and an explore step, with a budget of its own, is still planned."""
+    from vsplam.datasets.errors import PlanningError
+    from vsplam.planning.flatness import IterationBudget
+    from vsplam.tools.splam import _Loop
+
+    loop = _Loop(SplamConfig(), START, 1 / 30, None, "flat", None)  # type: ignore[arg-type]
+    calls = []
+
+    def fake_plan(mi, pose, goal, limits, shared=None, cap=None):  # type: ignore[no-untyped-def]
+        calls.append(goal)
+        share = shared.capped(cap)
+        if goal[0] < 1.0:  # the steps toward the goal: hopeless, each runs to its cap
+            share.spend(cap)
+            raise PlanningError("no path meets the heading-rate bound")
+        share.spend(9)  # an explore arc
+        return "the explore step's plan"
+
+    loop._plan = fake_plan  # type: ignore[method-assign]
+    shared, explore = IterationBudget(500), IterationBudget(100)
+    tries = [((0.1, 0, 0), shared, 300), ((0.2, 0, 0), shared, 300), ((0.3, 0, 0), shared, 300)]
+    tries += [((1.5, 0, 0), explore, 100)]
+    res, why = loop._plan_a_step(None, (0.0, 0.0, 0.0), tries, None)  # type: ignore[arg-type]
+    assert res == "the explore step's plan" and why == ""
+    assert calls == [(0.1, 0, 0), (0.2, 0, 0), (1.5, 0, 0)]  # the third skipped: 500 spent
+    assert shared.spent and explore.remaining == 91
+    res, why = loop._plan_a_step(None, (0.0, 0.0, 0.0), tries[:3], None)  # type: ignore[arg-type]
+    assert res is None
+    assert why.startswith("toward 0 of 3 steps") and "3 not tried" in why
+
+
 def test_a_lost_robot_turns_back_to_its_last_keyframe_then_sweeps_around_it() -> None:
     """While lost, on the spot: back to the heading of the last keyframe (where the map is),
     then back and forth ``search_amplitude`` around it, never faster than ``search_rate``."""

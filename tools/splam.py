@@ -124,11 +124,14 @@ class SplamConfig:
     # IPOPT iterations one replan's tries share (the goal's plan, then the steps'), and at
     # most what the plan toward one step may take: where no path fits, a replan costs this
     # much at most (about 3 ms per iteration on this machine), and a hopeless step leaves
-    # the rest to the next one (a plan to a step takes tens to hundreds; one to the goal
+    # the rest to the next one (a plan to a step takes ten to a hundred; one to the goal
     # round many of the map's obstacles, a few thousand). The goal's plan leaves one step's
     # share: a goal with no path yet still gets a step toward it.
     replan_iterations: int = 4000
-    step_iterations: int = 600
+    step_iterations: int = 300
+    # the explore steps' own budget for one replan, and what one of them may take
+    explore_iterations: int = 400
+    explore_step_iterations: int = 100
     free_space: FreeSpaceRule = FreeSpaceRule.FACED  # the robot's map: what it counts free
     seed: int = 0  # the simulator's sensor noise
     noise_sigma: float = 2.0  # grey levels, as the experiment renders
@@ -158,6 +161,10 @@ class SplamConfig:
             raise InputError(None, "splam.max_warmup_m must be at least warmup_m")
         if self.step_iterations >= self.replan_iterations:
             raise InputError(None, "splam.step_iterations must be less than replan_iterations")
+        if self.explore_step_iterations > self.explore_iterations:
+            raise InputError(
+                None, "splam.explore_step_iterations must be at most explore_iterations"
+            )
 
 
 class Outcome(enum.StrEnum):
@@ -708,9 +715,17 @@ class _Loop:
                 steps = _subgoals(
                     mi, pose, goal_g, self.c.subgoal_tries, phi, self.c.turn_room, visited
                 )
+            # the explore steps (short arcs: about ten iterations each where one fits) have
+            # a budget of their own: a replan whose steps toward the goal spent the shared
+            # one still looks round
+            explore = IterationBudget(self.c.explore_iterations)
+            tries = [(sub, shared, self.c.step_iterations) for sub in steps]
             if stepwise:
-                steps += self._explore_steps(mi, pose, goal_g, phi, limits.allow_reverse)
-            if not steps:
+                tries += [
+                    (sub, explore, self.c.explore_step_iterations)
+                    for sub in self._explore_steps(mi, pose, goal_g, phi, limits.allow_reverse)
+                ]
+            if not tries:
                 self.plan_failures += 1
                 self.last_error = exc.problem
                 if isinstance(exc, InputError) and exc.problem.startswith("goal"):
@@ -718,27 +733,12 @@ class _Loop:
                     # stop rather than drive on
                     self.end(Outcome.NO_PATH, f"on the map, the {exc.problem}")
                 return False
-            errors, spent = [], False
-            for sub in steps:  # the goal is beyond the map: a step toward it on the map first
-                if shared.spent:  # (the RRT spends none)
-                    spent = True
-                    break
-                try:
-                    res = self._plan(mi, pose, sub, limits, shared, self.c.step_iterations)
-                    subgoal = True
-                    break
-                except (InputError, PlanningError) as sub_exc:
-                    errors.append(f"({sub[0]:.2f}, {sub[1]:.2f}): {sub_exc.problem}")
-            if not subgoal:
+            step, why = self._plan_a_step(mi, pose, tries, limits)
+            if step is None:
                 self.plan_failures += 1
-                self.last_error = f"toward {len(errors)} of {len(steps)} steps" + (
-                    f", the first at {errors[0]}" if errors else ""
-                )
-                if spent:
-                    self.last_error += (
-                        f"; the replan's {self.c.replan_iterations} IPOPT iterations spent"
-                    )
+                self.last_error = why
                 return False
+            res, subgoal = step, True
         self.subgoal = subgoal
         self.goal_beyond = subgoal and beyond
         self.block_tau = self.block_since = None
@@ -800,6 +800,31 @@ class _Loop:
                 if mi.grid.inside_free_space(np.array([p[:2]]))[0] and not near.any():
                     steps.append(p)
         return steps
+
+    def _plan_a_step(
+        self,
+        mi: MapInputs,
+        pose: Pose,
+        tries: list[tuple[Pose, IterationBudget, int]],
+        limits: PlanLimits,
+    ) -> tuple[PlanResult | None, str]:
+        """The plan to the first of ``tries`` (step, the budget it spends, its cap) that the
+        planner reaches, or None and why none: a step whose budget is spent is skipped."""
+        errors, untried = [], 0
+        for sub, budget, cap in tries:
+            if budget.spent:  # (the RRT spends none)
+                untried += 1
+                continue
+            try:
+                return self._plan(mi, pose, sub, limits, budget, cap), ""
+            except (InputError, PlanningError) as exc:
+                errors.append(f"({sub[0]:.2f}, {sub[1]:.2f}): {exc.problem}")
+        why = f"toward {len(errors)} of {len(tries)} steps" + (
+            f", the first at {errors[0]}" if errors else ""
+        )
+        if untried:
+            why += f"; {untried} not tried, their IPOPT budget spent"
+        return None, why
 
     def _plan(
         self,
