@@ -115,9 +115,8 @@ class SplamConfig:
     k_theta: float = 3.0  # heading (1/m)
     subgoal_tries: int = 4  # steps tried per plan toward a goal beyond the map
     limit_tolerance: float = 0.1  # a plan stands while its speed is this close to the limits
-    # ahead (then back), the last steps tried toward a goal beyond the map: along arcs that
-    # turn the camera toward the goal (at this fraction of the heading-rate bound), then
-    # straight
+    # the last steps tried toward a goal beyond the map: this far ahead (then back), along
+    # arcs that turn the camera at most this fraction of the heading-rate bound
     explore_m: float = 0.5
     explore_turn: float = 0.75
     turn_room: float = 0.75  # turning radii a step needs around it to turn round (3-point)
@@ -762,17 +761,16 @@ class _Loop:
     ) -> list[Pose]:
         """The last steps tried toward a goal beyond the map when no step nearer it is
         reachable: ``explore_m`` ahead (to see more), then, for a robot that may reverse, as
-        far back (from a pose with an obstacle just ahead, no turn toward the steps fits;
-        backed up, one does). Each first along an arc that turns the camera toward the goal
-        (by its bearing, at most ``explore_turn`` of the heading-rate bound ``phi``: a robot
-        backing up straight sees what it saw), then straight, then along the arcs that turn
-        it most either way, the goal's side first (to see what lies beside a narrow strip of
-        map). Each only where it is free
-        and not where the robot already stood at a step (backed up from a step, straight
-        ahead is that step again; a step where the robot stood facing another way, more
-        than ``VISITED_TURN_RAD`` away, is a new one: a turn round in a small space is a
-        series of such arcs, ahead and back). Then the same at half the distance (a narrow
-        strip of the map ahead)."""
+        far back (from a pose with an obstacle just ahead no turn toward the steps fits;
+        backed up, one does); then the same at half the distance (a narrow strip of map).
+        Each first along an arc that turns the camera toward the goal (by its bearing, at
+        most ``explore_turn`` of the heading-rate bound ``phi``: backing up straight, the
+        camera sees what it saw), then straight, then along the arcs that turn it most
+        either way, the goal's side first (to see beside a narrow strip of map). Each only
+        where it is free and not where the robot already stood at a step facing within
+        ``VISITED_TURN_RAD`` the same way (backed up from a step, straight ahead is that
+        step again; facing another way it is a new one: a turn round in a small space is a
+        series of such arcs, ahead and back)."""
         visited = mi.ground.sim3.apply(self.visited)[:, :2]
         ahead = mi.ground.sim3.apply(self.visited_ahead)[:, :2]
         facing = np.arctan2(ahead[:, 1] - visited[:, 1], ahead[:, 0] - visited[:, 0])
