@@ -19,6 +19,7 @@ from vsplam.tools.splam import (
     SplamConfig,
     Trigger,
     _subgoals,
+    arc,
     compose,
     inverse,
     kanayama,
@@ -80,6 +81,21 @@ def test_steps_toward_a_goal_behind_leave_room_to_turn() -> None:
     assert len(again) == 4 and again[0][:2] == steps[2][:2]
     for a, b in itertools.product(again, steps[:2]):
         assert math.hypot(a[0] - b[0], a[1] - b[1]) >= SUBGOAL_MIN_M
+
+
+@pytest.mark.parametrize(
+    "d, dtheta", [(0.5, 0.0), (0.5, 0.6), (0.5, -0.6), (-0.5, 0.6), (-0.3, -1.2)]
+)
+def test_an_arc_is_where_a_unicycle_at_constant_curvature_ends(d: float, dtheta: float) -> None:
+    """``arc(d, dtheta)``: the pose a unicycle reaches driving ``d`` metres (backwards when
+    negative) with its heading turning steadily by ``dtheta``, integrated in small steps."""
+    n = 20000
+    x = y = th = 0.0
+    for _ in range(n):
+        x += d / n * math.cos(th + 0.5 * dtheta / n)
+        y += d / n * math.sin(th + 0.5 * dtheta / n)
+        th += dtheta / n
+    assert arc(d, dtheta) == pytest.approx((x, y, th), abs=1e-9)
 
 
 def test_a_robot_facing_an_obstacle_backs_up_to_explore() -> None:
