@@ -64,7 +64,8 @@ from vsplam.datasets.sim.world import World
 from vsplam.datasets.trajectory import Trajectory
 from vsplam.frontend.tracker import TrackingEvent, TrackingQuality
 from vsplam.planning.config import FreeSpaceRule, PathConfig, RRTConfig
-from vsplam.planning.flatness import IterationBudget
+from vsplam.planning.dubins import _advance_scalar
+from vsplam.planning.flatness import IterationBudget, _wrap_arr
 from vsplam.planning.limits import TrackerBudget
 from vsplam.planning.map_inputs import GridConfig, MapInputs, map_inputs, run_map_of
 from vsplam.planning.plan import (
@@ -247,11 +248,13 @@ def compose(a: Pose, b: Pose) -> Pose:
 
 def arc(d: float, dtheta: float) -> Pose:
     """The pose (in the start's frame) after ``d`` metres (negative: backing up) along a
-    circle that turns the heading by ``dtheta`` radians (0: a straight line)."""
+    circle that turns the heading by ``dtheta`` radians (0: a straight line): the Dubins
+    pieces' constant-curvature step from the origin."""
     if abs(dtheta) < 1e-9:
         return (d, 0.0, 0.0)
-    rho = d / dtheta  # signed radius
-    return (rho * math.sin(dtheta), rho * (1.0 - math.cos(dtheta)), dtheta)
+    if d == 0.0:
+        return (0.0, 0.0, dtheta)
+    return _advance_scalar(0.0, 0.0, 0.0, d, dtheta / d)
 
 
 def inverse(a: Pose) -> Pose:
@@ -777,27 +780,26 @@ class _Loop:
         bearing = 0.0
         if goal is not None and phi is not None:
             bearing = _wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - pose[2])
-        steps: list[Pose] = []
-        m = self.c.explore_m
+        side = 1.0 if bearing >= 0 else -1.0
         rate = self.c.explore_turn * phi if phi is not None else 0.0
+        m = self.c.explore_m
+        candidates: list[Pose] = []
         for d in (m, -m, 0.5 * m, -0.5 * m) if reverse else (m, 0.5 * m):
             most = rate * abs(d)
-            side = 1.0 if bearing >= 0 else -1.0
             turns: list[float] = []
             for t in (side * min(abs(bearing), most), 0.0, side * most, -side * most):
                 if all(abs(t - u) >= EXPLORE_MIN_TURN_RAD for u in turns):
                     turns.append(t)
-            for dtheta in turns:
-                p = compose(pose, arc(d, dtheta))
-                near = (
-                    np.hypot(visited[:, 0] - p[0], visited[:, 1] - p[1]) < 0.5 * SUBGOAL_MIN_M
-                ) & (
-                    np.abs(np.remainder(facing - p[2] + np.pi, 2 * np.pi) - np.pi)
-                    < VISITED_TURN_RAD
-                )
-                if mi.grid.inside_free_space(np.array([p[:2]]))[0] and not near.any():
-                    steps.append(p)
-        return steps
+            candidates += [compose(pose, arc(d, t)) for t in turns]
+        if not candidates:
+            return []
+        P = np.array(candidates)  # (N, 3)
+        near = (
+            np.hypot(P[:, None, 0] - visited[None, :, 0], P[:, None, 1] - visited[None, :, 1])
+            < 0.5 * SUBGOAL_MIN_M
+        ) & (np.abs(_wrap_arr(facing[None, :] - P[:, None, 2])) < VISITED_TURN_RAD)
+        keep = mi.grid.inside_free_space(P[:, :2]) & ~near.any(axis=1)
+        return [p for p, k in zip(candidates, keep, strict=True) if k]
 
     def _plan_a_step(
         self,
