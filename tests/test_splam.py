@@ -202,6 +202,49 @@ def test_a_lost_robot_turns_back_to_its_last_keyframe_then_sweeps_around_it() ->
     assert np.abs(sweep).max() <= c.search_amplitude + 0.02
 
 
+def test_a_lost_robot_backs_the_way_it_came_then_turns_on_the_spot() -> None:
+    """Lost, the robot first undoes its last ``retrace_s`` of moves (newest first: it ends
+    where it stood then, facing the same way), and only then turns on the spot; a turn on
+    the spot breaks the chain, so once tracking is back the old moves are forgotten."""
+    from types import SimpleNamespace
+
+    from vsplam.frontend.tracker import TrackingQuality
+    from vsplam.planning.config import RRTConfig
+    from vsplam.planning.plan import Planner
+    from vsplam.tools.splam import _Loop
+
+    c = SplamConfig(retrace_s=1.0)
+    dt = 1 / 30
+    world = demo_world()
+    loop = _Loop(c, START, dt, None, Planner.FLAT, RRTConfig())
+    loop.phase = "follow"
+    poses = [loop.true]
+    for k in range(60):  # 2 s of an S-bend, as the controller would have driven it
+        v, w = 0.2, 0.6 * math.sin(k * dt * 3.0)
+        loop.moves.append((v, w))
+        loop.drive(v, w, dt, world, 0.2)
+        poses.append(loop.true)
+    lost = SimpleNamespace(events=(), new_keyframe=None, T_world_cam=None)
+    lost.quality = TrackingQuality.LOST
+    session = SimpleNamespace(frontend=None)
+    commands = []
+    for k in range(40):
+        v, w = loop.control(2.0 + k * dt, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
+        commands.append((v, w))
+        loop.drive(v, w, dt, world, 0.2)
+        if k == 29:  # 1 s of moves undone: where it stood 1 s before it was lost
+            assert np.allclose(loop.true, poses[60 - 30], atol=1e-9)
+    assert all(v < 0 for v, _ in commands[:30])  # backing up ...
+    assert all(v == 0.0 for v, _ in commands[30:])  # ... then on the spot only
+    assert loop.done is None and loop.collisions == 0
+    assert loop.searched and not loop.moves
+    # without retracing, lost means on the spot at once
+    still = _Loop(SplamConfig(retrace_s=0.0), START, dt, None, Planner.FLAT, RRTConfig())
+    still.phase = "follow"
+    still.moves.append((0.2, 0.0))
+    assert still.control(0.0, lost, session, None, None, None, 0.2)[0] == 0.0  # type: ignore[arg-type]
+
+
 def test_a_blocked_path_is_followed_to_short_of_the_block() -> None:
     """When the grown map blocks the plan and no path around is found, the reference stops
     ``stop_short_m`` of path before the first blocked sample (at once when it is nearer)."""

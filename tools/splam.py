@@ -25,13 +25,15 @@ contradicts the plan (at most every ``replan_min_s``) and when the estimate is
 ``off_path_m`` off the plan; when the map blocks the path and no path around the block is
 found, it stops ``stop_short_m`` before the block and tries again (``blocked_timeout_s``,
 then the run ends). It slows to ``poor_speed`` of the profile while tracking is poor, and
-when tracking is lost it stops and turns on the spot until it relocalises
-(``lost_timeout_s``, then the run ends). Never blind: without a pose estimate the robot
-does not translate.
+when tracking is lost it stops, backs along its own last moves (``retrace_s`` of them, by
+odometry: the way it came is free and its views were tracked), then turns on the spot until
+it relocalises (``lost_timeout_s``, then the run ends). Never blind: without a pose
+estimate the robot translates only back along the way it came.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import enum
@@ -109,6 +111,7 @@ class SplamConfig:
     lost_timeout_s: float = 4.0  # lost this long: the run ends
     blocked_timeout_s: float = 4.0  # stopped short of a blocked path this long: the run ends
     stop_short_m: float = 0.3  # a blocked path is followed to this far (m) before the block
+    retrace_s: float = 3.0  # lost: first back along this long of the last moves (0: none)
     search_rate: float = 0.3  # rad/s of the small turns on the spot while lost
     search_amplitude: float = 0.2  # rad either side of the last keyframe's heading
     k_x: float = 1.5  # controller gains: along-track (1/s)
@@ -150,7 +153,7 @@ class SplamConfig:
                 continue
             if f.name == "seed":
                 continue
-            if f.name == "noise_sigma":  # a noiseless camera is allowed
+            if f.name in ("noise_sigma", "retrace_s"):  # a noiseless camera, no retracing
                 if not (math.isfinite(v) and v >= 0):
                     raise InputError(
                         None, f"splam.noise_sigma must be a finite number >= 0, got {v!r}"
@@ -628,6 +631,13 @@ class _Loop:
         self.odo_heading = 0.0  # rad turned since the start, by the robot's odometry
         self.kf_heading = 0.0  # odo_heading at the last keyframe
         self.sweep_since: float | None = None  # lost, back at kf_heading: the sweep began
+        # the last moves (v, omega) driven while following, oldest first: while lost, the
+        # robot undoes them from the newest (the way it came); a turn on the spot while
+        # lost breaks the chain
+        self.moves: collections.deque[tuple[float, float]] = collections.deque(
+            maxlen=max(round(config.retrace_s / dt), 1)
+        )
+        self.searched = False  # lost: turned on the spot since the last retraced move
         self.planner, self.rrt, self.path = planner, rrt, path or PathConfig()
         # the drive's RRT plans in a child process of their own (deterministic: RrtProcess)
         self.rrt_runner = RrtProcess() if planner is Planner.RRT else None
@@ -954,12 +964,19 @@ class _Loop:
                 self.end(Outcome.LOST, f"tracking lost for {c.lost_timeout_s:g} s")
                 return 0.0, 0.0
             self.phase = "lost"
+            if self.moves and not self.searched and self.c.retrace_s > 0:
+                v, w = self.moves.pop()  # back the way it came
+                return -v, -w
+            self.searched = True
             return 0.0, self._search(t)
         self.lost_since = None
         self.sweep_since = None
         if self.phase == "lost":
             self.phase = "follow"
             self.relocalised = True  # replan from where tracking came back
+            if self.searched:
+                self.moves.clear()  # the moves before the turn on the spot no longer chain
+            self.searched = False
         assert self.plan is not None and self.mi is not None
         pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
         ref = _reference(self.profile, self.tau)
@@ -1027,6 +1044,7 @@ class _Loop:
         robot = limits.robot
         v = float(np.clip(v, -robot.v_max, robot.v_max))
         w = float(np.clip(w, -robot.omega_max, robot.omega_max))
+        self.moves.append((v, w))
         return v, w
 
     def _search(self, t: float) -> float:
