@@ -243,6 +243,12 @@ def test_a_lost_robot_backs_the_way_it_came_then_turns_on_the_spot() -> None:
     still.phase = "follow"
     still.moves.append((0.2, 0.0))
     assert still.control(0.0, lost, session, None, None, None, 0.2)[0] == 0.0  # type: ignore[arg-type]
+    # lost again after max_losses recoveries: the drive ends
+    for k in range(c.max_losses + 1):
+        loop.lost_since = None  # tracking came back in between
+        loop.control(10.0 + k, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
+        assert (loop.done is None) == (k < c.max_losses - 1)
+    assert loop.done == (Outcome.LOST, f"tracking lost a {c.max_losses + 1}th time at t = 12.0 s")
 
 
 def test_a_blocked_path_is_followed_to_short_of_the_block() -> None:

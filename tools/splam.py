@@ -109,6 +109,7 @@ class SplamConfig:
     settle_s: float = 2.0  # after the profile ends, to close the last error
     poor_speed: float = 0.5  # fraction of the profile's speed while tracking is poor
     lost_timeout_s: float = 4.0  # lost this long: the run ends
+    max_losses: int = 3  # recoveries from a loss in one drive: the next loss ends it
     blocked_timeout_s: float = 4.0  # stopped short of a blocked path this long: the run ends
     stop_short_m: float = 0.3  # a blocked path is followed to this far (m) before the block
     retrace_s: float = 3.0  # lost: first back along this long of the last moves (0: none)
@@ -153,7 +154,7 @@ class SplamConfig:
                 continue
             if f.name == "seed":
                 continue
-            if f.name in ("noise_sigma", "retrace_s"):  # a noiseless camera, no retracing
+            if f.name in ("noise_sigma", "retrace_s", "max_losses"):  # 0 allowed
                 if not (math.isfinite(v) and v >= 0):
                     raise InputError(
                         None, f"splam.noise_sigma must be a finite number >= 0, got {v!r}"
@@ -573,6 +574,12 @@ def _phi_toward(mi: MapInputs, pose: Pose, goal: Pose, limits: PlanLimits) -> fl
     return line_limits(map_depth(mi), pose, goal, limits).phi
 
 
+def _nth(n: int) -> str:
+    """1st, 2nd, 3rd, 4th, ... 11th, 12th, 13th, 21st."""
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
 SEARCH_SETTLED_RAD = 0.02
 """While lost, the robot turns back to the last keyframe's heading to within this (rad)."""
 
@@ -618,6 +625,7 @@ class _Loop:
         self.plan_times: list[float] = []
         self.lost_since: float | None = None
         self.lost_frames = 0
+        self.losses = 0  # times tracking was lost (each recovery a retrace and a search)
         self.settle_since: float | None = None
         self.collisions = 0
         self.min_clearance = math.inf
@@ -960,8 +968,17 @@ class _Loop:
             self.lost_frames += 1
             if self.lost_since is None:
                 self.lost_since = t
+                self.losses += 1
+                if self.losses > c.max_losses:  # its recoveries lead back to the same loss
+                    self.end(
+                        Outcome.LOST, f"tracking lost a {_nth(self.losses)} time at t = {t:.1f} s"
+                    )
+                    return 0.0, 0.0
             if t - self.lost_since > c.lost_timeout_s:
-                self.end(Outcome.LOST, f"tracking lost for {c.lost_timeout_s:g} s")
+                self.end(
+                    Outcome.LOST,
+                    f"tracking lost for {c.lost_timeout_s:g} s from t = {self.lost_since:.1f} s",
+                )
                 return 0.0, 0.0
             self.phase = "lost"
             if self.moves and not self.searched and self.c.retrace_s > 0:
