@@ -221,6 +221,7 @@ class SplamResult:
     rotation_deg: float = 0.0  # the camera's true rotation after the warm-up
     cusps: int = 0  # reversals of the commanded speed after the warm-up
     warmup_end_s: float | None = None  # when the first plan was made
+    losses: int = 0  # times tracking was lost after the warm-up (each a stop and a recovery)
 
     @property
     def reached(self) -> bool:
@@ -239,7 +240,7 @@ class SplamResult:
             f"{self.plan_failures} failed); {self.path_length_m:.2f} m in {self.duration_s:.1f} s "
             f"after the warm-up; {self.collisions} collision frames, clearance >= "
             f"{self.min_clearance_m:.2f} m; {self.frames} frames, {self.keyframes} keyframes, "
-            f"{self.lost_frames} lost; {self.seconds:.0f} s wall"
+            f"{self.lost_frames} lost ({self.losses} losses); {self.seconds:.0f} s wall"
         )
 
 
@@ -489,6 +490,7 @@ def splam(
         math.degrees(state.rotation),
         state.cusps,
         state.warmup_end,
+        state.losses,
     )
     write_text_atomic(out / "result.json", json.dumps(res.to_dict(), indent=1) + "\n", True)
     return res

@@ -30,14 +30,23 @@ METRICS = (
     ("reached", "goal reached", "{:.0%}", True),  # the SLAM loop's (``--loop slam``)
     ("collisions", "collision frames", "{:.0f}", False),
     ("replans", "replans", "{:.1f}", False),
+    ("losses", "tracking losses", "{:.0f}", False),  # the SLAM loop's: stops to recover
 )
 """The table's statistics: (key in a result row, column title, format, True when larger is
 better)."""
 
-DESCRIPTIVE = ("duration_s", "rotation_deg", "cusps", "reached", "collisions", "replans")
+DESCRIPTIVE = (
+    "duration_s",
+    "rotation_deg",
+    "cusps",
+    "reached",
+    "collisions",
+    "replans",
+    "losses",
+)
 """Statistics of the path itself (its duration, the camera's total rotation, the cusps) and of
-the SLAM loop's drive (goal reached, collisions, replans): tested, but outside the Holm family
-of the tracking outcomes."""
+the SLAM loop's drive (goal reached, collisions, replans, tracking losses): tested, but outside
+the Holm family of the tracking outcomes."""
 
 REFERENCE = "C-world"
 """With ``--loop slam``: the open-loop C run on the true world (``--loop world``'s C), the
@@ -54,7 +63,7 @@ LOOPS = ("world", "slam")
 """``world``: the paths planned on the true world before the run, then rendered and tracked;
 ``slam``: the robot plans on vsplam's own map while it drives (:func:`vsplam.tools.splam.splam`)."""
 
-AGG_FORMAT = {"breaks": "{:.2f}", "cusps": "{:.2f}", "collisions": "{:.2f}"}
+AGG_FORMAT = {"breaks": "{:.2f}", "cusps": "{:.2f}", "collisions": "{:.2f}", "losses": "{:.2f}"}
 """Formats of the aggregate rows where they differ from ``METRICS`` (integer statistics need
 decimals)."""
 

@@ -352,6 +352,7 @@ def run_splam(
         "duration_s": res.duration_s,
         "rotation_deg": res.rotation_deg,
         "cusps": res.cusps,
+        "losses": res.losses,
         "frames": res.frames,
         "keyframes": res.keyframes,
     }
