@@ -243,12 +243,17 @@ def test_a_lost_robot_backs_the_way_it_came_then_turns_on_the_spot() -> None:
     still.phase = "follow"
     still.moves.append((0.2, 0.0))
     assert still.control(0.0, lost, session, None, None, None, 0.2)[0] == 0.0  # type: ignore[arg-type]
-    # lost again after max_losses recoveries: the drive ends
-    for k in range(c.max_losses + 1):
-        loop.lost_since = None  # tracking came back in between
-        loop.control(10.0 + k, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
-        assert (loop.done is None) == (k < c.max_losses - 1)
-    assert loop.done == (Outcome.LOST, f"tracking lost a {c.max_losses + 1}th time at t = 12.0 s")
+    # lost again soon after a recovery (within retrace_s of moves): on the spot at once
+    again = _Loop(c, START, dt, None, Planner.FLAT, RRTConfig())
+    again.phase = "follow"
+    for fresh in (30, 10):  # the first loss after 1 s of moves, the second after 1/3 s
+        for _ in range(fresh):
+            again.moves.append((0.2, 0.0))
+            again.fresh += 1
+        v, _w = again.control(0.0, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
+        assert (v < 0) == (fresh == 30)
+        again.lost_since, again.fresh, again.searched = None, 0, False  # tracking came back
+    assert again.losses == 2
 
 
 def test_a_blocked_path_is_followed_to_short_of_the_block() -> None:

@@ -109,7 +109,6 @@ class SplamConfig:
     settle_s: float = 2.0  # after the profile ends, to close the last error
     poor_speed: float = 0.5  # fraction of the profile's speed while tracking is poor
     lost_timeout_s: float = 4.0  # lost this long: the run ends
-    max_losses: int = 3  # recoveries from a loss in one drive: the next loss ends it
     blocked_timeout_s: float = 4.0  # stopped short of a blocked path this long: the run ends
     stop_short_m: float = 0.3  # a blocked path is followed to this far (m) before the block
     retrace_s: float = 3.0  # lost: first back along this long of the last moves (0: none)
@@ -154,7 +153,7 @@ class SplamConfig:
                 continue
             if f.name == "seed":
                 continue
-            if f.name in ("noise_sigma", "retrace_s", "max_losses"):  # 0 allowed
+            if f.name in ("noise_sigma", "retrace_s"):  # a noiseless camera, no retracing
                 if not (math.isfinite(v) and v >= 0):
                     raise InputError(
                         None, f"splam.noise_sigma must be a finite number >= 0, got {v!r}"
@@ -576,12 +575,6 @@ def _phi_toward(mi: MapInputs, pose: Pose, goal: Pose, limits: PlanLimits) -> fl
     return line_limits(map_depth(mi), pose, goal, limits).phi
 
 
-def _nth(n: int) -> str:
-    """1st, 2nd, 3rd, 4th, ... 11th, 12th, 13th, 21st."""
-    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
-    return f"{n}{suffix}"
-
-
 SEARCH_SETTLED_RAD = 0.02
 """While lost, the robot turns back to the last keyframe's heading to within this (rad)."""
 
@@ -627,7 +620,7 @@ class _Loop:
         self.plan_times: list[float] = []
         self.lost_since: float | None = None
         self.lost_frames = 0
-        self.losses = 0  # times tracking was lost (each recovery a retrace and a search)
+        self.losses = 0  # times tracking was lost after the warm-up
         self.settle_since: float | None = None
         self.collisions = 0
         self.min_clearance = math.inf
@@ -648,6 +641,8 @@ class _Loop:
             maxlen=max(round(config.retrace_s / dt), 1)
         )
         self.searched = False  # lost: turned on the spot since the last retraced move
+        self.retracing = False  # lost, and backing the way it came
+        self.fresh = 0  # moves since tracking last came back
         self.planner, self.rrt, self.path = planner, rrt, path or PathConfig()
         # the drive's RRT plans in a child process of their own (deterministic: RrtProcess)
         self.rrt_runner = RrtProcess() if planner is Planner.RRT else None
@@ -971,11 +966,11 @@ class _Loop:
             if self.lost_since is None:
                 self.lost_since = t
                 self.losses += 1
-                if self.losses > c.max_losses:  # its recoveries lead back to the same loss
-                    self.end(
-                        Outcome.LOST, f"tracking lost a {_nth(self.losses)} time at t = {t:.1f} s"
-                    )
-                    return 0.0, 0.0
+                # back the way it came, unless it came only that far since the last
+                # recovery: retracing again would lead back to the same loss
+                self.retracing = c.retrace_s > 0 and (
+                    self.losses == 1 or self.fresh >= (self.moves.maxlen or 0)
+                )
             if t - self.lost_since > c.lost_timeout_s:
                 self.end(
                     Outcome.LOST,
@@ -983,7 +978,7 @@ class _Loop:
                 )
                 return 0.0, 0.0
             self.phase = "lost"
-            if self.moves and not self.searched and self.c.retrace_s > 0:
+            if self.moves and self.retracing and not self.searched:
                 v, w = self.moves.pop()  # back the way it came
                 return -v, -w
             self.searched = True
@@ -996,6 +991,7 @@ class _Loop:
             if self.searched:
                 self.moves.clear()  # the moves before the turn on the spot no longer chain
             self.searched = False
+            self.fresh = 0
         assert self.plan is not None and self.mi is not None
         pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
         ref = _reference(self.profile, self.tau)
@@ -1064,6 +1060,7 @@ class _Loop:
         v = float(np.clip(v, -robot.v_max, robot.v_max))
         w = float(np.clip(w, -robot.omega_max, robot.omega_max))
         self.moves.append((v, w))
+        self.fresh += 1
         return v, w
 
     def _search(self, t: float) -> float:
