@@ -203,9 +203,10 @@ def test_a_lost_robot_turns_back_to_its_last_keyframe_then_sweeps_around_it() ->
 
 
 def test_a_lost_robot_backs_the_way_it_came_then_turns_on_the_spot() -> None:
-    """Lost, the robot first undoes its last ``retrace_s`` of moves (newest first: it ends
-    where it stood then, facing the same way), and only then turns on the spot; a turn on
-    the spot breaks the chain, so once tracking is back the old moves are forgotten."""
+    """Lost, the robot stands still for ``retrace_after_s`` (a short loss ends there), then
+    undoes its last ``retrace_s`` of moves (newest first: it ends where it stood then, facing
+    the same way), and only then turns on the spot; a turn on the spot breaks the chain, so
+    once tracking is back the old moves are forgotten."""
     from types import SimpleNamespace
 
     from vsplam.frontend.tracker import TrackingQuality
@@ -228,14 +229,16 @@ def test_a_lost_robot_backs_the_way_it_came_then_turns_on_the_spot() -> None:
     lost.quality = TrackingQuality.LOST
     session = SimpleNamespace(frontend=None)
     commands = []
-    for k in range(40):
+    wait = round(c.retrace_after_s / dt)
+    for k in range(wait + 40):
         v, w = loop.control(2.0 + k * dt, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
         commands.append((v, w))
         loop.drive(v, w, dt, world, 0.2)
-        if k == 29:  # 1 s of moves undone: where it stood 1 s before it was lost
+        if k == wait + 29:  # 1 s of moves undone: where it stood 1 s before it was lost
             assert np.allclose(loop.true, poses[60 - 30], atol=1e-9)
-    assert all(v < 0 for v, _ in commands[:30])  # backing up ...
-    assert all(v == 0.0 for v, _ in commands[30:])  # ... then on the spot only
+    assert all(cmd == (0.0, 0.0) for cmd in commands[:wait])  # standing still a while ...
+    assert all(v < 0 for v, _ in commands[wait : wait + 30])  # ... backing up ...
+    assert all(v == 0.0 for v, _ in commands[wait + 30 :])  # ... then on the spot only
     assert loop.done is None and loop.collisions == 0
     assert loop.searched and not loop.moves
     # without retracing, lost means on the spot at once
@@ -243,6 +246,7 @@ def test_a_lost_robot_backs_the_way_it_came_then_turns_on_the_spot() -> None:
     still.phase = "follow"
     still.moves.append((0.2, 0.0))
     assert still.control(0.0, lost, session, None, None, None, 0.2)[0] == 0.0  # type: ignore[arg-type]
+    assert still.control(1.0, lost, session, None, None, None, 0.2)[0] == 0.0  # type: ignore[arg-type]
     # lost again soon after a recovery (within retrace_s of moves): on the spot at once
     again = _Loop(c, START, dt, None, Planner.FLAT, RRTConfig())
     again.phase = "follow"
@@ -250,7 +254,8 @@ def test_a_lost_robot_backs_the_way_it_came_then_turns_on_the_spot() -> None:
         for _ in range(fresh):
             again.moves.append((0.2, 0.0))
             again.fresh += 1
-        v, _w = again.control(0.0, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
+        again.control(0.0, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
+        v, _w = again.control(1.0, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
         assert (v < 0) == (fresh == 30)
         again.lost_since, again.fresh, again.searched = None, 0, False  # tracking came back
     assert again.losses == 2
