@@ -203,10 +203,11 @@ def test_a_lost_robot_turns_back_to_its_last_keyframe_then_sweeps_around_it() ->
 
 
 def test_a_lost_robot_backs_the_way_it_came_then_turns_on_the_spot() -> None:
-    """Lost, the robot stands still for ``retrace_after_s`` (a short loss ends there), then
-    undoes its last ``retrace_s`` of moves (newest first: it ends where it stood then, facing
-    the same way), and only then turns on the spot; a turn on the spot breaks the chain, so
-    once tracking is back the old moves are forgotten."""
+    """Lost, with ``retrace_s``: the robot stands still for ``retrace_after_s`` (a short loss
+    ends there), then undoes its last ``retrace_s`` of moves (newest first: it ends where it
+    stood then, facing the same way), and only then turns on the spot; a turn on the spot
+    breaks the chain, so once tracking is back the old moves are forgotten. Without it (the
+    default), lost means on the spot at once."""
     from types import SimpleNamespace
 
     from vsplam.frontend.tracker import TrackingQuality

@@ -25,11 +25,10 @@ contradicts the plan (at most every ``replan_min_s``) and when the estimate is
 ``off_path_m`` off the plan; when the map blocks the path and no path around the block is
 found, it stops ``stop_short_m`` before the block and tries again (``blocked_timeout_s``,
 then the run ends). It slows to ``poor_speed`` of the profile while tracking is poor, and
-when tracking is lost it stops; lost for ``retrace_after_s``, it backs along its own last
-moves (``retrace_s`` of them, by odometry: the way it came is free and its views were
-tracked), then turns on the spot until it relocalises (``lost_timeout_s``, then the run
-ends). Never blind: without a pose estimate the robot translates only back along the way it
-came.
+when tracking is lost it stops and turns on the spot until it relocalises
+(``lost_timeout_s``, then the run ends); with ``retrace_s`` it first backs along its own
+last moves (by odometry: the way it came is free and its views were tracked). Never blind:
+without a pose estimate the robot translates only back along the way it came.
 """
 
 from __future__ import annotations
@@ -112,8 +111,10 @@ class SplamConfig:
     lost_timeout_s: float = 4.0  # lost this long: the run ends
     blocked_timeout_s: float = 4.0  # stopped short of a blocked path this long: the run ends
     stop_short_m: float = 0.3  # a blocked path is followed to this far (m) before the block
-    retrace_s: float = 3.0  # lost: first back along this long of the last moves (0: none)
-    retrace_after_s: float = 0.5  # ... once lost this long (until then it stands still)
+    # lost: back along this long of the last moves (0: none, the default), once lost this
+    # long (until then it stands still)
+    retrace_s: float = 0.0
+    retrace_after_s: float = 0.5
     search_rate: float = 0.3  # rad/s of the small turns on the spot while lost
     search_amplitude: float = 0.2  # rad either side of the last keyframe's heading
     k_x: float = 1.5  # controller gains: along-track (1/s)
@@ -980,7 +981,7 @@ class _Loop:
                 )
                 return 0.0, 0.0
             self.phase = "lost"
-            if t - self.lost_since < c.retrace_after_s:
+            if self.retracing and t - self.lost_since < c.retrace_after_s:
                 return 0.0, 0.0  # a short loss: the tracker finds its map from here
             if self.moves and self.retracing and not self.searched:
                 v, w = self.moves.pop()  # back the way it came
