@@ -254,11 +254,11 @@ def test_a_lost_robot_backs_the_way_it_came_then_turns_on_the_spot() -> None:
     for fresh in (30, 10):  # the first loss after 1 s of moves, the second after 1/3 s
         for _ in range(fresh):
             again.moves.append((0.2, 0.0))
-            again.fresh += 1
         again.control(0.0, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
         v, _w = again.control(1.0, lost, session, None, None, None, 0.2)  # type: ignore[arg-type]
         assert (v < 0) == (fresh == 30)
-        again.lost_since, again.fresh, again.searched = None, 0, False  # tracking came back
+        again.lost_since, again.searched = None, False  # tracking came back
+        again.moves.clear()
     assert again.losses == 2
 
 

@@ -159,7 +159,7 @@ class SplamConfig:
             if f.name in ("noise_sigma", "retrace_s", "retrace_after_s"):  # 0 allowed
                 if not (math.isfinite(v) and v >= 0):
                     raise InputError(
-                        None, f"splam.noise_sigma must be a finite number >= 0, got {v!r}"
+                        None, f"splam.{f.name} must be a finite number >= 0, got {v!r}"
                     )
             elif not (math.isfinite(v) and v > 0):
                 raise InputError(None, f"splam.{f.name} must be a finite number > 0, got {v!r}")
@@ -637,15 +637,13 @@ class _Loop:
         self.odo_heading = 0.0  # rad turned since the start, by the robot's odometry
         self.kf_heading = 0.0  # odo_heading at the last keyframe
         self.sweep_since: float | None = None  # lost, back at kf_heading: the sweep began
-        # the last moves (v, omega) driven while following, oldest first: while lost, the
-        # robot undoes them from the newest (the way it came); a turn on the spot while
-        # lost breaks the chain
+        # the last moves (v, omega) driven while following since tracking last came back,
+        # oldest first: while lost, the robot undoes them from the newest (the way it came)
         self.moves: collections.deque[tuple[float, float]] = collections.deque(
             maxlen=max(round(config.retrace_s / dt), 1)
         )
         self.searched = False  # lost: turned on the spot since the last retraced move
         self.retracing = False  # lost, and backing the way it came
-        self.fresh = 0  # moves since tracking last came back
         self.planner, self.rrt, self.path = planner, rrt, path or PathConfig()
         # the drive's RRT plans in a child process of their own (deterministic: RrtProcess)
         self.rrt_runner = RrtProcess() if planner is Planner.RRT else None
@@ -972,7 +970,7 @@ class _Loop:
                 # back the way it came, unless it came only that far since the last
                 # recovery: retracing again would lead back to the same loss
                 self.retracing = c.retrace_s > 0 and (
-                    self.losses == 1 or self.fresh >= (self.moves.maxlen or 0)
+                    self.losses == 1 or len(self.moves) == self.moves.maxlen
                 )
             if t - self.lost_since > c.lost_timeout_s:
                 self.end(
@@ -993,10 +991,8 @@ class _Loop:
         if self.phase == "lost":
             self.phase = "follow"
             self.relocalised = True  # replan from where tracking came back
-            if self.searched:
-                self.moves.clear()  # the moves before the turn on the spot no longer chain
+            self.moves.clear()  # a later loss retraces only what is driven from here
             self.searched = False
-            self.fresh = 0
         assert self.plan is not None and self.mi is not None
         pose = base_pose_in_ground(result.T_world_cam, self.mi, mount)
         ref = _reference(self.profile, self.tau)
@@ -1065,7 +1061,6 @@ class _Loop:
         v = float(np.clip(v, -robot.v_max, robot.v_max))
         w = float(np.clip(w, -robot.omega_max, robot.omega_max))
         self.moves.append((v, w))
-        self.fresh += 1
         return v, w
 
     def _search(self, t: float) -> float:
