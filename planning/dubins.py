@@ -88,7 +88,12 @@ class DubinsPath(FreeTest):
         k = np.clip(np.searchsorted(np.array(begins), s, side="right") - 1, 0, len(begins) - 1)
         px, py, pth = (np.array(v)[k] for v in zip(*starts, strict=True))
         kappa = np.array(curvatures)[k]
-        x, y, th = _along(px, py, pth, kappa, s - np.array(begins)[k])
+        u = s - np.array(begins)[k]
+        th = pth + kappa * u
+        straight = kappa == 0.0
+        r = 1.0 / np.where(straight, 1.0, kappa)
+        x = np.where(straight, px + u * np.cos(pth), px + r * (np.sin(th) - np.sin(pth)))
+        y = np.where(straight, py + u * np.sin(pth), py - r * (np.cos(th) - np.cos(pth)))
         return {"s": s, "x": x, "y": y, "theta": th, "kappa": kappa}
 
     def end(self) -> tuple[float, float, float]:
@@ -99,23 +104,10 @@ class DubinsPath(FreeTest):
         return x, y, _wrap(th)
 
 
-def _along(
-    px: np.ndarray, py: np.ndarray, pth: np.ndarray, kappa: np.ndarray, u: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Poses (x, y, theta) reached from poses (px, py, pth) after ``u`` metres at curvatures
-    ``kappa`` (rad/m; 0: straight), element by element."""
-    th = pth + kappa * u
-    straight = kappa == 0.0
-    r = 1.0 / np.where(straight, 1.0, kappa)
-    x = np.where(straight, px + u * np.cos(pth), px + r * (np.sin(th) - np.sin(pth)))
-    y = np.where(straight, py + u * np.sin(pth), py - r * (np.cos(th) - np.cos(pth)))
-    return x, y, th
-
-
 def _advance_scalar(
     x: float, y: float, th: float, u: float, curv: float
 ) -> tuple[float, float, float]:
-    """:func:`_along` for one pose, in plain floats (no array overhead)."""
+    """:func:`_advance` for one arc length, in plain floats (no array overhead)."""
     if curv == 0.0:
         return x + u * math.cos(th), y + u * math.sin(th), th
     r = 1.0 / curv
@@ -333,7 +325,13 @@ def _sample_words(
     piece = (begins[owner] <= s[:, None]).sum(axis=1) - 1
     st = starts[owner, piece]
     kappa = curvs[owner, piece]
-    x, y, th = _along(st[:, 0], st[:, 1], st[:, 2], kappa, s - begins[owner, piece])
+    u = s - begins[owner, piece]
+    px, py, pth = st[:, 0], st[:, 1], st[:, 2]
+    th = pth + kappa * u
+    straight = kappa == 0.0
+    r = 1.0 / np.where(straight, 1.0, kappa)
+    x = np.where(straight, px + u * np.cos(pth), px + r * (np.sin(th) - np.sin(pth)))
+    y = np.where(straight, py + u * np.sin(pth), py - r * (np.cos(th) - np.cos(pth)))
     return x, y, th, owner
 
 
