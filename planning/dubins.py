@@ -252,87 +252,23 @@ def _free_words(
     tube: float,
     step: float = 0.05,
 ) -> list[bool]:
-    """:meth:`DubinsPath.is_free` for several words, sampled together (the Dubins words in
-    one array computation: :func:`_sample_words`) and tested with one call of
-    ``free_space``."""
-    if not words:
-        return []
-    dubins = [k for k, w in enumerate(words) if type(w) is DubinsPath]
-    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-    if dubins:
-        x, y, th, own = _sample_words([words[k] for k in dubins], step)
-        parts.append((x, y, th, np.asarray(dubins)[own]))
-    for k, w in enumerate(words):  # other skeletons (Reeds-Shepp paths) sample themselves
-        if type(w) is not DubinsPath:
-            n = max(2, math.ceil(w.length / step) + 1)
-            p = w.sample(np.linspace(0.0, w.length, n))
-            parts.append((p["x"], p["y"], p["theta"], np.full(n, k)))
-    x, y, th, own = (np.concatenate(a) for a in zip(*parts, strict=True))
-    ok = np.ones(len(words), bool)
-    if circles:
-        c = np.asarray(circles, dtype=np.float64)  # (C, 3)
-        for lo in range(0, len(x), _CIRCLE_CHUNK):
-            sl = slice(lo, lo + _CIRCLE_CHUNK)
-            d = np.hypot(x[sl, None] - c[None, :, 0], y[sl, None] - c[None, :, 1])
-            ok[own[sl][~np.all(d >= c[None, :, 2], axis=1)]] = False
-    if free_space is not None:
-        xy = np.c_[x, y]
-        if tube > 0:
-            nrm = np.c_[-np.sin(th), np.cos(th)]
-            xy = np.r_[xy, xy + tube * nrm, xy - tube * nrm]
-            own = np.r_[own, own, own]
-        ok[own[~np.asarray(free_space(xy), bool)]] = False
-    return ok.tolist()
-
-
-_CIRCLE_CHUNK = 20000
-"""Samples tested against the circles at a time (memory: chunk x circles floats)."""
-
-
-def _sample_words(
-    words: list[DubinsPath], step: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Samples of every word every ``step`` m or less (its ends included), concatenated:
-    x, y (m), theta (rad), and the index of the word of each sample. The same numbers as
-    :meth:`DubinsPath.sample` at ``np.linspace(0, length, n)`` of each word (the same
-    operations, element by element)."""
-    W = len(words)
-    P = max(len(w.lengths) for w in words)
-    lengths = np.empty(W)
-    counts = np.empty(W, np.int64)
-    begins = np.full((W, P), np.inf)  # where each piece begins (m); inf: no such piece
-    starts = np.zeros((W, P, 3))  # the pose where each piece begins
-    curvs = np.zeros((W, P))
+    """:meth:`DubinsPath.is_free` for several words with one call of ``free_space``."""
+    pts, owner, ok = [], [], []
     for k, w in enumerate(words):
-        length = w.length
-        lengths[k] = length
-        counts[k] = max(2, math.ceil(length / step) + 1)
-        c = w.curvatures()
-        pose, b = tuple(float(v) for v in w.start), 0.0
-        for p, (seg_len, curv) in enumerate(zip(w.lengths, c, strict=True)):
-            starts[k, p], begins[k, p], curvs[k, p] = pose, b, curv
-            pose = _advance_scalar(*pose, seg_len, curv)
-            b += seg_len
-    owner = np.repeat(np.arange(W), counts)
-    first = np.cumsum(counts) - counts
-    j = np.arange(len(owner)) - first[owner]  # the sample's index within its word
-    # np.linspace(0, L, n): arange(n) * (L / (n - 1)), its last sample exactly L
-    s = j * (lengths / (counts - 1))[owner] + 0.0
-    last = first + counts - 1
-    s[last] = lengths
-    s = np.clip(s, 0.0, lengths[owner])
-    # the piece each sample falls in: the last that begins at or before it
-    piece = (begins[owner] <= s[:, None]).sum(axis=1) - 1
-    st = starts[owner, piece]
-    kappa = curvs[owner, piece]
-    u = s - begins[owner, piece]
-    px, py, pth = st[:, 0], st[:, 1], st[:, 2]
-    th = pth + kappa * u
-    straight = kappa == 0.0
-    r = 1.0 / np.where(straight, 1.0, kappa)
-    x = np.where(straight, px + u * np.cos(pth), px + r * (np.sin(th) - np.sin(pth)))
-    y = np.where(straight, py + u * np.sin(pth), py - r * (np.cos(th) - np.cos(pth)))
-    return x, y, th, owner
+        n = max(2, math.ceil(w.length / step) + 1)
+        p = w.sample(np.linspace(0.0, w.length, n))
+        xy = np.c_[p["x"], p["y"]]
+        ok.append(all(np.all(np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) >= r) for cx, cy, r in circles))
+        if tube > 0:
+            nrm = np.c_[-np.sin(p["theta"]), np.cos(p["theta"])]
+            xy = np.r_[xy, xy + tube * nrm, xy - tube * nrm]
+        pts.append(xy)
+        owner.append(np.full(len(xy), k))
+    if free_space is not None and words:
+        inside = free_space(np.concatenate(pts))
+        own = np.concatenate(owner)
+        ok = [o and bool(np.all(inside[own == k])) for k, o in enumerate(ok)]
+    return ok
 
 
 def _chains(

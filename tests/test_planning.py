@@ -503,29 +503,6 @@ def test_dubins_words_arrive_with_bounded_curvature() -> None:
     assert words == {"LSL", "RSR", "LSR", "RSL", "RLR", "LRL"}
 
 
-def test_words_sampled_together_equal_each_word_sampled_alone() -> None:
-    """The free-space test samples many words in one array computation: the samples must be
-    the very numbers of each word's own ``sample`` (plans do not change with batching), and
-    the test's verdicts those of the words tested one by one."""
-    from vsplam.planning.dubins import _free_words, _sample_words, dubins_paths
-
-    rng = np.random.default_rng(11)
-    world = demo_world()
-    for a, b in _poses(rng, 60):
-        words = dubins_paths(a, b, float(rng.uniform(0.3, 1.2)))
-        x, y, th, own = _sample_words(words, 0.05)
-        for k, w in enumerate(words):
-            n = max(2, math.ceil(w.length / 0.05) + 1)
-            s = w.sample(np.linspace(0.0, w.length, n))
-            for got, want in ((x, s["x"]), (y, s["y"]), (th, s["theta"])):
-                assert np.array_equal(got[own == k], want)
-        circles = tuple(map(tuple, rng.uniform([0.0, 0.0, 0.1], [5.0, 3.0, 0.5], (4, 3))))
-        free = (lambda xy: world.inside_free_space(xy, 0.2), None)
-        for fs, tube in itertools.product(free, (0.0, 0.1)):
-            alone = [_free_words([w], fs, circles, tube)[0] for w in words]
-            assert _free_words(words, fs, circles, tube) == alone
-
-
 def test_dubins_length_matches_ompl() -> None:
     ob = pytest.importorskip(
         "ompl.base", reason="comparing with OMPL's DubinsStateSpace needs ompl (extra 'plan')"
