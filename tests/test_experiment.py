@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -297,6 +298,24 @@ def test_dask_scheduler_runs_the_same_tasks(tmp_path: Path) -> None:
             pool.close()
     assert "error" not in local, local.get("error")
     assert _no_timing(remote) == _no_timing(local)
+
+
+def test_local_workers_run_one_thread_each(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The worker processes get one thread per numeric library (two jobs on two cores, not
+    every job's threads on both), unless the user set a count; the parent's environment is
+    as it was afterwards."""
+    for k in executor.ONE_THREAD_ENV:
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")
+    pool = executor._Pool(2, None)
+    try:
+        seen = {k: pool.submit(os.getenv, k).result(timeout=120) for k in executor.ONE_THREAD_ENV}
+    finally:
+        pool.close()
+    assert seen == {k: "3" if k == "MKL_NUM_THREADS" else "1" for k in executor.ONE_THREAD_ENV}
+    assert {k: os.environ.get(k) for k in executor.ONE_THREAD_ENV} == {
+        k: "3" if k == "MKL_NUM_THREADS" else None for k in executor.ONE_THREAD_ENV
+    }
 
 
 def test_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:

@@ -42,11 +42,24 @@ if TYPE_CHECKING:
     from vsplam.tools.config import VsplamConfig
 
 
+ONE_THREAD_ENV = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENCV_FOR_THREADS_NUM",
+)
+"""Thread counts of the numeric libraries (OpenMP, OpenBLAS, MKL, OpenCV's parallel loops),
+set to 1 for the local worker processes where the user has not set them: ``jobs`` processes
+of one thread each instead of every process's threads on every core (the results are the
+same; docs/experiment.md)."""
+
+
 class _Pool:
     """Local processes, or a Dask cluster through its concurrent.futures executor."""
 
     def __init__(self, jobs: int, scheduler: str | None, connect_timeout_s: float = 10.0):
         self.client = None
+        self.unset: list[str] = []  # the thread variables this pool set (and unsets)
         if scheduler:
             try:
                 from distributed import Client
@@ -63,6 +76,9 @@ class _Pool:
         else:
             import multiprocessing
 
+            # the workers are spawned as tasks come, with the environment of the moment
+            self.unset = [k for k in ONE_THREAD_ENV if k not in os.environ]
+            os.environ.update(dict.fromkeys(self.unset, "1"))
             self.executor = cf.ProcessPoolExecutor(
                 jobs, mp_context=multiprocessing.get_context("spawn")
             )
@@ -77,6 +93,8 @@ class _Pool:
             self.executor.shutdown(wait=True, cancel_futures=True)
         if self.client is not None:
             self.client.close()
+        for k in self.unset:
+            os.environ.pop(k, None)
 
 
 class _InlineExecutor(cf.Executor):
